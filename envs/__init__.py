@@ -1,0 +1,1 @@
+"""Batched robot-arm environments: scene assembly, physics backends, renderer, tasks, experts."""
