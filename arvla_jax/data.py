@@ -1,0 +1,423 @@
+"""Demonstrations on disk (LIBERO's HDF5 layout) and on the device (windowed arrays for training).
+
+On disk, one shard file holds the demos of one task::
+
+    data/                      attrs: problem_info (JSON), env_args (JSON), total, instruction,
+                                      arvla_format_version
+      demo_0/                  attrs: num_samples, success
+        actions                float32 [T, 7]
+        rewards                float32 [T]
+        dones                  uint8   [T]
+        obs/agentview_rgb      uint8   [T, H, W, 3]   gzip, one chunk per frame
+        obs/eye_in_hand_rgb    uint8   [T, H, W, 3]
+        obs/ee_pos             float32 [T, 3]
+        obs/ee_ori             float32 [T, 4]         quaternion (x, y, z, w)
+        obs/gripper_states     float32 [T, 2]
+        obs/joint_states       float32 [T, 7]
+      demo_1/ ...
+
+LIBERO's own files store `obs/ee_ori` as axis-angle [T, 3] and their low-dim arrays as float64;
+`read_demos` accepts both and converts to the layout above.
+
+On the device, `make_windowed_dataset` flattens all episodes into a few big arrays plus a table
+of K-frame windows, and `sample_batch` gathers a random batch from them inside a jitted step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import NamedTuple, Sequence
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from arvla_jax.errors import ArvlaError
+
+FORMAT_VERSION = 1
+# Measured on 128x128 synthetic shaded scenes: level 4 is ~3% larger than level 9 and writes ~30%
+# faster; level 1 is ~16% larger. Sensor-like noise defeats gzip at every level (1.5x).
+IMAGE_GZIP_LEVEL = 4
+
+# key in a demo group -> (trailing shape, None = image of any H, W; dtype kind check)
+_DEMO_KEYS = {
+    "actions": (7,),
+    "rewards": (),
+    "dones": (),
+    "obs/agentview_rgb": None,
+    "obs/eye_in_hand_rgb": None,
+    "obs/ee_pos": (3,),
+    "obs/ee_ori": (4,),
+    "obs/gripper_states": (2,),
+    "obs/joint_states": (7,),
+}
+_EXPECTED = ", ".join(_DEMO_KEYS)
+
+
+@dataclasses.dataclass
+class Episode:
+    """One demonstration of T steps; obs[t] is what the policy saw when it chose actions[t]."""
+
+    actions: np.ndarray  # float32 [T, 7]  LIBERO action: dpos 3, axis-angle 3, gripper (-1 open, +1 close)
+    agentview_rgb: np.ndarray  # uint8 [T, H, W, 3]
+    eye_in_hand_rgb: np.ndarray  # uint8 [T, H, W, 3]
+    ee_pos: np.ndarray  # float32 [T, 3]  m, world frame
+    ee_ori: np.ndarray  # float32 [T, 4]  quaternion (x, y, z, w), as robosuite's robot0_eef_quat
+    gripper_states: np.ndarray  # float32 [T, 2]  finger joint positions, m
+    joint_states: np.ndarray  # float32 [T, 7]  arm joint positions, rad
+    rewards: np.ndarray  # float32 [T]
+    dones: np.ndarray  # uint8 [T]
+    success: bool
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.actions.shape[0])
+
+
+@dataclasses.dataclass
+class DemoFile:
+    """The contents of one shard file."""
+
+    path: Path
+    episodes: list[Episode]
+    instruction: str
+    env_args: dict
+    problem_info: dict
+    format_version: int | None  # None for files not written by this module (e.g. LIBERO's own)
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation shared by writer and reader
+
+
+def _check_array(arr, key: str, where: str, length: int | None) -> np.ndarray:
+    """`arr` as float32 / uint8 with the shape `_DEMO_KEYS[key]` prescribes, else ArvlaError."""
+    arr = np.asarray(arr)
+    trailing = _DEMO_KEYS[key]
+    want = "[T, H, W, 3]" if trailing is None else "[T" + "".join(f", {n}" for n in trailing) + "]"
+    if trailing is None:  # image
+        if arr.dtype != np.uint8:
+            raise ArvlaError(f"{where}: '{key}' has dtype {arr.dtype}; expected uint8 {want}")
+        if arr.ndim != 4 or arr.shape[-1] != 3:
+            raise ArvlaError(f"{where}: '{key}' has shape {arr.shape}; expected uint8 {want}")
+    else:
+        if arr.dtype.kind not in "fiub":
+            raise ArvlaError(f"{where}: '{key}' has dtype {arr.dtype}; expected a numeric array {want}")
+        if arr.ndim != 1 + len(trailing) or arr.shape[1:] != trailing:
+            raise ArvlaError(f"{where}: '{key}' has shape {arr.shape}; expected {want}")
+        arr = arr.astype(np.uint8 if key == "dones" else np.float32, copy=False)
+    if length is not None and arr.shape[0] != length:
+        raise ArvlaError(
+            f"{where}: '{key}' has {arr.shape[0]} steps but 'actions' has {length}; "
+            f"all of {_EXPECTED} must have the same length"
+        )
+    return arr
+
+
+def _episode_arrays(ep: Episode) -> dict[str, np.ndarray]:
+    return {
+        "actions": ep.actions,
+        "rewards": ep.rewards,
+        "dones": ep.dones,
+        "obs/agentview_rgb": ep.agentview_rgb,
+        "obs/eye_in_hand_rgb": ep.eye_in_hand_rgb,
+        "obs/ee_pos": ep.ee_pos,
+        "obs/ee_ori": ep.ee_ori,
+        "obs/gripper_states": ep.gripper_states,
+        "obs/joint_states": ep.joint_states,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def write_demos(
+    path: str | os.PathLike,
+    episodes: Sequence[Episode],
+    *,
+    instruction: str,
+    env_args: dict,
+    problem_name: str,
+    domain_name: str = "arvla",
+) -> Path:
+    """Write `episodes` to one HDF5 shard at `path`, atomically.
+
+    The file is written to a temporary name in the same directory, fsynced and renamed over
+    `path`, so a reader (or a crash) never sees a half-written shard. Returns the path.
+    """
+    path = Path(path)
+    if not episodes:
+        raise ArvlaError(f"write_demos({str(path)!r}): no episodes given; need at least one")
+    checked = []
+    for i, ep in enumerate(episodes):
+        where = f"episode {i}"
+        arrays = _episode_arrays(ep)
+        length = _check_array(arrays["actions"], "actions", where, None).shape[0]
+        checked.append({k: _check_array(v, k, where, length) for k, v in arrays.items()})
+    problem_info = {"problem_name": problem_name, "domain_name": domain_name, "language_instruction": instruction}
+    try:
+        env_args_json = json.dumps(env_args)
+    except TypeError as err:
+        raise ArvlaError(f"write_demos: env_args must be JSON-serialisable: {err}") from None
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp_name, "w") as f:
+            data = f.create_group("data")
+            data.attrs["problem_info"] = json.dumps(problem_info)
+            data.attrs["env_args"] = env_args_json
+            data.attrs["instruction"] = instruction
+            data.attrs["arvla_format_version"] = FORMAT_VERSION
+            data.attrs["total"] = int(sum(a["actions"].shape[0] for a in checked))
+            for i, (ep, arrays) in enumerate(zip(episodes, checked)):
+                demo = data.create_group(f"demo_{i}")
+                demo.attrs["num_samples"] = int(arrays["actions"].shape[0])
+                demo.attrs["success"] = bool(ep.success)
+                for key, arr in arrays.items():
+                    if _DEMO_KEYS[key] is None:
+                        demo.create_dataset(
+                            key, data=arr, chunks=(1, *arr.shape[1:]), compression="gzip",
+                            compression_opts=IMAGE_GZIP_LEVEL,
+                        )
+                    else:
+                        demo.create_dataset(key, data=arr)
+            f.flush()
+        with open(tmp_name, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # make the rename itself durable
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def _axis_angle_to_quat_xyzw(axis_angle: np.ndarray) -> np.ndarray:
+    """[T, 3] axis-angle (LIBERO's stored ee_ori) -> [T, 4] quaternion (x, y, z, w)."""
+    angle = np.linalg.norm(axis_angle, axis=-1, keepdims=True)
+    safe = np.where(angle > 1e-12, angle, 1.0)
+    axis = np.where(angle > 1e-12, axis_angle / safe, 0.0)
+    return np.concatenate([axis * np.sin(angle / 2), np.cos(angle / 2)], axis=-1).astype(np.float32)
+
+
+def _json_attr(group, name: str, where: str, default=None):
+    if name not in group.attrs:
+        if default is not None:
+            return dict(default)
+        raise ArvlaError(f"{where}: attribute '{name}' is missing from 'data'")
+    raw = group.attrs[name]
+    if isinstance(raw, bytes):
+        raw = raw.decode()
+    try:
+        return json.loads(raw)
+    except (TypeError, ValueError) as err:
+        raise ArvlaError(f"{where}: attribute 'data.{name}' is not valid JSON ({err})") from None
+
+
+def _read_demo(demo, where: str) -> Episode:
+    missing = [k for k in _DEMO_KEYS if k not in demo]
+    if missing:
+        raise ArvlaError(f"{where} is missing {', '.join(repr(k) for k in missing)}; expected keys: {_EXPECTED}")
+    arrays = {}
+    for key in _DEMO_KEYS:
+        obj = demo[key]
+        if not isinstance(obj, h5py.Dataset):
+            raise ArvlaError(f"{where}: '{key}' is a group, expected a dataset; expected keys: {_EXPECTED}")
+        try:
+            arrays[key] = obj[()]
+        except (OSError, RuntimeError) as err:
+            raise ArvlaError(f"{where}: cannot read '{key}' (file truncated or corrupt?): {err}") from None
+    ee_ori = arrays["obs/ee_ori"]
+    if ee_ori.ndim == 2 and ee_ori.shape[1] == 3 and ee_ori.dtype.kind == "f":
+        arrays["obs/ee_ori"] = _axis_angle_to_quat_xyzw(ee_ori)  # LIBERO's own files
+    length = _check_array(arrays["actions"], "actions", where, None).shape[0]
+    arrays = {k: _check_array(v, k, where, length) for k, v in arrays.items()}
+    if "num_samples" in demo.attrs and int(demo.attrs["num_samples"]) != length:
+        raise ArvlaError(f"{where}: attribute num_samples={int(demo.attrs['num_samples'])} but 'actions' has {length} steps")
+    success = bool(demo.attrs["success"]) if "success" in demo.attrs else bool(arrays["dones"].any())
+    return Episode(
+        actions=arrays["actions"],
+        agentview_rgb=arrays["obs/agentview_rgb"],
+        eye_in_hand_rgb=arrays["obs/eye_in_hand_rgb"],
+        ee_pos=arrays["obs/ee_pos"],
+        ee_ori=arrays["obs/ee_ori"],
+        gripper_states=arrays["obs/gripper_states"],
+        joint_states=arrays["obs/joint_states"],
+        rewards=arrays["rewards"],
+        dones=arrays["dones"],
+        success=success,
+    )
+
+
+def _demo_index(name: str) -> int:
+    return int(name.split("_", 1)[1])
+
+
+def read_demos(path: str | os.PathLike) -> DemoFile:
+    """Read every `data/demo_*` of one shard, in numeric order (demo_2 before demo_10).
+
+    Raises ArvlaError naming the file, the demo and the missing or malformed key when the file
+    is not HDF5, is truncated, or does not follow the layout in this module's docstring.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ArvlaError(f"demo file {str(path)!r} does not exist")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as err:
+        raise ArvlaError(f"demo file {str(path)!r} is not a readable HDF5 file (corrupt or truncated?): {err}") from None
+    with f:
+        try:
+            return _read_file(f, path)
+        except (OSError, RuntimeError) as err:
+            raise ArvlaError(f"demo file {str(path)!r} is corrupt or truncated: {err}") from None
+
+
+def _read_file(f: h5py.File, path: Path) -> DemoFile:
+    if "data" not in f or not isinstance(f["data"], h5py.Group):
+        raise ArvlaError(
+            f"demo file {str(path)!r} has no 'data' group (top-level keys: {sorted(f.keys())}); "
+            f"expected data/demo_0 ... data/demo_N-1, each with keys: {_EXPECTED}"
+        )
+    data = f["data"]
+    names = [n for n in data.keys() if n.startswith("demo_") and n[5:].isdigit()]
+    if not names:
+        raise ArvlaError(
+            f"demo file {str(path)!r}: 'data' holds no demo_<i> groups (found: {sorted(data.keys())}); "
+            f"expected data/demo_0 ... data/demo_N-1"
+        )
+    names.sort(key=_demo_index)
+    where_file = f"demo file {str(path)!r}"
+    problem_info = _json_attr(data, "problem_info", where_file, default={})
+    env_args = _json_attr(data, "env_args", where_file, default={})
+    instruction = data.attrs.get("instruction", problem_info.get("language_instruction"))
+    if instruction is None:
+        raise ArvlaError(
+            f"{where_file}: no instruction: neither 'data.attrs[\"instruction\"]' nor "
+            f"'language_instruction' in data.attrs['problem_info']"
+        )
+    if isinstance(instruction, bytes):
+        instruction = instruction.decode()
+    version = data.attrs.get("arvla_format_version")
+    if version is not None and int(version) > FORMAT_VERSION:
+        raise ArvlaError(f"{where_file}: format version {int(version)} is newer than this reader ({FORMAT_VERSION})")
+    episodes = [_read_demo(data[n], f"{where_file}, data/{n}") for n in names]
+    return DemoFile(
+        path=path,
+        episodes=episodes,
+        instruction=str(instruction),
+        env_args=env_args,
+        problem_info=problem_info,
+        format_version=None if version is None else int(version),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Training-side arrays
+
+
+def proprio_from_obs(ee_pos, ee_ori, gripper_states):
+    """The proprio vector [..., 8]: ee_pos 3, ee_ori quaternion (x, y, z, w) 4, gripper width 1.
+
+    The width is |q_left| + |q_right|: our Franka's fingers both range 0..0.04 m, robosuite's
+    range 0..0.04 and -0.04..0, and this is the opening in either convention. Works on NumPy and
+    JAX arrays (and under jit); returns the same kind of array as its inputs, in float32.
+    """
+    xp = jnp if any(isinstance(a, jax.Array) for a in (ee_pos, ee_ori, gripper_states)) else np
+    width = xp.sum(xp.abs(gripper_states), axis=-1, keepdims=True)
+    parts = [xp.asarray(ee_pos, dtype=xp.float32), xp.asarray(ee_ori, dtype=xp.float32), width.astype(xp.float32)]
+    return xp.concatenate(parts, axis=-1)
+
+
+class WindowedDataset(NamedTuple):
+    """All frames of all episodes, flat, plus the K-frame window of every frame."""
+
+    images: jax.Array  # uint8 [N_frames, C, H, W, 3]   C = 2: agentview, eye_in_hand
+    proprio: jax.Array  # float32 [N_frames, 8]
+    actions: jax.Array  # float32 [N_frames, 7]
+    window_idx: jax.Array  # int32 [N_windows, K]  frame indices, oldest first; last = the frame whose action is the target
+    task_id: jax.Array  # int32 [N_frames]
+
+
+def make_windowed_dataset(
+    episodes: Sequence[Episode], n_frames: int = 4, task_ids: Sequence[int] | None = None
+) -> WindowedDataset:
+    """Flatten `episodes` into a WindowedDataset of NumPy arrays (one window per frame).
+
+    Window of frame t in an episode starting at frame s: [max(s, t-K+1), ..., t], so near an
+    episode start the earliest slots repeat the episode's first frame and a window never crosses
+    an episode boundary. `task_ids[i]` is episode i's index into the instruction list (default 0).
+    Move it to the device once (`jax.device_put(ds)`) and pass it as an argument to the jitted
+    step; closing over it would bake the arrays into the program as constants.
+    """
+    if not episodes:
+        raise ArvlaError("make_windowed_dataset: no episodes given; need at least one")
+    if n_frames < 1:
+        raise ArvlaError(f"make_windowed_dataset: n_frames={n_frames}; must be >= 1")
+    if task_ids is None:
+        task_ids = [0] * len(episodes)
+    if len(task_ids) != len(episodes):
+        raise ArvlaError(f"make_windowed_dataset: {len(task_ids)} task_ids for {len(episodes)} episodes; need one per episode")
+    image_shape = episodes[0].agentview_rgb.shape[1:]
+    images, proprio, actions, windows, tasks = [], [], [], [], []
+    start = 0
+    for i, (ep, task) in enumerate(zip(episodes, task_ids)):
+        n = ep.num_steps
+        for name in ("agentview_rgb", "eye_in_hand_rgb"):
+            shape = getattr(ep, name).shape
+            if shape[1:] != image_shape or shape[0] != n:
+                raise ArvlaError(
+                    f"make_windowed_dataset: episode {i} {name} has shape {shape}; expected ({n}, *{image_shape}) "
+                    f"like episode 0's agentview_rgb, with one frame per action"
+                )
+        images.append(np.stack([ep.agentview_rgb, ep.eye_in_hand_rgb], axis=1))  # [T, 2, H, W, 3]
+        proprio.append(proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states))
+        actions.append(np.asarray(ep.actions, np.float32))
+        t = np.arange(n)[:, None] + np.arange(-n_frames + 1, 1)[None, :]  # [T, K]
+        windows.append(start + np.maximum(t, 0))
+        tasks.append(np.full(n, task, np.int32))
+        start += n
+    return WindowedDataset(
+        images=np.concatenate(images).astype(np.uint8, copy=False),
+        proprio=np.concatenate(proprio).astype(np.float32, copy=False),
+        actions=np.concatenate(actions),
+        window_idx=np.concatenate(windows).astype(np.int32),
+        task_id=np.concatenate(tasks),
+    )
+
+
+def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:
+    """A uniformly random batch of windows (with replacement); pure JAX, `batch_size` static.
+
+    Returns {"images": uint8 [B, K, C, H, W, 3], "proprio": float32 [B, K, 8],
+    "actions": float32 [B, 7] (the action at each window's last frame), "task_id": int32 [B]}.
+    """
+    n_windows = ds.window_idx.shape[0]
+    w = jax.random.randint(key, (batch_size,), 0, n_windows)  # (B,)
+    frames = jnp.take(jnp.asarray(ds.window_idx), w, axis=0)  # (B, K)
+    last = frames[:, -1]  # (B,)
+    return {
+        "images": jnp.take(jnp.asarray(ds.images), frames, axis=0),  # (B, K, C, H, W, 3)
+        "proprio": jnp.take(jnp.asarray(ds.proprio), frames, axis=0),  # (B, K, 8)
+        "actions": jnp.take(jnp.asarray(ds.actions), last, axis=0),  # (B, 7)
+        "task_id": jnp.take(jnp.asarray(ds.task_id), last, axis=0),  # (B,)
+    }
