@@ -1,0 +1,155 @@
+"""Behaviour cloning of the ARVLAT policy: one jitted train step, a host loop with progress and checkpoints.
+
+The whole dataset sits on the device as a `WindowedDataset`; each step samples its batch inside
+the jitted function, so the host loop only launches steps (it is a Python loop on the host, by
+design: it logs, checkpoints and can be interrupted and resumed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from arvla_jax import checkpoint as ckpt_lib
+from arvla_jax import normalize as norm_lib
+from arvla_jax import optim
+from arvla_jax import policy as policy_lib
+from arvla_jax.data import make_windowed_dataset
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 10_000  # optimizer steps
+    batch_size: int = 64  # windows per step
+    learning_rate: float = 3e-4  # peak AdamW rate (paper 4.4)
+    warmup_steps: int = 500  # linear warm-up
+    end_lr_fraction: float = 0.05  # cosine floor as a fraction of the peak
+    weight_decay: float = 1e-4  # decoupled (paper 4.4)
+    clip_norm: float = 1.0  # global-norm clipping (paper 4.4)
+    log_every: int = 100  # steps between loss-log lines
+    ckpt_every: int = 2_000  # steps between checkpoints
+    seed: int = 0
+
+    @classmethod
+    def tiny(cls) -> "TrainConfig":
+        return cls(steps=600, batch_size=32, warmup_steps=50, log_every=50, ckpt_every=300)
+
+
+def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
+    schedule = optim.warmup_cosine_decay_schedule(
+        init_value=0.0, peak_value=cfg.learning_rate, warmup_steps=cfg.warmup_steps,
+        decay_steps=max(cfg.steps, cfg.warmup_steps + 1), end_value=cfg.learning_rate * cfg.end_lr_fraction)
+    return optim.chain(optim.clip_by_global_norm(cfg.clip_norm),
+                       optim.adamw(schedule, weight_decay=cfg.weight_decay))
+
+
+def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_size: int):
+    """`train_step(params, opt_state, dataset, lang_table [n_tasks, Dl], key) -> (params, opt_state, metrics)`."""
+    from arvla_jax.data import sample_batch
+
+    def train_step(params, opt_state, dataset, lang_table, key):
+        batch = sample_batch(dataset, key, batch_size)
+        lang = lang_table[batch["task_id"]]
+
+        def loss(p):
+            return policy_lib.loss_fn(p, policy_cfg, batch["images"], batch["proprio"], lang, batch["actions"])
+
+        (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        params = optim.apply_updates(params, updates)
+        metrics = dict(metrics, loss=value, grad_norm=optim.global_norm(grads))
+        return params, opt_state, metrics
+
+    return train_step
+
+
+def run_config(policy_cfg, train_cfg: TrainConfig, task_names, encoder_name: str) -> dict:
+    """What a checkpoint must agree with to be resumed or evaluated."""
+    return {"policy": dataclasses.asdict(policy_cfg), "train": dataclasses.asdict(train_cfg),
+            "tasks": list(task_names), "encoder": encoder_name}
+
+
+def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instructions: list[str],
+          task_ids, task_names, encoder, progress: bool = True) -> dict:
+    """Trains on `episodes` (list of data.Episode), resuming from `run_dir`'s latest checkpoint.
+
+    Returns a summary with the final loss and samples/s. The loss log is `run_dir/train_log.jsonl`.
+    """
+    from tqdm import tqdm
+
+    os.makedirs(run_dir, exist_ok=True)
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    config = run_config(policy_cfg, train_cfg, task_names, encoder.name)
+    with open(os.path.join(run_dir, "run_config.json.tmp"), "w") as f:
+        json.dump(config, f, indent=2)
+    os.replace(os.path.join(run_dir, "run_config.json.tmp"), os.path.join(run_dir, "run_config.json"))
+    all_actions = np.concatenate([e.actions for e in episodes], 0)
+    stats = norm_lib.fit_action_stats(all_actions)
+    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids)
+    ds = ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions)))
+    ds = jax.device_put(ds)
+    lang_table = jnp.asarray(encoder.encode(instructions), jnp.float32)
+
+    optimizer = make_optimizer(train_cfg)
+    key = jax.random.PRNGKey(train_cfg.seed)
+    key, init_key = jax.random.split(key)
+    params = policy_lib.init(init_key, policy_cfg)
+    opt_state = optimizer.init(params)
+    start = 0
+    if ckpt_lib.latest_step(ckpt_dir) is not None:
+        start, params, opt_state, _, _ = ckpt_lib.load_checkpoint(
+            ckpt_dir, expected_config=config, params_template=params, opt_state_template=opt_state)
+        print(f"resuming from step {start} in {ckpt_dir}")
+
+    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size), donate_argnums=(0, 1))
+    t_compile = time.perf_counter()
+    compiled = step_fn.lower(params, opt_state, ds, lang_table, key).compile()
+    compile_s = time.perf_counter() - t_compile
+
+    extras = {"action_stats": norm_lib.to_dict(stats) if hasattr(norm_lib, "to_dict") else stats._asdict(),
+              "instructions": instructions}
+    log_path = os.path.join(run_dir, "train_log.jsonl")
+    bar = tqdm(range(start, train_cfg.steps), desc="train", unit="step", disable=not progress,
+               initial=start, total=train_cfg.steps)
+    metrics = None
+    t0, n_timed = time.perf_counter(), 0
+    with open(log_path, "a") as log:
+        for step in bar:
+            step_key = jax.random.fold_in(key, step)
+            params, opt_state, metrics = compiled(params, opt_state, ds, lang_table, step_key)
+            n_timed += 1
+            if (step + 1) % train_cfg.log_every == 0 or step + 1 == train_cfg.steps:
+                m = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                bar.set_postfix(loss=f"{m['loss']:.4f}")
+                log.write(json.dumps({"step": step + 1, **m}) + "\n")
+                log.flush()
+                if not np.isfinite(m["loss"]):
+                    raise FloatingPointError(f"training diverged at step {step + 1}: loss {m['loss']}")
+            if (step + 1) % train_cfg.ckpt_every == 0 or step + 1 == train_cfg.steps:
+                ckpt_lib.save_checkpoint(ckpt_dir, step + 1, params=params, opt_state=opt_state,
+                                         config=config, extras=extras)
+    jax.block_until_ready(params)
+    wall = time.perf_counter() - t0
+    bar.close()
+    final = {k: float(v) for k, v in jax.device_get(metrics).items()} if metrics is not None else {}
+    return {"run_dir": run_dir, "checkpoint_dir": ckpt_dir, "steps": train_cfg.steps, "final": final,
+            "compile_s": compile_s, "train_wall_s": wall,
+            "samples_per_s": n_timed * train_cfg.batch_size / wall if n_timed else None,
+            "n_windows": int(ds.window_idx.shape[0]), "log": log_path}
+
+
+def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None):
+    """(params, ActionStats, extras, config) from a run's latest checkpoint."""
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    template = policy_lib.init(jax.random.PRNGKey(0), policy_cfg)
+    step, params, _, config, extras = ckpt_lib.load_checkpoint(
+        ckpt_dir, expected_config=expected_config, params_template=template)
+    stats = (norm_lib.from_dict(extras["action_stats"]) if hasattr(norm_lib, "from_dict")
+             else norm_lib.ActionStats(**{k: np.asarray(v) for k, v in extras["action_stats"].items()}))
+    return params, stats, extras, config

@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+"""Bootstrap: `python3 dev.py demo` or `python3 dev.py test` on a machine with only Python 3.11+.
+
+Creates `.venv/` beside this file (once), installs the project into it, then runs the end-to-end
+demo (`arvla demo`) or the test suite. Extra arguments are passed on (`python3 dev.py demo --help`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+VENV = os.path.join(ROOT, ".venv")
+PY = os.path.join(VENV, "bin", "python")
+STAMP = os.path.join(VENV, ".installed")
+
+
+def run(cmd, **kw):
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, **kw)
+
+
+def ensure_venv() -> None:
+    if sys.version_info < (3, 11):
+        sys.exit(f"arvla-jax needs Python >= 3.11, this is {sys.version.split()[0]}")
+    if not os.path.exists(PY):
+        run([sys.executable, "-m", "venv", VENV])
+    pyproject = os.path.join(ROOT, "pyproject.toml")
+    if not os.path.exists(STAMP) or os.path.getmtime(STAMP) < os.path.getmtime(pyproject):
+        run([PY, "-m", "pip", "install", "-q", "--upgrade", "pip"])
+        run([PY, "-m", "pip", "install", "-q", "-e", f"{ROOT}[test]"])
+        with open(STAMP, "w") as f:
+            f.write("ok\n")
+
+
+def ensure_osmesa() -> None:
+    """MuJoCo's OSMesa renderer is the reference the JAX renderer is tested against."""
+    found = subprocess.run(["sh", "-c", "ldconfig -p | grep -q libOSMesa"]).returncode == 0
+    if found:
+        return
+    if shutil.which("apt-get") and os.geteuid() == 0:
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        run(["apt-get", "update", "-qq"], env=env)
+        run(["apt-get", "install", "-y", "-qq", "libosmesa6"], env=env)
+    else:
+        print("warning: libOSMesa not found and cannot be installed here (needs root + apt-get); "
+              "the renderer-parity tests will fail", file=sys.stderr)
+
+
+def main() -> None:
+    if len(sys.argv) < 2 or sys.argv[1] not in ("demo", "test"):
+        sys.exit("usage: python3 dev.py demo [arvla demo options] | python3 dev.py test [pytest options]")
+    what, rest = sys.argv[1], sys.argv[2:]
+    ensure_venv()
+    env = dict(os.environ)
+    if what == "demo":
+        os.execve(PY, [PY, "-m", "arvla_jax.cli", "demo", *rest], env)
+    ensure_osmesa()
+    env.setdefault("MUJOCO_GL", "osmesa")
+    env.setdefault("JAX_PLATFORMS", "cpu")
+    os.execve(PY, [PY, "-m", "pytest", "-q", "-p", "no:cacheprovider", os.path.join(ROOT, "tests"), *rest], env)
+
+
+if __name__ == "__main__":
+    main()

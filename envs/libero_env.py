@@ -1,0 +1,161 @@
+"""A LIBERO task on the Franka as a brax `Env`: one unbatched world, `reset(rng)` / `step(state, action)`.
+
+Batching, episode limits and auto-reset come from brax's own wrappers (`VmapWrapper`,
+`EpisodeWrapper`, `AutoResetWrapper`); `make_env(..., batched=True)` applies them.
+
+Observation (a dict, images rendered in pure JAX each step):
+  agentview_rgb, eye_in_hand_rgb  uint8 [H, W, 3]
+  ee_pos [3], ee_ori [4] (x, y, z, w as robosuite's robot0_eef_quat), gripper_states [2],
+  joint_states [7], proprio [8] = ee_pos + ee_ori + gripper width
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+from brax.envs.wrappers import training as brax_training
+
+from arvla_jax.data import proprio_from_obs
+from arvla_jax.errors import ArvlaError
+from envs import physics as phys_lib
+from envs import render as render_lib
+from envs.controller import ArmIndex, ControllerConfig, action_to_ctrl, noop_action
+from envs.geometry import mat_to_quat, wxyz_to_xyzw
+from envs.predicates import goal_holds
+from envs.scene import build_scene
+from envs.tasks import get_task
+from envs.tasks.base import load_init_states
+
+SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    task: str = "libero_spatial/0"  # registry name, see envs.tasks.TASKS
+    backend: str = "c"  # "c" (MuJoCo C via callback, CPU) or "mjx" (accelerators)
+    image_size: int = 128  # square camera images
+    render: bool = True  # render cameras into observations
+    timestep: float = 0.005  # physics step (s)
+    control_hz: float = 20.0  # policy rate (LIBERO: 20 Hz)
+    n_threads: int | None = None  # C backend thread pool size (default: all cores, at most 16)
+
+
+class LiberoEnv(Env):
+    """One LIBERO task; every world shares the compiled scene, an episode picks an initial state."""
+
+    def __init__(self, cfg: EnvConfig = EnvConfig()):
+        self.cfg = cfg
+        self.task = get_task(cfg.task)
+        mj_model, info = build_scene(self.task.objects, timestep=cfg.timestep)
+        self.mj_model, self.scene = mj_model, info
+        n_sub = int(round(1.0 / (cfg.control_hz * cfg.timestep)))
+        if abs(n_sub * cfg.timestep * cfg.control_hz - 1.0) > 1e-6:
+            raise ArvlaError(f"timestep {cfg.timestep} does not divide the control period 1/{cfg.control_hz} s")
+        self.physics = phys_lib.make_physics(mj_model, backend=cfg.backend, n_substeps=n_sub,
+                                             tcp_site=info.tcp_site, n_threads=cfg.n_threads)
+        jr = mj_model.jnt_range
+        arm_joints = [int(np.where(mj_model.jnt_qposadr == a)[0][0]) for a in info.arm_qpos_adr]
+        self.arm = ArmIndex(
+            arm_qpos_adr=tuple(info.arm_qpos_adr), arm_dof_adr=tuple(info.arm_dof_adr),
+            arm_actuators=tuple(info.arm_actuators), gripper_actuator=info.gripper_actuator,
+            nu=mj_model.nu, q_min=tuple(float(jr[j, 0]) for j in arm_joints),
+            q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos))
+        self.controller = ControllerConfig()
+        self.body = {name: b for name, b in zip(info.object_names, info.object_body)}
+        self.goal = tuple((p, *(self.body[o] for o in objs)) for p, *objs in self.task.goal)
+        self.init_qpos = jnp.asarray(load_init_states(self.task, mj_model), jnp.float32)
+        self.render_spec = (render_lib.make_render_spec(mj_model, info.cameras, cfg.image_size, cfg.image_size)
+                            if cfg.render else None)
+        self.render_params = render_lib.default_params(self.render_spec) if cfg.render else None
+
+    # --------------------------------------------------------------------------- brax contract
+    @property
+    def observation_size(self):
+        s = self.cfg.image_size
+        sizes = {"ee_pos": (3,), "ee_ori": (4,), "gripper_states": (2,), "joint_states": (7,), "proprio": (8,)}
+        if self.cfg.render:
+            sizes.update(agentview_rgb=(s, s, 3), eye_in_hand_rgb=(s, s, 3))
+        return sizes
+
+    @property
+    def action_size(self) -> int:
+        return 7
+
+    @property
+    def backend(self) -> str:
+        return self.cfg.backend
+
+    def reset(self, rng: jax.Array) -> State:
+        """Random stored initial state, then LIBERO's settle steps."""
+        index = jax.random.randint(rng, (), 0, self.init_qpos.shape[0])
+        return self.reset_to(index)
+
+    def reset_to(self, init_index: jax.Array, render_params=None) -> State:
+        """Initial state number `init_index` of the task's fixed table, settled."""
+        qpos = self.init_qpos[init_index]
+        # Hold the stored posture exactly, gripper open.
+        ctrl0 = jnp.zeros(self.mj_model.nu, jnp.float32)
+        ctrl0 = ctrl0.at[jnp.asarray(self.arm.arm_actuators)].set(qpos[jnp.asarray(self.arm.arm_qpos_adr)])
+        ctrl0 = ctrl0.at[self.arm.gripper_actuator].set(self.controller.gripper_open_m)
+        phys = phys_lib.initial_state(self.physics, qpos, ctrl0)
+
+        def settle(p, _):
+            return self._physics_step(p, noop_action()), None
+
+        phys, _ = jax.lax.scan(settle, phys, None, length=SETTLE_STEPS)
+        params = self.render_params if render_params is None else render_params
+        success = goal_holds(phys, self.goal)
+        info = {"success": success, "init_index": jnp.asarray(init_index, jnp.int32),
+                "render_params": params}
+        zero = jnp.zeros((), jnp.float32)
+        return State(pipeline_state=phys, obs=self._obs(phys, params), reward=zero, done=zero,
+                     metrics={"success": success.astype(jnp.float32)}, info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        phys = self._physics_step(state.pipeline_state, action)
+        success = goal_holds(phys, self.goal)
+        info = dict(state.info, success=success)
+        reward = success.astype(jnp.float32)  # LIBERO's sparse reward
+        return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
+                             done=reward, metrics={"success": reward}, info=info)
+
+    # ------------------------------------------------------------------------------- internals
+    def _physics_step(self, phys: phys_lib.PhysState, action: jax.Array) -> phys_lib.PhysState:
+        ctrl = action_to_ctrl(self.controller, self.arm, phys, action)
+        return phys_lib.step(self.physics, phys, ctrl)
+
+    def proprio_parts(self, phys: phys_lib.PhysState) -> dict:
+        site = self.scene.tcp_site
+        ee_pos = phys.site_xpos[site]
+        ee_ori = wxyz_to_xyzw(mat_to_quat(phys.site_xmat[site]))
+        fingers = phys.qpos[jnp.asarray(self.scene.finger_qpos_adr)]
+        joints = phys.qpos[jnp.asarray(self.scene.arm_qpos_adr)]
+        return {"ee_pos": ee_pos, "ee_ori": ee_ori, "gripper_states": fingers, "joint_states": joints,
+                "proprio": proprio_from_obs(ee_pos, ee_ori, fingers)}
+
+    def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
+        obs = self.proprio_parts(phys)
+        if self.cfg.render:
+            frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
+                                       phys.cam_xmat, render_params)
+            obs["agentview_rgb"] = frames.rgb[0]
+            obs["eye_in_hand_rgb"] = frames.rgb[1]
+        return obs
+
+
+def make_env(cfg: EnvConfig = EnvConfig(), *, batched: bool = False, episode_length: int | None = None,
+             auto_reset: bool = False) -> Env:
+    """The env, optionally wrapped with brax's VmapWrapper / EpisodeWrapper / AutoResetWrapper."""
+    env: Env = LiberoEnv(cfg)
+    if episode_length is not None:
+        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
+    if batched:
+        env = brax_training.VmapWrapper(env)
+    if auto_reset:
+        env = brax_training.AutoResetWrapper(env)
+    return env

@@ -1,0 +1,13 @@
+"""Task registry: a task is data (scene objects, placements, goal, instruction, expert plan)."""
+
+from __future__ import annotations
+
+from arvla_jax.errors import lookup
+from envs.tasks.base import TaskSpec
+from envs.tasks import libero_spatial
+
+TASKS: dict[str, TaskSpec] = {t.name: t for t in libero_spatial.TASKS}
+
+
+def get_task(name: str) -> TaskSpec:
+    return lookup(TASKS, name, "task")
