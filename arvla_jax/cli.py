@@ -282,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--backends", default="c,mjx")
     sp.add_argument("--worlds", default="16,64", help="comma list of world counts")
     sp.add_argument("--image-size", type=int, default=128)
+    sp.add_argument("--policy", default="tiny", help="policy size for rollout/train: tiny, default")
     sp.add_argument("--out", default="benchmarks/results.jsonl")
     sp.set_defaults(fn=cmd_bench)
     return p

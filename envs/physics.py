@@ -27,6 +27,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import mujoco
+import mujoco.rollout
 import numpy as np
 from mujoco import mjx
 
@@ -167,12 +168,14 @@ class _CStepper:
         self.nstate = mujoco.mj_stateSize(m, self.spec)
         # Offsets of time/qpos/qvel inside the full-physics state vector (bits in increasing order).
         offset, self.slices = 0, {}
-        for bit in mujoco.mjtState:
-            b = int(bit)
+        bits = sorted((int(getattr(mujoco.mjtState, n)), n) for n in dir(mujoco.mjtState)
+                      if n.startswith("mjSTATE_"))
+        for b, name in bits:
             if b & int(self.spec) and b & (b - 1) == 0:
-                size = mujoco.mj_stateSize(m, bit)
-                self.slices[bit.name] = slice(offset, offset + size)
+                size = mujoco.mj_stateSize(m, b)
+                self.slices[name] = slice(offset, offset + size)
                 offset += size
+        assert offset == self.nstate, (offset, self.nstate)
         d = mujoco.MjData(m)
         self.template_state = np.zeros(self.nstate)
         mujoco.mj_getState(m, d, self.template_state, self.spec)

@@ -1,0 +1,168 @@
+"""Throughput benchmarks: physics, rendering, closed-loop rollout with the policy, training.
+
+Each figure is one JSON line (device, backend, batch size, compile seconds, the rate). Compile is
+timed on its own with `.lower().compile()`, one burn-in call follows, and every timed region ends
+with `block_until_ready`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    if d.platform == "cpu":
+        return f"cpu ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
+    return f"{d.platform} {d.device_kind}"
+
+
+def _timeit(fn, *args, repeats: int = 3):
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))  # burn-in
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return compile_s, best
+
+
+def _batched_reset(env, n_worlds: int):
+    idx = jnp.arange(n_worlds) % env.init_qpos.shape[0]
+    return jax.jit(jax.vmap(env.reset_to))(idx)
+
+
+def bench_physics(task: str, backend: str, n_worlds: int, n_steps: int = 20) -> dict:
+    from envs.libero_env import EnvConfig, LiberoEnv
+
+    env = LiberoEnv(EnvConfig(task=task, backend=backend, render=False))
+    states = _batched_reset(env, n_worlds)
+    actions = jnp.zeros((n_worlds, 7)).at[:, 0].set(0.3).at[:, 6].set(-1.0)
+
+    def run(states):
+        def body(s, _):
+            return jax.vmap(env.step)(s, actions), None
+        return jax.lax.scan(body, states, None, length=n_steps)[0].pipeline_state.qpos
+
+    compile_s, wall = _timeit(run, states)
+    n_sub = env.physics.n_substeps
+    return {"bench": "physics", "backend": backend, "n_worlds": n_worlds, "compile_s": compile_s,
+            "physics_steps_per_s": n_worlds * n_steps * n_sub / wall,
+            "control_steps_per_s": n_worlds * n_steps / wall, "substeps": n_sub}
+
+
+def bench_render(task: str, n_worlds: int, image_size: int) -> dict:
+    from envs import render as render_lib
+    from envs.libero_env import EnvConfig, LiberoEnv
+
+    env = LiberoEnv(EnvConfig(task=task, backend="c", render=True, image_size=image_size))
+    states = _batched_reset(env, n_worlds)
+    phys = states.pipeline_state
+    spec, params = env.render_spec, env.render_params
+
+    def run(p):
+        return jax.vmap(lambda gp, gm, cp, cm: render_lib.render(spec, gp, gm, cp, cm, params).rgb)(
+            p.geom_xpos, p.geom_xmat, p.cam_xpos, p.cam_xmat)
+
+    compile_s, wall = _timeit(run, phys)
+    n_cams = len(spec.camera_ids) if hasattr(spec, "camera_ids") else 2
+    return {"bench": "render", "n_worlds": n_worlds, "image_size": image_size, "cameras": n_cams,
+            "compile_s": compile_s, "frames_per_s": n_worlds * n_cams / wall}
+
+
+def bench_rollout(task: str, backend: str, n_worlds: int, image_size: int, policy: str, n_steps: int = 20) -> dict:
+    from arvla_jax import normalize as norm_lib
+    from arvla_jax import policy as policy_lib
+    from arvla_jax.evaluate import make_policy_rollout
+    from envs.libero_env import EnvConfig, LiberoEnv
+
+    cfg = policy_lib.ARVLATConfig.tiny() if policy == "tiny" else policy_lib.ARVLATConfig()
+    cfg = cfg.__class__(**{**cfg.__dict__, "image_size": image_size})
+    env = LiberoEnv(EnvConfig(task=task, backend=backend, render=True, image_size=image_size))
+    params = policy_lib.init(jax.random.PRNGKey(0), cfg)
+    stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32))
+    lang = jnp.zeros(cfg.lang_dim)
+    rollout = make_policy_rollout(env, cfg, n_steps)
+    idx = jnp.arange(n_worlds) % env.init_qpos.shape[0]
+    compile_s, wall = _timeit(lambda p, i: rollout(p, stats, lang, i)["success"], params, idx)
+    # The rollout includes the reset (10 settle steps) as well as n_steps policy steps.
+    env_steps = n_worlds * (n_steps + 10)
+    return {"bench": "rollout", "backend": backend, "n_worlds": n_worlds, "image_size": image_size,
+            "policy": policy, "compile_s": compile_s, "env_steps_per_s": env_steps / wall,
+            "policy_steps_per_s": n_worlds * n_steps / wall,
+            "episodes_per_min_220_steps": 60 * n_worlds / (wall * 230 / (n_steps + 10))}
+
+
+def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10) -> dict:
+    from arvla_jax import policy as policy_lib
+    from arvla_jax.data import WindowedDataset
+    from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
+
+    cfg = policy_lib.ARVLATConfig.tiny() if policy == "tiny" else policy_lib.ARVLATConfig()
+    cfg = cfg.__class__(**{**cfg.__dict__, "image_size": image_size})
+    n_frames = 2000
+    rng = np.random.default_rng(0)
+    ds = WindowedDataset(
+        images=jnp.asarray(rng.integers(0, 255, (n_frames, 2, image_size, image_size, 3), np.uint8)),
+        proprio=jnp.asarray(rng.normal(size=(n_frames, 8)).astype(np.float32)),
+        actions=jnp.asarray(rng.uniform(-1, 1, (n_frames, 7)).astype(np.float32)),
+        window_idx=jnp.asarray(np.clip(np.arange(n_frames)[:, None] + np.arange(-cfg.n_frames + 1, 1), 0, None), jnp.int32),
+        task_id=jnp.zeros(n_frames, jnp.int32))
+    tcfg = TrainConfig(batch_size=batch_size)
+    opt = make_optimizer(tcfg)
+    params = policy_lib.init(jax.random.PRNGKey(0), cfg)
+    opt_state = opt.init(params)
+    step = make_train_step(cfg, opt, batch_size)
+    lang = jnp.zeros((1, cfg.lang_dim))
+
+    def run(params, opt_state, key):
+        def body(carry, k):
+            p, o = carry
+            p, o, m = step(p, o, ds, lang, k)
+            return (p, o), m["loss"]
+        return jax.lax.scan(body, (params, opt_state), jax.random.split(key, n_steps))[1]
+
+    compile_s, wall = _timeit(run, params, opt_state, jax.random.PRNGKey(1))
+    return {"bench": "train", "policy": policy, "batch_size": batch_size, "image_size": image_size,
+            "params": policy_lib.param_count(params), "compile_s": compile_s,
+            "samples_per_s": batch_size * n_steps / wall, "steps_per_s": n_steps / wall}
+
+
+def main(args) -> list[dict]:
+    what = args.what.split(",")
+    worlds = [int(w) for w in args.worlds.split(",")]
+    backends = args.backends.split(",")
+    rows = []
+    dev = device_name()
+
+    def emit(row):
+        row = {"device": dev, "jax": jax.__version__, **row}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+        if args.out:
+            os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+            with open(args.out, "a") as f:
+                f.write(json.dumps(row) + "\n")
+
+    for n in worlds:
+        for b in backends:
+            if "physics" in what:
+                emit(bench_physics(args.task, b, n))
+            if "rollout" in what:
+                emit(bench_rollout(args.task, b, n, args.image_size, getattr(args, "policy", "tiny")))
+        if "render" in what:
+            emit(bench_render(args.task, n, args.image_size))
+    if "train" in what:
+        for bs in (32, 128):
+            emit(bench_train(getattr(args, "policy", "tiny"), bs, args.image_size))
+    return rows
