@@ -40,8 +40,9 @@ import numpy as np
 from arvla_jax.errors import ArvlaError
 
 FORMAT_VERSION = 1
-# Measured on 128x128 synthetic shaded scenes: level 4 is ~3% larger than level 9 and writes ~30%
-# faster; level 1 is ~16% larger. Sensor-like noise defeats gzip at every level (1.5x).
+# Measured on 50 demos x 200 steps of two 128x128 cameras from envs.render (984 MB raw): level 1
+# 56 MB in 1.9 s, level 4 50 MB in 3.8 s, level 9 41 MB in 31 s. Sensor-like pixel noise would
+# defeat gzip at any level (1.5x on noisy synthetic frames).
 IMAGE_GZIP_LEVEL = 4
 
 # key in a demo group -> (trailing shape, None = image of any H, W; dtype kind check)
