@@ -84,7 +84,7 @@ def test_model_structure(panda):
         assert model.actuator(f"actuator{i}").trnid[0] == model.joint(f"joint{i}").id
     np.testing.assert_allclose(model.jnt_range[:7, 0], Q_MIN)
     np.testing.assert_allclose(model.jnt_range[:7, 1], Q_MAX)
-    assert model.actuator("gripper").trnid[0] == model.joint("finger_joint1").id
+    assert model.actuator("gripper").trntype == mujoco.mjtTrn.mjTRN_TENDON
     np.testing.assert_allclose(model.actuator("gripper").ctrlrange, [0.0, 0.04])
     # facts B.2: links 1-7 16.06 kg, with link0, hand and fingers 17.45 kg
     assert abs(model.body_mass.sum() - 17.45) < 0.01

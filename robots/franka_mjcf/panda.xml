@@ -6,6 +6,9 @@
   turned -45 deg about z; TCP 0.1034 m along the hand z axis; fingers slide from z = 0.0584.
   Inertials: franka_ros inertial.yaml (identified values of Gaz et al.; not official Franka data).
   Actuators: position servos with menagerie panda.xml gains, written as kp/kv.
+  Gravity compensation (gravcomp="1" on the moving bodies): the Franka controller always cancels
+  the arm's own weight (and robosuite's OSC, which LIBERO uses, adds it too), so the servos track
+  their targets without a gravity sag; a payload is not compensated.
 
   Geom conventions
     group 1: rendered AND used for contacts (arm capsules, hand_collision, finger pads)
@@ -42,9 +45,10 @@
         <geom type="cylinder" group="2" material="panda_dark" rgba="0.18 0.18 0.2 1"/>
       </default>
       <default class="finger">
-        <!-- franka_hand.xacro: prismatic along +y, 0 .. 0.04 m, damping 0.3. A small armature
-             keeps the stiff gripper servo stable at a 5 ms step. -->
-        <joint type="slide" axis="0 1 0" range="0 0.04" damping="0.3" armature="0.02"/>
+        <!-- franka_hand.xacro: prismatic along +y, 0 .. 0.04 m, damping 0.3. Armature 0.3 kg
+             stands in for the reflected inertia of the finger drive; with it the stiff gripper
+             servo (kp 8000 N/m) is stable at a 5 ms step (omega * dt ~ 0.3). -->
+        <joint type="slide" axis="0 1 0" range="0 0.04" damping="0.3" armature="0.3"/>
         <geom type="box" group="2" material="panda_finger" rgba="0.35 0.35 0.37 1"/>
       </default>
       <default class="pad">
@@ -67,21 +71,21 @@
       <geom name="link0_foot" type="box" class="ring" size="0.11 0.09 0.015" pos="-0.035 0 0.015"/>
       <geom name="link0_capsule" class="link" fromto="0 0 0.06 0 0 0.15" size="0.075"/>
 
-      <body name="link1" pos="0 0 0.333">
+      <body name="link1" gravcomp="1" pos="0 0 0.333">
         <inertial pos="0.003875 0.002081 -0.04762" mass="4.970684"
                   fullinertia="0.70337 0.70661 0.009117 -0.000139 0.006772 0.019169"/>
         <joint name="joint1" range="-2.8973 2.8973"/>
         <geom name="link1_ring" class="ring" pos="0 0 -0.185" size="0.072 0.01"/>
         <geom name="link1_capsule" class="link" fromto="0 0 -0.18 0 0 -0.07" size="0.065"/>
 
-        <body name="link2" quat="1 -1 0 0">
+        <body name="link2" gravcomp="1" quat="1 -1 0 0">
           <inertial pos="-0.003141 -0.02872 0.003495" mass="0.646926"
                     fullinertia="0.007962 0.02811 0.025995 -0.003925 0.010254 0.000704"/>
           <joint name="joint2" range="-1.7628 1.7628"/>
           <geom name="link2_ring" class="ring" size="0.07 0.066"/>
           <geom name="link2_capsule" class="link" fromto="0 -0.04 0 0 -0.17 0" size="0.06"/>
 
-          <body name="link3" pos="0 -0.316 0" quat="1 1 0 0">
+          <body name="link3" gravcomp="1" pos="0 -0.316 0" quat="1 1 0 0">
             <inertial pos="0.027518 0.039252 -0.066502" mass="3.228604"
                       fullinertia="0.037242 0.036155 0.01083 -0.004761 -0.011396 -0.012805"/>
             <joint name="joint3" range="-2.8973 2.8973"/>
@@ -89,14 +93,14 @@
             <geom name="link3_capsule" class="link" fromto="0 0 -0.145 0 0 -0.03" size="0.06"/>
             <geom name="link3_elbow" class="link" fromto="0 0 -0.03 0.0825 0 -0.01" size="0.055"/>
 
-            <body name="link4" pos="0.0825 0 0" quat="1 1 0 0">
+            <body name="link4" gravcomp="1" pos="0.0825 0 0" quat="1 1 0 0">
               <inertial pos="-0.05317 0.104419 0.027454" mass="3.587895"
                         fullinertia="0.025853 0.019552 0.028323 0.007796 -0.001332 0.008641"/>
               <joint name="joint4" range="-3.0718 -0.0698"/>
               <geom name="link4_ring" class="ring" size="0.062 0.062"/>
               <geom name="link4_capsule" class="link" fromto="0 0.02 0 -0.0825 0.1 0" size="0.055"/>
 
-              <body name="link5" pos="-0.0825 0.384 0" quat="1 -1 0 0">
+              <body name="link5" gravcomp="1" pos="-0.0825 0.384 0" quat="1 -1 0 0">
                 <inertial pos="-0.011953 0.041065 -0.038437" mass="1.225946"
                           fullinertia="0.035549 0.029474 0.008627 -0.002117 -0.004037 0.000229"/>
                 <joint name="joint5" range="-2.8973 2.8973"/>
@@ -104,14 +108,14 @@
                 <geom name="link5_capsule" class="link" fromto="0 0 -0.285 0 0 -0.07" size="0.055"/>
                 <geom name="link5_wrist" class="link" fromto="0 0.03 -0.07 0 0.03 -0.01" size="0.045"/>
 
-                <body name="link6" quat="1 1 0 0">
+                <body name="link6" gravcomp="1" quat="1 1 0 0">
                   <inertial pos="0.060149 -0.014117 -0.010517" mass="1.666555"
                             fullinertia="0.001964 0.00435 0.005433 0.000109 -0.001158 0.000341"/>
                   <joint name="joint6" range="-0.0175 3.7525"/>
                   <geom name="link6_ring" class="ring" size="0.058 0.05"/>
                   <geom name="link6_capsule" class="link" fromto="0 0 0 0.088 0 0" size="0.05"/>
 
-                  <body name="link7" pos="0.088 0 0" quat="1 1 0 0">
+                  <body name="link7" gravcomp="1" pos="0.088 0 0" quat="1 1 0 0">
                     <inertial pos="0.010517 -0.004252 0.061597" mass="0.735522"
                               fullinertia="0.012516 0.010027 0.004815 -0.000428 -0.001196 -0.000741"/>
                     <joint name="joint7" range="-2.8973 2.8973"/>
@@ -119,7 +123,7 @@
                     <geom name="flange" class="ring" pos="0 0 0.1" size="0.045 0.007"/>
 
                     <!-- Franka Hand: on the flange (0.107 m along link7 z), -45 deg about z. -->
-                    <body name="hand" pos="0 0 0.107" quat="0.9238795 0 0 -0.3826834">
+                    <body name="hand" gravcomp="1" pos="0 0 0.107" quat="0.9238795 0 0 -0.3826834">
                       <inertial pos="-0.01 0 0.03" mass="0.73" diaginertia="0.001 0.0025 0.0017"/>
                       <geom name="hand_adaptor" class="ring" pos="0 0 0.007" size="0.034 0.007"/>
                       <geom name="hand_collision" type="box" class="link" material="panda_dark"
@@ -131,7 +135,7 @@
                            bottom of the image with the gap between them in view. -->
                       <camera name="eye_in_hand" pos="0.05 0 0" quat="0 0.7071068 0.7071068 0" fovy="75"/>
 
-                      <body name="left_finger" pos="0 0 0.0584">
+                      <body name="left_finger" gravcomp="1" pos="0 0 0.0584">
                         <inertial pos="0 0 0" mass="0.015" diaginertia="2.375e-06 2.375e-06 7.5e-07"/>
                         <joint name="finger_joint1" class="finger"/>
                         <geom name="left_finger_body" class="finger" size="0.0105 0.006 0.027" pos="0 0.014 0.027"/>
@@ -139,7 +143,7 @@
                              pad centre at hand z = 0.0584 + 0.045 = 0.1034 (the TCP). -->
                         <geom name="left_finger_pad" class="pad" size="0.0095 0.004 0.009" pos="0 0.004 0.045"/>
                       </body>
-                      <body name="right_finger" pos="0 0 0.0584" quat="0 0 0 1">
+                      <body name="right_finger" gravcomp="1" pos="0 0 0.0584" quat="0 0 0 1">
                         <inertial pos="0 0 0" mass="0.015" diaginertia="2.375e-06 2.375e-06 7.5e-07"/>
                         <joint name="finger_joint2" class="finger"/>
                         <geom name="right_finger_body" class="finger" size="0.0105 0.006 0.027" pos="0 0.014 0.027"/>
@@ -162,6 +166,14 @@
            solimp="0.95 0.99 0.001" solref="0.01 1"/>
   </equality>
 
+  <tendon>
+    <!-- mean finger opening in metres (half the gap between the pads) -->
+    <fixed name="gripper_opening">
+      <joint joint="finger_joint1" coef="0.5"/>
+      <joint joint="finger_joint2" coef="0.5"/>
+    </fixed>
+  </tendon>
+
   <actuator>
     <position name="actuator1" class="servo_big" joint="joint1" kp="4500" kv="450" ctrlrange="-2.8973 2.8973"/>
     <position name="actuator2" class="servo_big" joint="joint2" kp="4500" kv="450" ctrlrange="-1.7628 1.7628"/>
@@ -170,11 +182,15 @@
     <position name="actuator5" class="servo_small" joint="joint5" kp="2000" kv="200" ctrlrange="-2.8973 2.8973"/>
     <position name="actuator6" class="servo_small" joint="joint6" kp="2000" kv="200" ctrlrange="-0.0175 3.7525"/>
     <position name="actuator7" class="servo_small" joint="joint7" kp="2000" kv="200" ctrlrange="-2.8973 2.8973"/>
-    <!-- ctrl = opening of each finger in metres (0.04 open, 0 closed). Driving finger_joint1 only;
-         the equality drags finger_joint2 along. Closing on an object of width w leaves an error of
-         w / 2, so the squeeze is kp * w / 2, capped at 100 N (the Franka Hand's continuous grasp
-         force is 70 N): about 16 N on an 8 mm bowl wall, the full 100 N on objects over 5 cm. -->
-    <position name="gripper" class="panda" joint="finger_joint1" kp="4000" kv="40"
-              forcerange="-100 100" ctrlrange="0 0.04"/>
+    <!-- ctrl = opening of each finger in metres (0.04 open, 0 closed). The servo drives the mean
+         opening (tendon gripper_opening), so both fingers get half its force and the equality only
+         keeps them symmetric (driving finger_joint1 alone makes finger_joint2 ring through the
+         soft equality). Closing on an object of width w leaves an error of w / 2: each pad
+         squeezes with kp * w / 4, i.e. 16 N on an 8 mm bowl wall and 100 N (Franka Hand: 70 N
+         continuous, 140 N peak) on a 5 cm box. forcerange exceeds kp * 0.04, so the force is
+         never clipped inside ctrlrange: a clipped servo loses its implicit damping and the
+         fingers overshoot. kv / kp = 0.1 s: a full close takes about 0.25 s. -->
+    <position name="gripper" class="panda" tendon="gripper_opening" kp="8000" kv="800"
+              forcerange="-400 400" ctrlrange="0 0.04"/>
   </actuator>
 </mujoco>

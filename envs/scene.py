@@ -1,0 +1,266 @@
+"""LIBERO tabletop arena with the Franka Panda, assembled with mujoco.MjSpec and compiled to MjModel.
+
+World frame: +z up, origin under the table centre, robot base behind the table's -x edge facing +x
+(LIBERO's Tabletop problem). Objects come from the `envs.objects` registry; each gets a body whose
+origin is its bottom centre.
+
+Contacts are explicit `<pair>`s only (every geom has contype = conaffinity = 0), in three families:
+  * fingers:  left/right finger pad and the hand box vs every collision geom of every movable object
+  * support:  each movable object's base vs the table top plane; both finger pads vs the table
+  * stacking: movable bases vs each other and vs each fixture's base (its top is the support)
+Nothing else collides: the arm links pass through objects, bowl walls through other objects and the
+table, and fixtures through each other. This keeps MJX's per-step contact work small; the task set
+here never needs the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import pathlib
+from typing import Sequence
+
+import mujoco
+
+from arvla_jax.errors import ArvlaError, lookup
+from envs import objects as objects_lib
+
+ROBOT_XML = pathlib.Path(__file__).resolve().parents[1] / "robots" / "franka_mjcf" / "panda.xml"
+
+LIBERO_SPATIAL_OBJECTS: tuple[str, ...] = (
+    "akita_black_bowl_1",
+    "akita_black_bowl_2",
+    "plate_1",
+    "glazed_rim_porcelain_ramekin_1",
+    "cookies_1",
+    "wooden_cabinet_1",
+    "flat_stove_1",
+)
+
+TABLE_TOP_Z = 0.90                       # LIBERO Tabletop table_offset z: the top surface
+TABLE_HALF_SIZE = (0.5, 0.6, 0.025)      # 1.0 x 1.2 x 0.05 m
+TABLE_FRICTION = (0.6, 0.005, 0.0001)    # LIBERO table friction (slide, spin, roll)
+# LIBERO puts the MountedPanda base at (-0.16 - L/2, 0, 0) = (-0.66, 0, 0) on robosuite's mount.
+# The height assumed here, 0.912 m, puts link0 on a pedestal 12 mm above the table top, which is
+# what the mounted robot looks like in LIBERO's images; no first-party number was checked.
+ROBOT_BASE_POS = (-0.66, 0.0, 0.912)
+# LIBERO init_qpos for MountedPanda (facts C.3). At this pose the hand points down (3 deg off
+# vertical), the fingers slide along world y, and the TCP is at about (-0.21, 0, 1.17).
+HOME_QPOS = (0.0, -0.161037389, 0.0, -2.44459747, 0.0, 2.2267522, math.pi / 4)
+GRIPPER_OPEN_M = 0.04
+
+AGENTVIEW_POS = (0.6586, 0.0, 1.6104)
+AGENTVIEW_QUAT = (0.638, 0.305, 0.305, 0.638)
+AGENTVIEW_FOVY_DEG = 45.0
+CAMERAS = ("agentview", "eye_in_hand")
+
+# Contact parameters (pair friction is 5-D: slide, slide, spin, roll, roll).
+# Finger pads: rubber-like friction and a stiff contact (timeconst 2 * timestep at 5 ms) so a pinch
+# on an 8 mm bowl wall holds without visible creep.
+FINGER_FRICTION = (1.5, 1.5, 0.01, 0.0001, 0.0001)
+FINGER_SOLREF = (0.01, 1.0)
+FINGER_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
+FINGER_CONDIM = 4                        # torsional friction resists the object twisting in the pinch
+TABLE_PAIR_FRICTION = (TABLE_FRICTION[0], TABLE_FRICTION[0], TABLE_FRICTION[1], TABLE_FRICTION[2], TABLE_FRICTION[2])
+OBJECT_PAIR_FRICTION = (0.8, 0.8, 0.005, 0.0001, 0.0001)
+SUPPORT_SOLREF = (0.01, 1.0)
+SUPPORT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
+
+# MJX-only limits (MuJoCo C ignores these numerics). max_geom_pairs: box-box pairs are culled to
+# the nearest N by bounding sphere before the narrow phase; max_contact_points: at most N contacts
+# per condim group reach the solver (the deepest ones). A grasp uses 8 finger contacts and each
+# resting box 4 table contacts, so these leave room for every object touching something at once.
+MJX_MAX_GEOM_PAIRS = 24
+MJX_MAX_CONTACT_POINTS = 48
+
+# Default placements (x_m, y_m, yaw_rad) in world coordinates; tasks overwrite the movable ones per
+# episode. Fixtures sit at the centres of LIBERO-Spatial's placement regions.
+DEFAULT_LAYOUT: dict[str, tuple[float, float, float]] = {
+    "akita_black_bowl_1": (-0.08, 0.03, 0.0),
+    "akita_black_bowl_2": (0.08, -0.02, 0.0),
+    "plate_1": (0.06, 0.20, 0.0),
+    "glazed_rim_porcelain_ramekin_1": (-0.22, 0.02, 0.0),
+    "cookies_1": (-0.20, 0.22, 0.0),
+    "wooden_cabinet_1": (0.03, -0.27, 2.6925),   # drawer fronts toward the robot, turned to the centre
+    "flat_stove_1": (-0.41, -0.14, 0.0),
+}
+_SPARE_X = tuple(-0.25 + 0.05 * i for i in range(9))       # fallback grid for other instances
+_SPARE_Y = tuple(-0.30 + 0.05 * i for i in range(13))
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneInfo:
+    """Static indices of a compiled scene (hashable-ish: use tuples)."""
+
+    arm_qpos_adr: tuple[int, ...]     # 7 qpos addresses of joint1..7
+    arm_dof_adr: tuple[int, ...]      # 7 dof addresses
+    finger_qpos_adr: tuple[int, int]
+    arm_actuators: tuple[int, ...]    # 7 actuator ids
+    gripper_actuator: int
+    tcp_site: int
+    cameras: tuple[str, ...]          # ('agentview', 'eye_in_hand')
+    camera_ids: tuple[int, ...]
+    object_names: tuple[str, ...]     # instance names, in the order given
+    object_body: tuple[int, ...]      # body id per object
+    object_qpos_adr: tuple[int, ...]  # qpos address of the free joint per object (-1 for fixtures)
+    table_top_z: float
+    home_qpos: tuple[float, ...]      # 7 arm joints: LIBERO init_qpos (facts C.3)
+
+
+def _yaw_quat(yaw_rad: float) -> list[float]:
+    return [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
+
+
+def _place(parts: Sequence[objects_lib.ObjectParts], names: Sequence[str]) -> list[tuple[float, float, float]]:
+    """(x, y, yaw) per object: DEFAULT_LAYOUT where listed, else the first free spot of a grid."""
+    placed: list[tuple[float, float, float]] = []
+    for part, name in zip(parts, names):
+        if name in DEFAULT_LAYOUT:
+            placed.append(DEFAULT_LAYOUT[name])
+            continue
+        for x, y in itertools.product(_SPARE_X, _SPARE_Y):
+            clear = all(math.hypot(x - px, y - py) > part.footprint_radius_m + other.footprint_radius_m + 0.01
+                        for (px, py, _), other in zip(placed, parts))
+            if clear:
+                placed.append((x, y, 0.0))
+                break
+        else:
+            raise ArvlaError(f"no free default spot on the table for object {name!r}")
+    return placed
+
+
+def _add_pair(spec: mujoco.MjSpec, geom1: str, geom2: str, friction, solref, solimp, condim: int) -> None:
+    spec.add_pair(name=f"{geom1}__{geom2}", geomname1=geom1, geomname2=geom2, condim=condim,
+                  friction=list(friction), solref=list(solref), solimp=list(solimp))
+
+
+def _add_arena(spec: mujoco.MjSpec) -> None:
+    floor = spec.add_material(name="floor", rgba=[0.42, 0.42, 0.44, 1.0]).name
+    table = spec.add_material(name="table_wood", rgba=[0.72, 0.6, 0.45, 1.0]).name
+    leg = spec.add_material(name="table_leg", rgba=[0.3, 0.3, 0.32, 1.0]).name
+    mount = spec.add_material(name="robot_mount", rgba=[0.12, 0.12, 0.13, 1.0]).name
+    world = spec.worldbody
+
+    def geom(body, name, gtype, size, pos, material, group):
+        g = body.add_geom(name=name, type=gtype, size=list(size), pos=list(pos), material=material,
+                          rgba=list(spec.material(material).rgba))
+        g.contype, g.conaffinity, g.group = 0, 0, group
+        return g
+
+    geom(world, "floor", mujoco.mjtGeom.mjGEOM_PLANE, (3.0, 3.0, 0.05), (0, 0, 0), floor, objects_lib.GROUP_VISUAL)
+    light = world.add_light(name="sun", pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0])
+    light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    light.diffuse = [0.8, 0.8, 0.8]
+    light.ambient = [0.25, 0.25, 0.25]
+    light.castshadow = False
+
+    hx, hy, hz = TABLE_HALF_SIZE
+    table_body = world.add_body(name="main_table", pos=[0.0, 0.0, TABLE_TOP_Z])
+    geom(table_body, "table_visual", mujoco.mjtGeom.mjGEOM_BOX, TABLE_HALF_SIZE, (0, 0, -hz), table,
+         objects_lib.GROUP_VISUAL)
+    # The collision surface is a plane at the top (planes collide with boxes in MJX; it is infinite,
+    # so an object pushed past the edge stays at table height).
+    geom(table_body, "table_top", mujoco.mjtGeom.mjGEOM_PLANE, (hx, hy, 0.01), (0, 0, 0), table,
+         objects_lib.GROUP_COLLISION)
+    leg_half_h = (TABLE_TOP_Z - 2 * hz) / 2
+    for sx, sy in itertools.product((-1, 1), (-1, 1)):
+        geom(table_body, f"table_leg_{'n' if sx < 0 else 'p'}{'n' if sy < 0 else 'p'}", mujoco.mjtGeom.mjGEOM_BOX,
+             (0.025, 0.025, leg_half_h), (sx * (hx - 0.05), sy * (hy - 0.05), -2 * hz - leg_half_h), leg,
+             objects_lib.GROUP_VISUAL)
+    geom(world, "robot_mount", mujoco.mjtGeom.mjGEOM_CYLINDER, (0.12, ROBOT_BASE_POS[2] / 2),
+         (ROBOT_BASE_POS[0], ROBOT_BASE_POS[1], ROBOT_BASE_POS[2] / 2), mount, objects_lib.GROUP_VISUAL)
+
+    world.add_camera(name="agentview", pos=list(AGENTVIEW_POS), quat=list(AGENTVIEW_QUAT), fovy=AGENTVIEW_FOVY_DEG)
+
+
+def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *,
+                timestep: float = 0.005) -> tuple[mujoco.MjModel, SceneInfo]:
+    """The Panda, the LIBERO table and `objects` (instance names such as `plate_1`), compiled.
+
+    Movable objects start (qpos0) at DEFAULT_LAYOUT or a free spot; the arm's qpos0 is all zeros,
+    so start episodes from keyframe `home` (arm at HOME_QPOS, fingers open) or `SceneInfo.home_qpos`.
+    Unknown object types raise ArvlaError.
+    """
+    names = tuple(objects)
+    if len(set(names)) != len(names):
+        raise ArvlaError(f"object instance names must be unique, got {names}")
+    for name in names:  # fail on a bad name before building anything
+        lookup(objects_lib.OBJECTS, objects_lib.object_type(name), "object")
+
+    # The robot's spec is the root of the scene (attaching it under an empty name prefix would work
+    # too, but MuJoCo warns on every compile); its own <option> is overridden below.
+    spec = mujoco.MjSpec.from_file(str(ROBOT_XML))
+    spec.modelname = "libero_tabletop"
+    spec.body("link0").pos = list(ROBOT_BASE_POS)
+    spec.compiler.degree = False
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Newton solver with a small iteration budget (MJX runs it inside a while_loop that stops at the
+    # tolerance, so these are caps): enough for resting contacts and a pinch grasp at 5 ms steps.
+    spec.option.iterations = 10
+    spec.option.ls_iterations = 10
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    spec.add_numeric(name="max_geom_pairs", data=[MJX_MAX_GEOM_PAIRS])
+    spec.add_numeric(name="max_contact_points", data=[MJX_MAX_CONTACT_POINTS])
+
+    _add_arena(spec)
+
+    parts = [objects_lib.add_object(spec, spec.worldbody, name) for name in names]
+    for part, (x, y, yaw) in zip(parts, _place(parts, names)):
+        body = spec.body(part.body)
+        body.pos = [x, y, TABLE_TOP_Z]
+        body.quat = _yaw_quat(yaw)
+
+    movable = [p for p in parts if p.movable]
+    fixtures = [p for p in parts if not p.movable]
+    for part in movable:
+        for g in part.collision_geoms:
+            for finger in ("left_finger_pad", "right_finger_pad", "hand_collision"):
+                _add_pair(spec, finger, g, FINGER_FRICTION, FINGER_SOLREF, FINGER_SOLIMP, FINGER_CONDIM)
+        _add_pair(spec, part.base_geom, "table_top", TABLE_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+    for pad in ("left_finger_pad", "right_finger_pad"):
+        _add_pair(spec, pad, "table_top", TABLE_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+    for a, b in itertools.combinations(movable, 2):
+        _add_pair(spec, a.base_geom, b.base_geom, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+    for a, f in itertools.product(movable, fixtures):
+        _add_pair(spec, a.base_geom, f.base_geom, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+
+    model = spec.compile()
+    info = _scene_info(model, names)
+
+    home = model.qpos0.copy()
+    home[list(info.arm_qpos_adr)] = HOME_QPOS
+    home[list(info.finger_qpos_adr)] = GRIPPER_OPEN_M
+    ctrl = [0.0] * model.nu
+    for act, q in zip(info.arm_actuators, HOME_QPOS):
+        ctrl[act] = q
+    ctrl[info.gripper_actuator] = GRIPPER_OPEN_M
+    spec.add_key(name="home", qpos=home.tolist(), ctrl=ctrl)
+    model = spec.compile()
+    return model, info
+
+
+def _scene_info(model: mujoco.MjModel, names: Sequence[str]) -> SceneInfo:
+    arm_joints = [model.joint(f"joint{i}") for i in range(1, 8)]
+    fingers = [model.joint(n) for n in ("finger_joint1", "finger_joint2")]
+    qpos_adr = []
+    for name in names:
+        body = model.body(name)
+        qpos_adr.append(int(model.jnt_qposadr[body.jntadr[0]]) if body.jntnum[0] > 0 else -1)
+    return SceneInfo(
+        arm_qpos_adr=tuple(int(j.qposadr[0]) for j in arm_joints),
+        arm_dof_adr=tuple(int(j.dofadr[0]) for j in arm_joints),
+        finger_qpos_adr=(int(fingers[0].qposadr[0]), int(fingers[1].qposadr[0])),
+        arm_actuators=tuple(model.actuator(f"actuator{i}").id for i in range(1, 8)),
+        gripper_actuator=model.actuator("gripper").id,
+        tcp_site=model.site("tcp").id,
+        cameras=CAMERAS,
+        camera_ids=tuple(model.camera(c).id for c in CAMERAS),
+        object_names=tuple(names),
+        object_body=tuple(model.body(n).id for n in names),
+        object_qpos_adr=tuple(qpos_adr),
+        table_top_z=TABLE_TOP_Z,
+        home_qpos=HOME_QPOS,
+    )
