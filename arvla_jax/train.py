@@ -69,10 +69,10 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
     return train_step
 
 
-def run_config(policy_cfg, train_cfg: TrainConfig, task_names, encoder_name: str) -> dict:
-    """What a checkpoint must agree with to be resumed or evaluated."""
-    return {"policy": dataclasses.asdict(policy_cfg), "train": dataclasses.asdict(train_cfg),
-            "tasks": list(task_names), "encoder": encoder_name}
+def run_config(policy_cfg, task_names, encoder_name: str) -> dict:
+    """What a checkpoint must agree with to be resumed or evaluated (the training schedule may
+    change between resumes, e.g. to train longer, so it is logged but not compared)."""
+    return {"policy": dataclasses.asdict(policy_cfg), "tasks": list(task_names), "encoder": encoder_name}
 
 
 def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instructions: list[str],
@@ -85,9 +85,9 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
 
     os.makedirs(run_dir, exist_ok=True)
     ckpt_dir = os.path.join(run_dir, "checkpoints")
-    config = run_config(policy_cfg, train_cfg, task_names, encoder.name)
+    config = run_config(policy_cfg, task_names, encoder.name)
     with open(os.path.join(run_dir, "run_config.json.tmp"), "w") as f:
-        json.dump(config, f, indent=2)
+        json.dump({**config, "train": dataclasses.asdict(train_cfg)}, f, indent=2)
     os.replace(os.path.join(run_dir, "run_config.json.tmp"), os.path.join(run_dir, "run_config.json"))
     all_actions = np.concatenate([e.actions for e in episodes], 0)
     stats = norm_lib.fit_action_stats(all_actions)

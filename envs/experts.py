@@ -60,18 +60,23 @@ def expert_init() -> ExpertState:
 
 
 def _grasp_frame(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState, tcp_y):
-    """Grasp point [3] on the wall facing the robot and the desired TCP rotation [3,3]."""
+    """Grasp point [3] on one wall and the desired TCP rotation [3,3].
+
+    The wall is the one whose normal is closest to the fingers' closing axis at the home pose
+    (world y), so the wrist turns at most 22.5 degrees and joint 7 stays clear of its limits;
+    of the two such walls, the one nearer the robot.
+    """
     center = phys.xpos[idx.pick_body]
     yaw = yaw_of_quat(phys.xquat[idx.pick_body])
-    to_robot = jnp.asarray(idx.robot_base_xy) - center[:2]
-    heading = jnp.arctan2(to_robot[1], to_robot[0])
-    step = 2 * jnp.pi / cfg.n_walls
-    k = jnp.round((heading - yaw) / step)
-    wall = yaw + k * step
-    radial = jnp.array([jnp.cos(wall), jnp.sin(wall), 0.0])
+    angles = yaw + jnp.arange(cfg.n_walls) * (2 * jnp.pi / cfg.n_walls)
+    radials = jnp.stack([jnp.cos(angles), jnp.sin(angles), jnp.zeros_like(angles)], -1)  # (n_walls, 3)
+    points = center[:2] + cfg.grasp_radius_m * radials[:, :2]
+    to_base = jnp.linalg.norm(points - jnp.asarray(idx.robot_base_xy), axis=-1)
+    score = jnp.round(jnp.abs(radials[:, 1]), 3) - 0.01 * to_base
+    radial = radials[jnp.argmax(score)]
     grasp = center + cfg.grasp_radius_m * radial + jnp.array([0.0, 0.0, cfg.grasp_height_m])
-    # Fingers close along the TCP y axis: align it with the wall normal (either sign: pick the one
-    # nearer the current orientation so the wrist never turns more than 90 degrees).
+    # Fingers close along the TCP y axis: align it with the wall normal, with the sign nearer the
+    # current orientation (the fingers are symmetric).
     y_axis = radial * jnp.where(jnp.dot(radial, tcp_y) < 0, -1.0, 1.0)
     z_axis = jnp.array([0.0, 0.0, -1.0])
     x_axis = jnp.cross(y_axis, z_axis)
@@ -90,7 +95,7 @@ def pick_place_action(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState
 
     targets = jnp.stack([
         grasp + jnp.array([0.0, 0.0, cfg.approach_height_m]),  # APPROACH
-        grasp,  # DESCEND
+        grasp,  # DESCEND (only once centred over the wall, see below)
         grasp,  # CLOSE
         jnp.array([tcp[0], tcp[1], lift_z + tcp_minus_obj[2]]),  # LIFT
         jnp.concatenate([place[:2] + tcp_minus_obj[:2], jnp.array([lift_z + tcp_minus_obj[2]])]),  # CARRY
@@ -99,6 +104,9 @@ def pick_place_action(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState
         jnp.array([tcp[0], tcp[1], lift_z + 0.08]),  # RETREAT
     ])
     target = targets[est.phase]
+    # Descend only while centred over the wall: a finger landing on the rim pushes the bowl away.
+    off_centre = jnp.linalg.norm((grasp - tcp)[:2]) > 0.004
+    target = jnp.where((est.phase == DESCEND) & off_centre, target.at[2].set(jnp.maximum(tcp[2], grasp[2] + 0.03)), target)
     err = target - tcp
     pos_action = jnp.clip(cfg.pos_gain * err / 0.05, -1.0, 1.0)
     rot_err = mat_to_axis_angle(rot_des @ tcp_rot.T)
@@ -109,9 +117,9 @@ def pick_place_action(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState
 
     dist = jnp.linalg.norm(err)
     xy_dist = jnp.linalg.norm(err[:2])
-    aligned = jnp.linalg.norm(rot_err) < 0.15
+    aligned = jnp.linalg.norm(rot_err) < 0.06
     done_phase = jnp.stack([
-        (dist < 2 * cfg.pos_tol_m) & aligned,  # APPROACH
+        (dist < cfg.pos_tol_m) & aligned,  # APPROACH
         dist < cfg.pos_tol_m,  # DESCEND
         est.timer >= cfg.close_steps,  # CLOSE
         jnp.abs(err[2]) < 0.015,  # LIFT
@@ -129,3 +137,28 @@ def pick_place_action(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState
     next_timer = jnp.where(next_phase == est.phase, est.timer + 1, 0)
     action = jnp.concatenate([pos_action, rot_action, grip[None]]).astype(jnp.float32)
     return action, ExpertState(next_phase.astype(jnp.int32), next_timer.astype(jnp.int32))
+
+
+# Grasp geometry per pickable object type: (grasp radius, grasp height above the origin).
+def _grasp_geometry(obj_type: str) -> tuple[float, float, int]:
+    from envs.objects import bowl_wall_centre_radius_m
+
+    table = {"akita_black_bowl": (bowl_wall_centre_radius_m(), 0.035, 8)}
+    from arvla_jax.errors import lookup
+
+    return lookup(table, obj_type, "pickable object")
+
+
+def expert_for_task(env):
+    """(config, index, step_fn, init_fn) of the scripted expert for `env.task`."""
+    from envs.objects import object_type
+    from envs.scene import ROBOT_BASE_POS
+
+    task, info = env.task, env.scene
+    radius, height, n_walls = _grasp_geometry(object_type(task.pick))
+    cfg = PickPlaceConfig(grasp_radius_m=radius, grasp_height_m=height, n_walls=n_walls)
+    idx = PickPlaceIndex(pick_body=env.body[task.pick], place_body=env.body[task.place], tcp_site=info.tcp_site,
+                         finger_qpos_adr=tuple(info.finger_qpos_adr),
+                         robot_base_xy=(float(ROBOT_BASE_POS[0]), float(ROBOT_BASE_POS[1])),
+                         table_top_z=float(info.table_top_z))
+    return cfg, idx, pick_place_action, expert_init

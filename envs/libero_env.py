@@ -30,6 +30,7 @@ from envs.predicates import goal_holds
 from envs.scene import build_scene
 from envs.tasks import get_task
 from envs.tasks.base import load_init_states
+from envs.tasks.init_states import apply_fixture_poses
 
 SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
 
@@ -52,6 +53,8 @@ class LiberoEnv(Env):
         self.cfg = cfg
         self.task = get_task(cfg.task)
         mj_model, info = build_scene(self.task.objects, timestep=cfg.timestep)
+        self.body = {name: b for name, b in zip(info.object_names, info.object_body)}
+        apply_fixture_poses(mj_model, self.task, self.body)
         self.mj_model, self.scene = mj_model, info
         n_sub = int(round(1.0 / (cfg.control_hz * cfg.timestep)))
         if abs(n_sub * cfg.timestep * cfg.control_hz - 1.0) > 1e-6:
@@ -66,7 +69,6 @@ class LiberoEnv(Env):
             nu=mj_model.nu, q_min=tuple(float(jr[j, 0]) for j in arm_joints),
             q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos))
         self.controller = ControllerConfig()
-        self.body = {name: b for name, b in zip(info.object_names, info.object_body)}
         self.goal = tuple((p, *(self.body[o] for o in objs)) for p, *objs in self.task.goal)
         self.init_qpos = jnp.asarray(load_init_states(self.task, mj_model), jnp.float32)
         self.render_spec = (render_lib.make_render_spec(mj_model, info.cameras, cfg.image_size, cfg.image_size)
