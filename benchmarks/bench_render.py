@@ -1,6 +1,6 @@
 """Renderer throughput: camera frames per second for a batch of worlds, one JSON line per result.
 
-    python benchmarks/bench_render.py --batch 64 --size 64 128 --geom-loop unroll scan
+    python benchmarks/bench_render.py --batch 64 --size 64 128 --geom-loop scan unroll --scan-unroll 1 4
 
 The scene is a floor, a table and `--objects` primitives of every supported type on free bodies,
 seen by two cameras (a fixed agentview and one on a moving body), or, with `--scene project`,
@@ -71,14 +71,16 @@ def world_batch(model: mujoco.MjModel, batch: int, seed: int = 0):
     return tuple(jnp.asarray(np.concatenate([np.stack(out[k])] * reps)[:batch]) for k in out)
 
 
-def bench(model, cameras, batch, size, geom_loop, iters):
-    spec = R.make_render_spec(model, cameras, height=size, width=size, geom_loop=geom_loop)
+def bench(model, cameras, batch, size, geom_loop, iters, scan_unroll=None):
+    spec = R.make_render_spec(model, cameras, height=size, width=size, geom_loop=geom_loop,
+                              scan_unroll=scan_unroll)
     params = R.default_params(spec)
     args = world_batch(model, batch)
     fn = jax.jit(jax.vmap(lambda gp, gm, cp, cm: R.render(spec, gp, gm, cp, cm, params)))
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    memory = compiled.memory_analysis()
     jax.block_until_ready(compiled(*args))   # burn-in
     t0 = time.perf_counter()
     for _ in range(iters):
@@ -96,7 +98,9 @@ def bench(model, cameras, batch, size, geom_loop, iters):
         "width": size,
         "drawn_geoms": len(spec.drawn),
         "geom_loop": geom_loop,
+        "scan_unroll": spec.scan_unroll if geom_loop == "scan" else None,
         "compile_s": round(compile_s, 3),
+        "temp_mib": None if memory is None else round(memory.temp_size_in_bytes / 2**20, 1),
         "ms_per_batch": round(1e3 * elapsed / iters, 3),
         "frames_per_s": round(n_frames / elapsed, 1),   # one frame = one camera image of one world
     }
@@ -106,7 +110,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, nargs="+", default=[64], help="worlds per call")
     ap.add_argument("--size", type=int, nargs="+", default=[64, 128], help="square image side, pixels")
-    ap.add_argument("--geom-loop", nargs="+", default=["unroll"], choices=R.GEOM_LOOPS)
+    ap.add_argument("--geom-loop", nargs="+", default=["scan"], choices=R.GEOM_LOOPS)
+    ap.add_argument("--scan-unroll", type=int, nargs="+", default=[None],
+                    help="geoms per scan step (default: the renderer's choice for this backend)")
     ap.add_argument("--objects", type=int, default=56, help="primitives on the table (synthetic scene)")
     ap.add_argument("--scene", choices=("synthetic", "project"), default="synthetic")
     ap.add_argument("--iters", type=int, default=5, help="timed calls per result")
@@ -122,7 +128,9 @@ def main():
     for batch in args.batch:
         for size in args.size:
             for geom_loop in args.geom_loop:
-                print(json.dumps(bench(model, cameras, batch, size, geom_loop, args.iters)), flush=True)
+                for unroll in args.scan_unroll if geom_loop == "scan" else [None]:
+                    result = bench(model, cameras, batch, size, geom_loop, args.iters, unroll)
+                    print(json.dumps(result), flush=True)
 
 
 if __name__ == "__main__":

@@ -67,7 +67,8 @@ class RenderSpec(NamedTuple):
     znear: float                                       # near clip distance along the view axis, m
     zfar: float                                        # far clip distance; background depth, m
     headlight: float                                   # diffuse light carried by the camera, [0, 1]
-    geom_loop: str                                     # "unroll" (Python loop) or "scan" per type
+    geom_loop: str                                     # "scan" (lax.scan per geom type) or "unroll"
+    scan_unroll: int                                   # geoms per scan step (XLA may fuse them)
 
     @property
     def ngeom(self) -> int:
@@ -96,11 +97,23 @@ def make_render_spec(
     height: int = 128,
     width: int = 128,
     headlight: float = 0.2,
-    geom_loop: str = "unroll",
+    geom_loop: str = "scan",
+    scan_unroll: int | None = None,
 ) -> RenderSpec:
-    """Reads geoms and cameras from `mj_model` (host side). `cameras` are camera names."""
+    """Reads geoms and cameras from `mj_model` (host side). `cameras` are camera names.
+
+    headlight: diffuse strength of a light at the camera. geom_loop: how the per-ray loop over
+    geoms is built: "scan" (one lax.scan per geom type, `scan_unroll` geoms per step; compiles
+    fast) or "unroll" (a Python loop over every drawn geom, one long fused chain). scan_unroll
+    None picks by the default JAX backend: 4 on GPU (about 30% faster there than 1), 1 elsewhere
+    (on CPU more unrolling only costs compile time).
+    """
+    if scan_unroll is None:
+        scan_unroll = 4 if jax.default_backend() == "gpu" else 1
     if geom_loop not in GEOM_LOOPS:
         raise ArvlaError(f"unknown geom_loop {geom_loop!r}; valid geom_loops: {', '.join(GEOM_LOOPS)}")
+    if scan_unroll < 1:
+        raise ArvlaError(f"scan_unroll must be >= 1, got {scan_unroll}")
     if height < 1 or width < 1:
         raise ArvlaError(f"image size must be positive, got height={height}, width={width}")
     m = mj_model
@@ -144,6 +157,7 @@ def make_render_spec(
         zfar=float(m.vis.map.zfar) * extent,
         headlight=float(headlight),
         geom_loop=geom_loop,
+        scan_unroll=int(scan_unroll),
     )
 
 
@@ -167,23 +181,24 @@ def default_params(spec: RenderSpec) -> RenderParams:
 _INF = np.float32(np.inf)
 
 
-def _quadratic_near(a, b, c):
-    """Smaller root of a t^2 + 2 b t + c = 0; +inf where there is none."""
+def _quadratic_near(a, b, c, inv_a):
+    """Smaller root of a t^2 + 2 b t + c = 0 (inv_a = 1 / a); +inf where there is none."""
     disc = b * b - a * c
-    t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / a
+    t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) * inv_a
     return jnp.where(disc >= 0.0, t, _INF)
 
 
-def _hit_sphere_at(o, d, r, dd):
-    a = dd
-    b = o[0] * d[0] + o[1] * d[1] + o[2] * d[2]
-    c = o[0] * o[0] + o[1] * o[1] + o[2] * o[2] - r * r
-    return _quadratic_near(a, b, c)
+def _safe_inv(x):
+    return 1.0 / jnp.where(jnp.abs(x) < 1e-12, 1e-12, x)
 
 
-def _hit_plane(o, d, size):
-    dz = jnp.where(jnp.abs(d[2]) < 1e-12, 1e-12, d[2])
-    t = -o[2] / dz
+def _hit_sphere_at(ob, oo, r, dd, inv_dd):
+    """Sphere of radius r about the local origin, given ob = o.d and oo = o.o."""
+    return _quadratic_near(dd, ob, oo - r * r, inv_dd)
+
+
+def _hit_plane(o, d, size, dd, inv_dd):
+    t = -o[2] * _safe_inv(d[2])
     x = o[0] + t * d[0]
     y = o[1] + t * d[1]
     inside_x = (size[0] <= 0.0) | (jnp.abs(x) <= size[0])
@@ -191,16 +206,19 @@ def _hit_plane(o, d, size):
     return jnp.where(inside_x & inside_y, t, _INF)
 
 
-def _hit_sphere(o, d, size):
-    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-    return _hit_sphere_at(o, d, size[0], dd)
+def _hit_sphere(o, d, size, dd, inv_dd):
+    ob = o[0] * d[0] + o[1] * d[1] + o[2] * d[2]
+    oo = o[0] * o[0] + o[1] * o[1] + o[2] * o[2]
+    return _hit_sphere_at(ob, oo, size[0], dd, inv_dd)
 
 
-def _hit_ellipsoid(o, d, size):
+def _hit_ellipsoid(o, d, size, dd, inv_dd):
     os_ = tuple(o[i] / size[i] for i in range(3))
-    ds = tuple(d[i] / size[i] for i in range(3))
-    dd = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2]
-    return _hit_sphere_at(os_, ds, 1.0, dd)
+    ds = tuple(d[i] * (1.0 / size[i]) for i in range(3))
+    a = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2]
+    ob = os_[0] * ds[0] + os_[1] * ds[1] + os_[2] * ds[2]
+    oo = os_[0] * os_[0] + os_[1] * os_[1] + os_[2] * os_[2]
+    return _quadratic_near(a, ob, oo - 1.0, 1.0 / a)
 
 
 def _hit_side(o, d, r, h):
@@ -208,26 +226,30 @@ def _hit_side(o, d, r, h):
     a = jnp.maximum(d[0] * d[0] + d[1] * d[1], 1e-20)
     b = o[0] * d[0] + o[1] * d[1]
     c = o[0] * o[0] + o[1] * o[1] - r * r
-    t = _quadratic_near(a, b, c)
+    t = _quadratic_near(a, b, c, 1.0 / a)
     z = o[2] + t * d[2]
     return jnp.where(jnp.abs(z) <= h, t, _INF)
 
 
-def _hit_capsule(o, d, size):
+def _hit_capsule(o, d, size, dd, inv_dd):
     r, h = size[0], size[1]
-    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     t = _hit_side(o, d, r, h)
     # A capsule is the union of its side and two end spheres: its entry is the earliest entry.
-    t = jnp.minimum(t, _hit_sphere_at((o[0], o[1], o[2] - h), d, r, dd))
-    return jnp.minimum(t, _hit_sphere_at((o[0], o[1], o[2] + h), d, r, dd))
+    # For the end centres (0, 0, +-h): o'.d = o.d -+ h dz and o'.o' = o.o -+ 2 h oz + h^2.
+    ob = o[0] * d[0] + o[1] * d[1] + o[2] * d[2]
+    oo = o[0] * o[0] + o[1] * o[1] + o[2] * o[2] + h * h
+    for sign in (-1.0, 1.0):
+        t_end = _hit_sphere_at(ob - sign * h * d[2], oo - sign * 2.0 * h * o[2], r, dd, inv_dd)
+        t = jnp.minimum(t, t_end)
+    return t
 
 
-def _hit_cylinder(o, d, size):
+def _hit_cylinder(o, d, size, dd, inv_dd):
     r, h = size[0], size[1]
     t = _hit_side(o, d, r, h)
-    dz = jnp.where(jnp.abs(d[2]) < 1e-12, 1e-12, d[2])
+    inv_dz = _safe_inv(d[2])
     for cap_z in (-h, h):
-        t_cap = (cap_z - o[2]) / dz
+        t_cap = (cap_z - o[2]) * inv_dz
         x = o[0] + t_cap * d[0]
         y = o[1] + t_cap * d[1]
         # The exit cap lies beyond the entry, so taking the minimum keeps the entry.
@@ -235,13 +257,12 @@ def _hit_cylinder(o, d, size):
     return t
 
 
-def _hit_box(o, d, size):
+def _hit_box(o, d, size, dd, inv_dd):
     t_enter, t_exit = None, None
     for i in range(3):
-        di = jnp.where(jnp.abs(d[i]) < 1e-12, 1e-12, d[i])
-        t_lo = (-size[i] - o[i]) / di
-        t_hi = (size[i] - o[i]) / di
-        near, far = jnp.minimum(t_lo, t_hi), jnp.maximum(t_lo, t_hi)
+        inv = _safe_inv(d[i])
+        mid, half = -o[i] * inv, size[i] * jnp.abs(inv)   # slab i spans mid -+ half along the ray
+        near, far = mid - half, mid + half
         t_enter = near if t_enter is None else jnp.maximum(t_enter, near)
         t_exit = far if t_exit is None else jnp.minimum(t_exit, far)
     return jnp.where(t_enter <= t_exit, t_enter, _INF)
@@ -305,6 +326,9 @@ def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, params):
     def ray_dir(M):
         return tuple(u * M[i, 0] + v * M[i, 1] - M[i, 2] for i in range(3))  # 3 x [H, W]
 
+    dd = u * u + v * v + 1.0   # |d|^2 is the same in every geom's frame  [H, W]
+    inv_dd = 1.0 / dd
+
     def update(carry, t, gid):
         t_best, id_best = carry
         better = (t > spec.znear) & (t < t_best)
@@ -319,7 +343,7 @@ def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, params):
         for g in spec.drawn:
             hit = _HIT[spec.geom_type[g]]
             o = tuple(origin_local[g, i] for i in range(3))
-            t = hit(o, ray_dir(cam_to_local[g]), spec.geom_size[g])
+            t = hit(o, ray_dir(cam_to_local[g]), spec.geom_size[g], dd, inv_dd)
             carry = update(carry, t, jnp.int32(g))
     else:
         for gtype, ids in by_type.items():
@@ -328,11 +352,12 @@ def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, params):
 
             def body(carry, xs, hit=hit):
                 o, M, size, gid = xs
-                t = hit(tuple(o[i] for i in range(3)), ray_dir(M), tuple(size[i] for i in range(3)))
+                t = hit(tuple(o[i] for i in range(3)), ray_dir(M), tuple(size[i] for i in range(3)),
+                        dd, inv_dd)
                 return update(carry, t, gid), None
 
             xs = (origin_local[idx], cam_to_local[idx], geom_size[idx], jnp.asarray(idx, jnp.int32))
-            carry, _ = jax.lax.scan(body, carry, xs)
+            carry, _ = jax.lax.scan(body, carry, xs, unroll=min(spec.scan_unroll, len(ids)))
     depth, seg = carry
 
     # Shade once per pixel from the winning geom: local hit point -> local normal -> Lambert.

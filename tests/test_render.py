@@ -50,6 +50,8 @@ def _test_xml(seed: int = 0) -> str:
     <light pos="0 0 3" dir="0 0 -1"/>
     <geom name="floor" type="plane" size="0 0 0.05" rgba="0.4 0.4 0.4 1"/>
     <geom name="table" type="box" size="0.4 0.3 0.2" pos="0 0 0.2" rgba="0.6 0.45 0.3 1"/>
+    <geom name="placemat" type="plane" size="0.12 0.08 0.01" pos="-0.2 0.1 0.402" euler="0 0 30"
+          rgba="0.9 0.9 0.9 1"/>
     <geom name="hidden" type="sphere" size="0.05" pos="0.3 0.25 0.45" rgba="1 0 0 0"/>
     <geom name="collision_only" type="box" size="0.05 0.05 0.05" pos="-0.3 -0.2 0.45" group="3"/>
     <camera name="agentview" pos="0.9 0 0.95" xyaxes="0 1 0 -0.5 0 0.866" fovy="50"/>
@@ -168,7 +170,7 @@ def test_parity_with_mujoco_renderer(scene):
     for c, cam in enumerate(spec.cam_names):
         agree, depth_err = _parity(seg_ref[c], depth_ref[c], frames._replace(
             segmentation=frames.segmentation[c], depth=frames.depth[c]))
-        print(f"{cam}: seg agree {agree:.4f}, median |depth err| {depth_err * 1e3:.3f} mm")
+        print(f"{cam}: seg agree {agree:.4f}, median |depth err| {depth_err * 1e3:.4f} mm")
         # The camera must see more than the floor for the comparison to mean anything.
         assert len(np.unique(seg_ref[c])) >= 4, cam
         assert agree >= SEG_AGREE_MIN, (cam, agree)
@@ -190,9 +192,18 @@ def test_parity_on_project_scene():
     for c, cam in enumerate(spec.cam_names):
         agree, depth_err = _parity(seg_ref[c], depth_ref[c], frames._replace(
             segmentation=frames.segmentation[c], depth=frames.depth[c]))
-        print(f"project scene {cam}: seg agree {agree:.4f}, median |depth err| {depth_err * 1e3:.3f} mm")
+        print(f"project scene {cam}: seg agree {agree:.4f}, median |depth err| {depth_err * 1e3:.4f} mm")
         assert agree >= SEG_AGREE_MIN, (cam, agree)
         assert depth_err < DEPTH_MEDIAN_MAX, (cam, depth_err)
+
+
+def test_geom_loops_agree(scene):
+    model, data, spec = scene
+    ref = _ours(spec, data)
+    for loop, unroll in (("scan", 3), ("unroll", 1)):
+        other = _ours(spec._replace(geom_loop=loop, scan_unroll=unroll), data)
+        np.testing.assert_array_equal(other.segmentation, ref.segmentation)
+        np.testing.assert_allclose(other.depth, ref.depth, rtol=1e-4)
 
 
 def test_vmap_matches_single_and_does_not_recompile(scene, batched):
