@@ -1,0 +1,354 @@
+"""ARVLAT: a recursive, weight-tied transformer policy for LIBERO-style 7-D actions.
+
+Follows the ARVLAT paper (§4.2) with two adaptations for simulation without pretrained weights:
+a small trainable conv encoder per camera stands in for frozen CLIP (a different backbone plugs
+in through `VISION_BACKBONES`), and rotation is LIBERO's 3-D axis-angle delta instead of 6-D.
+
+    images [B, K, C, H, W, 3] --encode_images--> E_v [B, K, C*Dv]
+    lang_emb [B, Dl] --repeat over K--> E_l [B, K, Dl]
+    F_vl = ReLU(LN(W_vl [E_v; E_l]))                     [B, K, d]
+    E_p  = ReLU(LN(W_p p + b))                           [B, K, Dp]
+    g    = sigmoid(W_g [F_vl; E_p])                      [B, K, d]
+    F'   = g * W_v F_vl + (1 - g) * W_p' E_p + PE(K)     [B, K, d]
+    F    = Encoder^n_rec (F')   one encoder, tied weights [B, K, d]
+    h    = F[:, -1];  action = [tanh(pos(h)) 3, tanh(rot(h)) 3, tanh(grip(h)) 1]
+
+Library code never jits; callers do (`jax.jit(functools.partial(apply, cfg=cfg))` or a train
+step). Inputs are checked in Python at trace time, so a wrong shape raises ArvlaError rather
+than an XLA error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from arvla_jax import nn
+from arvla_jax.errors import ArvlaError, lookup
+
+ACTION_DIM = 7  # pos 3 + axis-angle rot 3 + gripper 1
+POS, ROT, GRIP = slice(0, 3), slice(3, 6), slice(6, 7)
+CAMERA_ORDER = ("agentview", "eye_in_hand")  # the camera axis of `images`, in this order
+_HEAD_INIT_SCALE = 0.01  # variance scale of the action heads at init (output std about 0.1)
+
+
+@dataclasses.dataclass(frozen=True)
+class ARVLATConfig:
+    image_size: int = 128  # square input images, pixels per side
+    n_cameras: int = 2  # agentview, eye_in_hand (fixed order, CAMERA_ORDER)
+    n_frames: int = 4  # K, temporal window
+    proprio_dim: int = 8  # ee_pos 3 + ee_quat 4 + gripper width 1
+    lang_dim: int = 384  # instruction embedding size (frozen encoder output)
+    vision_backbone: str = "conv"  # key into VISION_BACKBONES
+    conv_channels: tuple[int, ...] = (32, 64, 128, 128)  # one 3x3 stride-2 conv + ReLU per entry
+    vision_pool: str = "avg"  # "avg": global average pool; "spatial_softmax": expected (x, y) per channel
+    vision_dim: int = 256  # per-camera feature size
+    proprio_hidden: int = 128  # Dp, proprio encoding size
+    d_model: int = 256  # d_h, fused feature and transformer width
+    n_layers: int = 4  # L, encoder layers (separate weights within one application)
+    n_heads: int = 8  # H, attention heads
+    ff_mult: int = 4  # feed-forward hidden size = ff_mult * d_model
+    n_rec: int = 2  # recursive applications of the tied encoder (1 = non-recursive)
+    early_exit_tau: float | None = None  # cosine-similarity early exit at inference (paper 4.3); None = off
+    dropout: float = 0.0  # transformer dropout during training (needs a key); 0 = off
+    lambda_pos: float = 1.0  # loss weight on position squared error
+    lambda_rot: float = 1.0  # loss weight on rotation squared error
+    lambda_grip: float = 0.5  # loss weight on gripper squared error
+
+    def __post_init__(self):
+        lookup(VISION_BACKBONES, self.vision_backbone, "vision backbone")
+        lookup(_POOLS, self.vision_pool, "vision pool")
+        if self.d_model % self.n_heads:
+            raise ArvlaError(f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
+        if self.n_rec < 1:
+            raise ArvlaError(f"n_rec must be >= 1, got {self.n_rec}")
+        if not self.conv_channels:
+            raise ArvlaError("conv_channels must name at least one conv layer")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ArvlaError(f"dropout must be in [0, 1), got {self.dropout}")
+
+    @classmethod
+    def tiny(cls) -> "ARVLATConfig":
+        """A CPU-sized preset for tests and demos."""
+        return cls(
+            image_size=64,
+            conv_channels=(16, 32, 32),
+            vision_dim=64,
+            proprio_hidden=32,
+            d_model=64,
+            n_layers=2,
+            n_heads=4,
+            ff_mult=2,
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# vision backbones
+
+
+class VisionBackbone(NamedTuple):
+    """`init(key, cfg) -> params`; `encode(params, cfg, images uint8 [B, K, C, H, W, 3]) -> [B, K, C*Dv]`."""
+
+    init: Callable[[jax.Array, ARVLATConfig], dict]
+    encode: Callable[[dict, ARVLATConfig, jax.Array], jax.Array]
+
+
+def _avg_pool(features: jax.Array) -> jax.Array:
+    return jnp.mean(features, axis=(1, 2))  # [N, h, w, ch] -> [N, ch]
+
+
+def _spatial_softmax(features: jax.Array) -> jax.Array:
+    # keeps *where* each channel fires, which an average pool throws away
+    n, h, w, ch = features.shape
+    weights = jax.nn.softmax(features.reshape(n, h * w, ch), axis=1)  # [N, h*w, ch]
+    ys, xs = jnp.meshgrid(jnp.linspace(-1, 1, h), jnp.linspace(-1, 1, w), indexing="ij")
+    grid = jnp.stack([xs.reshape(-1), ys.reshape(-1)], axis=-1)  # [h*w, 2]
+    return jnp.einsum("npc,pk->nck", weights, grid).reshape(n, 2 * ch)  # [N, 2*ch]
+
+
+_POOLS = {"avg": _avg_pool, "spatial_softmax": _spatial_softmax}
+
+
+def _pooled_width(cfg: ARVLATConfig) -> int:
+    return cfg.conv_channels[-1] * (2 if cfg.vision_pool == "spatial_softmax" else 1)
+
+
+def _conv_init(key: jax.Array, cfg: ARVLATConfig) -> dict:
+    """One conv tower per camera, separate weights: `{"cameras": [tower] * C}`."""
+    towers = []
+    for cam_key in jax.random.split(key, cfg.n_cameras):
+        layer_keys = jax.random.split(cam_key, len(cfg.conv_channels) + 1)
+        in_chs = (3,) + cfg.conv_channels[:-1]
+        convs = [nn.conv2d_init(k, c_in, c_out, 3) for k, c_in, c_out in zip(layer_keys, in_chs, cfg.conv_channels)]
+        towers.append({"convs": convs, "proj": nn.linear_init(layer_keys[-1], _pooled_width(cfg), cfg.vision_dim)})
+    return {"cameras": towers}
+
+
+def _conv_encode(params: dict, cfg: ARVLATConfig, images: jax.Array) -> jax.Array:
+    batch, frames, n_cams, height, width, _ = images.shape
+    pool = _POOLS[cfg.vision_pool]
+    per_camera = []
+    for cam, tower in enumerate(params["cameras"]):  # C is small and static
+        x = images[:, :, cam].reshape(batch * frames, height, width, 3).astype(jnp.float32) / 255.0
+        for conv in tower["convs"]:
+            x = jax.nn.relu(nn.conv2d(conv, x, stride=2))  # [B*K, h/2, w/2, ch]
+        feat = nn.linear(tower["proj"], pool(x))  # [B*K, Dv]
+        per_camera.append(feat.reshape(batch, frames, cfg.vision_dim))
+    return jnp.concatenate(per_camera, axis=-1)  # [B, K, C*Dv]
+
+
+VISION_BACKBONES: dict[str, VisionBackbone] = {"conv": VisionBackbone(_conv_init, _conv_encode)}
+
+
+def encode_images(params: dict, cfg: ARVLATConfig, images: jax.Array) -> jax.Array:
+    """Per-camera visual features: uint8 `[B, K, C, H, W, 3]` -> float32 `[B, K, C*vision_dim]`."""
+    backbone = lookup(VISION_BACKBONES, cfg.vision_backbone, "vision backbone")
+    return backbone.encode(params["vision"], cfg, images)
+
+
+# ---------------------------------------------------------------------------------------------
+# init / apply
+
+
+def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
+    """All policy parameters as a dict pytree (float32)."""
+    backbone = lookup(VISION_BACKBONES, cfg.vision_backbone, "vision backbone")
+    (k_vision, k_vl, k_prop, k_gate, k_wv, k_wp, k_enc, k_pos, k_rot, k_grip) = jax.random.split(key, 10)
+    d = cfg.d_model
+    vl_in = cfg.n_cameras * cfg.vision_dim + cfg.lang_dim
+    return {
+        "vision": backbone.init(k_vision, cfg),
+        "vision_lang": nn.linear_init(k_vl, vl_in, d),  # W_vl
+        "vision_lang_norm": nn.layer_norm_init(d),
+        "proprio": nn.linear_init(k_prop, cfg.proprio_dim, cfg.proprio_hidden),  # W_p, b_p
+        "proprio_norm": nn.layer_norm_init(cfg.proprio_hidden),
+        "gate": nn.linear_init(k_gate, d + cfg.proprio_hidden, d),  # W_g
+        "gate_vision": nn.linear_init(k_wv, d, d, bias=False),  # W_v
+        "gate_proprio": nn.linear_init(k_wp, cfg.proprio_hidden, d, bias=False),  # W_p'
+        "encoder": nn.transformer_encoder_init(k_enc, d, cfg.n_layers, cfg.ff_mult),
+        # small heads: actions start near 0 (the normalised mean), off tanh's flat tails
+        "head_pos": nn.linear_init(k_pos, d, 3, scale=_HEAD_INIT_SCALE),
+        "head_rot": nn.linear_init(k_rot, d, 3, scale=_HEAD_INIT_SCALE),
+        "head_grip": nn.linear_init(k_grip, d, 1, scale=_HEAD_INIT_SCALE),
+    }
+
+
+def param_count(params) -> int:
+    """Number of scalar parameters in a pytree."""
+    return int(sum(np.prod(np.shape(leaf), dtype=np.int64) for leaf in jax.tree.leaves(params)))
+
+
+def _shape_str(x) -> str:
+    return f"shape {tuple(np.shape(x))} dtype {getattr(x, 'dtype', type(x).__name__)}"
+
+
+def check_inputs(cfg: ARVLATConfig, images, proprio, lang_emb, target_actions=None) -> int:
+    """Raise ArvlaError unless the inputs have the shapes `cfg` expects; returns the batch size."""
+    k, c, s = cfg.n_frames, cfg.n_cameras, cfg.image_size
+    img_shape = np.shape(images)
+    if len(img_shape) != 6 or tuple(img_shape[1:]) != (k, c, s, s, 3):
+        raise ArvlaError(f"images must be uint8 [B, K={k}, C={c}, H={s}, W={s}, 3]; got {_shape_str(images)}")
+    if getattr(images, "dtype", None) != jnp.uint8:
+        raise ArvlaError(f"images must be uint8 (0..255) [B, {k}, {c}, {s}, {s}, 3]; got {_shape_str(images)}")
+    batch = img_shape[0]
+    if tuple(np.shape(proprio)) != (batch, k, cfg.proprio_dim):
+        raise ArvlaError(
+            f"proprio must be float32 [B={batch}, K={k}, P={cfg.proprio_dim}]; got {_shape_str(proprio)}"
+        )
+    if tuple(np.shape(lang_emb)) != (batch, cfg.lang_dim):
+        raise ArvlaError(f"lang_emb must be float32 [B={batch}, Dl={cfg.lang_dim}]; got {_shape_str(lang_emb)}")
+    if target_actions is not None and tuple(np.shape(target_actions)) != (batch, ACTION_DIM):
+        raise ArvlaError(
+            f"target_actions must be float32 [B={batch}, {ACTION_DIM}]; got {_shape_str(target_actions)}"
+        )
+    return batch
+
+
+def fuse(params: dict, cfg: ARVLATConfig, images, proprio, lang_emb) -> jax.Array:
+    """Gated fusion plus position code, the encoder's input F': float32 `[B, K, d_model]`."""
+    vision = encode_images(params, cfg, images)  # [B, K, C*Dv]
+    lang = jnp.broadcast_to(lang_emb[:, None, :], vision.shape[:2] + lang_emb.shape[-1:])  # [B, K, Dl]
+    vis_lang = jnp.concatenate([vision, lang.astype(jnp.float32)], axis=-1)  # [B, K, C*Dv + Dl]
+    f_vl = jax.nn.relu(nn.layer_norm(params["vision_lang_norm"], nn.linear(params["vision_lang"], vis_lang)))
+    e_p = nn.linear(params["proprio"], proprio.astype(jnp.float32))  # [B, K, Dp]
+    e_p = jax.nn.relu(nn.layer_norm(params["proprio_norm"], e_p))  # [B, K, Dp]
+    gate = jax.nn.sigmoid(nn.linear(params["gate"], jnp.concatenate([f_vl, e_p], axis=-1)))  # [B, K, d]
+    fused = gate * nn.linear(params["gate_vision"], f_vl) + (1 - gate) * nn.linear(params["gate_proprio"], e_p)
+    return fused + nn.sinusoidal_position_encoding(cfg.n_frames, cfg.d_model)  # [B, K, d]
+
+
+def _encoder_pass(params, cfg, x, key=None, dropout_rate=0.0):
+    return nn.transformer_encoder(params["encoder"], x, cfg.n_heads, dropout_rate=dropout_rate, key=key)
+
+
+def _heads(params: dict, h: jax.Array) -> jax.Array:
+    pos = jnp.tanh(nn.linear(params["head_pos"], h))  # [B, 3]
+    rot = jnp.tanh(nn.linear(params["head_rot"], h))  # [B, 3]
+    grip = jnp.tanh(nn.linear(params["head_grip"], h))  # [B, 1]
+    return jnp.concatenate([pos, rot, grip], axis=-1)  # [B, 7]
+
+
+def _resolve_n_rec(cfg: ARVLATConfig, n_rec: int | None) -> int:
+    n_rec = cfg.n_rec if n_rec is None else n_rec
+    if not isinstance(n_rec, (int, np.integer)) or n_rec < 1:
+        raise ArvlaError(f"n_rec must be a Python int >= 1 (it is static), got {n_rec!r}")
+    return int(n_rec)
+
+
+def apply(
+    params: dict,
+    cfg: ARVLATConfig,
+    images: jax.Array,
+    proprio: jax.Array,
+    lang_emb: jax.Array,
+    *,
+    n_rec: int | None = None,
+    train: bool = False,
+    key: jax.Array | None = None,
+) -> jax.Array:
+    """Normalised actions in [-1, 1]: float32 `[B, 7]` = (pos 3, axis-angle rot 3, gripper 1).
+
+    images: uint8 `[B, K, C, H, W, 3]` (cameras in CAMERA_ORDER); proprio: float32 `[B, K, P]`;
+    lang_emb: float32 `[B, Dl]`. `n_rec` (static) overrides `cfg.n_rec`. With `train=False` and
+    `cfg.early_exit_tau` set, each sample stops recursing once converged (`apply_with_depth`).
+    `train=True` with `cfg.dropout > 0` needs `key`.
+    """
+    check_inputs(cfg, images, proprio, lang_emb)
+    n_rec = _resolve_n_rec(cfg, n_rec)
+    if not train and cfg.early_exit_tau is not None:
+        return apply_with_depth(params, cfg, images, proprio, lang_emb, n_rec=n_rec)[0]
+    use_dropout = train and cfg.dropout > 0.0
+    if use_dropout and key is None:
+        raise ArvlaError(f"train=True with dropout={cfg.dropout} needs a PRNG key: apply(..., key=key)")
+
+    x = fuse(params, cfg, images, proprio, lang_emb)  # [B, K, d]
+    pass_keys = jax.random.split(key, n_rec) if use_dropout else None
+
+    def one_pass(x, pass_key):
+        return _encoder_pass(params, cfg, x, pass_key, cfg.dropout if use_dropout else 0.0), None
+
+    # the same weights every pass; scan traces the encoder once however large n_rec is
+    x, _ = jax.lax.scan(one_pass, x, pass_keys, length=n_rec)  # [B, K, d]
+    return _heads(params, x[:, -1])
+
+
+def _cosine(a: jax.Array, b: jax.Array) -> jax.Array:
+    norms = jnp.linalg.norm(a, axis=-1) * jnp.linalg.norm(b, axis=-1)
+    return jnp.sum(a * b, axis=-1) / jnp.maximum(norms, 1e-12)
+
+
+def apply_with_depth(
+    params: dict,
+    cfg: ARVLATConfig,
+    images: jax.Array,
+    proprio: jax.Array,
+    lang_emb: jax.Array,
+    *,
+    n_rec: int | None = None,
+    tau: float | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Inference with per-sample early exit (paper §4.3): `(actions [B, 7], depth int32 [B])`.
+
+    After pass i (1-based) a sample stops if cos(h_i, h_{i-1}) > tau, where h_i is its
+    last-timestep feature after i passes and h_0 that of the encoder input F'; otherwise it runs
+    all `n_rec` passes. `depth` is the number of passes each sample used. The loop ends as soon as
+    every sample has stopped; finished samples are frozen while the others continue. `tau`
+    defaults to `cfg.early_exit_tau`; with neither set every sample takes `n_rec` passes.
+    Not reverse-differentiable when early exit is on (a while loop): train with `apply`.
+    """
+    batch = check_inputs(cfg, images, proprio, lang_emb)
+    n_rec = _resolve_n_rec(cfg, n_rec)
+    tau = cfg.early_exit_tau if tau is None else tau
+    x = fuse(params, cfg, images, proprio, lang_emb)  # [B, K, d]
+    if tau is None:
+        x, _ = jax.lax.scan(lambda x, _: (_encoder_pass(params, cfg, x), None), x, None, length=n_rec)
+        return _heads(params, x[:, -1]), jnp.full((batch,), n_rec, jnp.int32)
+
+    def keep_going(carry):
+        passes, _, _, done, _ = carry
+        return (passes < n_rec) & ~jnp.all(done)
+
+    def one_pass(carry):
+        passes, x, h_prev, done, depth = carry
+        x_new = _encoder_pass(params, cfg, x)  # [B, K, d]
+        h_new = x_new[:, -1]  # [B, d]
+        converged = _cosine(h_new, h_prev) > tau  # [B]
+        x = jnp.where(done[:, None, None], x, x_new)
+        h_prev = jnp.where(done[:, None], h_prev, h_new)
+        depth = jnp.where(done, depth, passes + 1)
+        return passes + 1, x, h_prev, done | converged, depth
+
+    start = (jnp.int32(0), x, x[:, -1], jnp.zeros((batch,), bool), jnp.zeros((batch,), jnp.int32))
+    _, x, _, _, depth = jax.lax.while_loop(keep_going, one_pass, start)
+    return _heads(params, x[:, -1]), depth
+
+
+def loss_fn(
+    params: dict,
+    cfg: ARVLATConfig,
+    images: jax.Array,
+    proprio: jax.Array,
+    lang_emb: jax.Array,
+    target_actions: jax.Array,
+    *,
+    key: jax.Array | None = None,
+) -> tuple[jax.Array, dict]:
+    """Weighted squared error, batch mean: `(loss [], metrics)`.
+
+    loss = lambda_pos ||pos err||^2 + lambda_rot ||rot err||^2 + lambda_grip ||grip err||^2, each
+    norm summed over its dimensions then averaged over the batch. `metrics` holds the unweighted
+    terms and the loss. `target_actions`: normalised float32 `[B, 7]`. All `n_rec` passes run
+    (no early exit); `key` drives dropout when `cfg.dropout > 0`.
+    """
+    check_inputs(cfg, images, proprio, lang_emb, target_actions)
+    pred = apply(params, cfg, images, proprio, lang_emb, train=True, key=key)  # [B, 7]
+    sq_err = jnp.square(pred - target_actions.astype(jnp.float32))  # [B, 7]
+    pos = jnp.mean(jnp.sum(sq_err[:, POS], axis=-1))
+    rot = jnp.mean(jnp.sum(sq_err[:, ROT], axis=-1))
+    grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))
+    loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
+    return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}
