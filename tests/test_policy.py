@@ -53,7 +53,9 @@ def test_output_shape_range_and_finite(params, batch, jit_apply):
 
 
 def test_weight_tying_depth_changes_output_not_params(params, batch, jit_apply):
-    counts = {n: policy.param_count(policy.init(jax.random.key(0), dataclasses.replace(CFG, n_rec=n))) for n in (1, 2, 5)}
+    counts = {
+        n: policy.param_count(policy.init(jax.random.key(0), dataclasses.replace(CFG, n_rec=n))) for n in (1, 2, 5)
+    }
     assert len(set(counts.values())) == 1, counts
     assert policy.param_count(params) == counts[1]
     images, proprio, lang, _ = batch
