@@ -147,8 +147,10 @@ def scale_by_adam(b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8) -> Grad
     """Adam's direction `m_hat / (sqrt(v_hat) + eps)` with bias-corrected moments (Kingma & Ba)."""
 
     def init(params):
-        zeros = jax.tree.map(jnp.zeros_like, params)
-        return ScaleByAdamState(count=jnp.zeros((), jnp.int32), mu=zeros, nu=zeros)
+        # two separate trees of zeros: one shared buffer would break buffer donation of the state
+        mu = jax.tree.map(jnp.zeros_like, params)
+        nu = jax.tree.map(jnp.zeros_like, params)
+        return ScaleByAdamState(count=jnp.zeros((), jnp.int32), mu=mu, nu=nu)
 
     def update(updates, state, params=None):
         del params

@@ -4,6 +4,8 @@ Tolerance: 300 steps of the full chain agree with optax to 1e-6 relative per par
 (max |ours - optax| / max |optax|), float32 throughout; the pieces agree to 1e-6 relative.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -177,3 +179,19 @@ def test_apply_updates_and_global_norm():
     tree = {"x": jnp.array([3.0, 4.0]), "y": [jnp.array([[12.0]])]}
     assert float(optim.global_norm(tree)) == pytest.approx(13.0)
     assert float(optim.global_norm(tree)) == pytest.approx(float(optax.tree.norm(tree)))
+
+
+def test_state_can_be_donated():
+    # mu and nu must be separate buffers, or donating the state fails at run time
+    params, loss = _mlp_problem()
+    tx = optim.chain(optim.clip_by_global_norm(1.0), optim.adamw(optim.warmup_cosine_decay_schedule(0, 1e-3, 2, 10)))
+
+    @functools.partial(jax.jit, donate_argnums=(0, 1))
+    def step(params, state):
+        updates, state = tx.update(jax.grad(loss)(params), state, params)
+        return optim.apply_updates(params, updates), state
+
+    params, state = jax.tree.map(jnp.copy, params), tx.init(params)
+    for _ in range(3):
+        params, state = step(params, state)
+    assert int(state[1][0].count) == 3
