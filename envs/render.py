@@ -24,7 +24,9 @@ Supported geom types: plane, sphere, capsule, ellipsoid, cylinder, box. Mesh, he
 SDF geoms are skipped (never drawn); this project's scenes use primitives only.
 
 Memory: a running (z-depth, geom id) pair per ray is carried across geoms, so no [G, H*W] array is
-built; surface normals are recomputed once per pixel from the winning geom afterwards.
+built; surface normals are recomputed once per pixel from the winning geom afterwards, through
+per-pixel gathers of that geom's frame and size (XLA:CPU materialises them: about 100 bytes of
+scratch per ray there, e.g. 48 MiB for 16 worlds x 2 cameras x 128x128).
 """
 
 from __future__ import annotations
@@ -105,8 +107,8 @@ def make_render_spec(
     headlight: diffuse strength of a light at the camera. geom_loop: how the per-ray loop over
     geoms is built: "scan" (one lax.scan per geom type, `scan_unroll` geoms per step; compiles
     fast) or "unroll" (a Python loop over every drawn geom, one long fused chain). scan_unroll
-    None picks by the default JAX backend: 4 on GPU (about 30% faster there than 1), 1 elsewhere
-    (on CPU more unrolling only costs compile time).
+    None picks by the default JAX backend: 4 on GPU (about 30% faster than 1 on an H200 at 4096
+    worlds), 1 elsewhere (on a 2-core CPU unrolling gained nothing reliable and compiles slower).
     """
     if scan_unroll is None:
         scan_unroll = 4 if jax.default_backend() == "gpu" else 1
