@@ -90,7 +90,7 @@ def bench_rollout(task: str, backend: str, n_worlds: int, image_size: int, polic
     cfg = cfg.__class__(**{**cfg.__dict__, "image_size": image_size})
     env = LiberoEnv(EnvConfig(task=task, backend=backend, render=True, image_size=image_size))
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
-    stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32))
+    stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32), passthrough=np.zeros(7, bool))
     lang = jnp.zeros(cfg.lang_dim)
     rollout = make_policy_rollout(env, cfg, n_steps)
     idx = jnp.arange(n_worlds) % env.init_qpos.shape[0]

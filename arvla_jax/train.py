@@ -107,12 +107,12 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
             ckpt_dir, expected_config=config, params_template=params, opt_state_template=opt_state)
         print(f"resuming from step {start} in {ckpt_dir}")
 
-    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size), donate_argnums=(0, 1))
+    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
     t_compile = time.perf_counter()
     compiled = step_fn.lower(params, opt_state, ds, lang_table, key).compile()
     compile_s = time.perf_counter() - t_compile
 
-    extras = {"action_stats": norm_lib.to_dict(stats) if hasattr(norm_lib, "to_dict") else stats._asdict(),
+    extras = {"action_stats": norm_lib.to_dict(stats),
               "instructions": instructions}
     log_path = os.path.join(run_dir, "train_log.jsonl")
     bar = tqdm(range(start, train_cfg.steps), desc="train", unit="step", disable=not progress,
@@ -150,6 +150,5 @@ def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None
     template = policy_lib.init(jax.random.PRNGKey(0), policy_cfg)
     step, params, _, config, extras = ckpt_lib.load_checkpoint(
         ckpt_dir, expected_config=expected_config, params_template=template)
-    stats = (norm_lib.from_dict(extras["action_stats"]) if hasattr(norm_lib, "from_dict")
-             else norm_lib.ActionStats(**{k: np.asarray(v) for k, v in extras["action_stats"].items()}))
+    stats = norm_lib.from_dict(extras["action_stats"])
     return params, stats, extras, config
