@@ -4,8 +4,8 @@ LIBERO (robosuite OSC_POSE, facts C.7) takes a 7-D action in [-1, 1]:
 ``(dx, dy, dz, dax, day, daz, gripper)``; 1.0 means 5 cm or 0.5 rad per 20 Hz step, gripper -1 opens
 and +1 closes. Here the Cartesian delta is mapped to a joint-space step with the TCP Jacobian
 (damped least squares, plus a small null-space pull toward the home posture so the redundant 7th
-DoF does not drift), and the result is sent to the arm's position servos, which track it during the
-physics substeps. Gravity is compensated by the bodies' `gravcomp`, so a zero action holds the pose.
+DoF does not drift), scaled down to respect the Panda's joint speed limits, and the result is sent
+to the arm's position servos, which track it during the physics substeps. Gravity is compensated by the bodies' `gravcomp`, so a zero action holds the pose.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ class ArmIndex:
     q_min: tuple[float, ...]
     q_max: tuple[float, ...]
     home_qpos: tuple[float, ...]
+    max_step_rad: tuple[float, ...]  # joint speed limit x control period (franka_ros dq_max)
 
 
 def action_to_ctrl(cfg: ControllerConfig, arm: ArmIndex, phys: PhysState, action: jax.Array) -> jax.Array:
@@ -53,7 +54,12 @@ def action_to_ctrl(cfg: ControllerConfig, arm: ArmIndex, phys: PhysState, action
     dq_task = jac_pinv @ twist
     null = jnp.eye(len(arm.arm_dof_adr)) - jac_pinv @ jac
     dq_null = null @ (cfg.nullspace_gain * (jnp.asarray(arm.home_qpos) - q))
-    q_target = jnp.clip(q + dq_task + dq_null, jnp.asarray(arm.q_min), jnp.asarray(arm.q_max))
+    # Joint speed limits: scale the whole step down (keeps the Cartesian direction) rather than
+    # clipping joints one by one.
+    dq = dq_task + dq_null
+    max_step = jnp.asarray(arm.max_step_rad)
+    dq = dq / jnp.maximum(1.0, jnp.max(jnp.abs(dq) / max_step))
+    q_target = jnp.clip(q + dq, jnp.asarray(arm.q_min), jnp.asarray(arm.q_max))
     opening = cfg.gripper_open_m + (action[6] + 1.0) * 0.5 * (cfg.gripper_closed_m - cfg.gripper_open_m)
     ctrl = jnp.zeros(arm.nu, jnp.float32)
     ctrl = ctrl.at[jnp.asarray(arm.arm_actuators)].set(q_target)

@@ -73,7 +73,7 @@ def _grasp_frame(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState, tcp
     points = center[:2] + cfg.grasp_radius_m * radials[:, :2]
     to_base = jnp.linalg.norm(points - jnp.asarray(idx.robot_base_xy), axis=-1)
     score = jnp.round(jnp.abs(radials[:, 1]), 3) - 0.01 * to_base
-    radial = radials[jnp.argmax(score)]
+    radial = jax.nn.one_hot(jnp.argmax(score), cfg.n_walls) @ radials  # gather-free select
     grasp = center + cfg.grasp_radius_m * radial + jnp.array([0.0, 0.0, cfg.grasp_height_m])
     # Fingers close along the TCP y axis: align it with the wall normal, with the sign nearer the
     # current orientation (the fingers are symmetric).

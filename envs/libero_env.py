@@ -32,6 +32,7 @@ from envs.tasks import get_task
 from envs.tasks.base import load_init_states
 from envs.tasks.init_states import apply_fixture_poses
 
+PANDA_DQ_MAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # franka_ros joint_limits.yaml (facts B.3)
 SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
 
 
@@ -67,7 +68,8 @@ class LiberoEnv(Env):
             arm_qpos_adr=tuple(info.arm_qpos_adr), arm_dof_adr=tuple(info.arm_dof_adr),
             arm_actuators=tuple(info.arm_actuators), gripper_actuator=info.gripper_actuator,
             nu=mj_model.nu, q_min=tuple(float(jr[j, 0]) for j in arm_joints),
-            q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos))
+            q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos),
+            max_step_rad=tuple(v / cfg.control_hz for v in PANDA_DQ_MAX_RAD_S))
         self.controller = ControllerConfig()
         self.goal = tuple((p, *(self.body[o] for o in objs)) for p, *objs in self.task.goal)
         self.init_qpos = jnp.asarray(load_init_states(self.task, mj_model), jnp.float32)

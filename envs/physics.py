@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import threading
+import queue
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
@@ -159,7 +159,10 @@ class _CStepper:
         self.n_substeps = n_substeps
         self.tcp_site = tcp_site
         self.n_threads = n_threads or max(1, min(16, os.cpu_count() or 1))
-        self._local = threading.local()
+        # MjData scratch owned by the stepper, handed out per call. (Not threading.local: XLA may
+        # invoke the callback from its own worker threads, and an MjData freed at such a thread's
+        # exit crashes the interpreter.)
+        self._scratch: queue.SimpleQueue = queue.SimpleQueue()
         self._pool = ThreadPoolExecutor(self.n_threads) if self.n_threads > 1 else None
         self._rollout = None
         self._rollout_datas = None
@@ -181,11 +184,11 @@ class _CStepper:
         mujoco.mj_getState(m, d, self.template_state, self.spec)
         self.geom_body = m.geom_bodyid.copy()
 
-    def _data(self) -> mujoco.MjData:
-        d = getattr(self._local, "data", None)
-        if d is None:
-            d = self._local.data = mujoco.MjData(self.model)
-        return d
+    def _acquire(self) -> mujoco.MjData:
+        try:
+            return self._scratch.get_nowait()
+        except queue.Empty:
+            return mujoco.MjData(self.model)
 
     def _advance(self, time, qpos, qvel, ctrl):
         """Rolls every world n_substeps forward; returns final (time, qpos, qvel)."""
@@ -205,7 +208,13 @@ class _CStepper:
                 last[:, self.slices["mjSTATE_QVEL"]])
 
     def _derive(self, i, time, qpos, qvel, ctrl, out):
-        m, d = self.model, self._data()
+        m, d = self.model, self._acquire()
+        try:
+            self._derive_into(m, d, i, time, qpos, qvel, ctrl, out)
+        finally:
+            self._scratch.put(d)
+
+    def _derive_into(self, m, d, i, time, qpos, qvel, ctrl, out):
         d.time = time[i]
         d.qpos[:] = qpos[i]
         d.qvel[:] = qvel[i]

@@ -5,12 +5,12 @@
   (every arm joint is a hinge about its body's local z). Hand on the flange (link7 + 0.107 m along z),
   turned -45 deg about z; TCP 0.1034 m along the hand z axis; fingers slide from z = 0.0584.
   Inertials: franka_ros inertial.yaml (identified values of Gaz et al.; not official Franka data).
-  Actuators: position servos with menagerie panda.xml gains. The servo's velocity gain kv is
-  written as joint damping (kv + 1 on each arm joint, kv on the gripper tendon) rather than as the
-  actuator's kv: the force is the same, -kv * qdot, but passive damping is integrated implicitly
-  by both MuJoCo C and MJX, while an actuator's kv term is dropped from MuJoCo C's implicit
-  derivative whenever its force is clamped at forcerange and kept by MJX's, which made the two
-  backends diverge whenever a joint saturated (almost every large step).
+  Actuators: position servos with menagerie panda.xml gains (kp, kv). Their torque is not clipped
+  at forcerange: MuJoCo C drops a clamped actuator's kv term from the implicit integrator's
+  derivative while MJX keeps it, so with clipping the two backends diverge whenever a joint
+  saturates. The joint speed limits of franka_ros (dq_max, 2.175 / 2.61 rad/s) are enforced by
+  the controller instead (envs/controller.py), which keeps the servo torques moderate. The
+  gripper's velocity gain is the damping of its tendon, which is never clipped either.
   Gravity compensation (gravcomp="1" on the moving bodies): the Franka controller always cancels
   the arm's own weight (and robosuite's OSC, which LIBERO uses, adds it too), so the servos track
   their targets without a gravity sag; a payload is not compensated.
@@ -60,11 +60,13 @@
         <geom type="box" group="1" material="panda_pad" rgba="0.06 0.06 0.06 1"/>
       </default>
       <!-- joints 1-4: 87 N m; joints 5-7: 12 N m (franka_ros joint_limits.yaml) -->
+      <!-- Franka's torque limits are 87 N m (joints 1-4) and 12 N m (joints 5-7), franka_ros
+           joint_limits.yaml; they are not applied here (see the note at the top). -->
       <default class="servo_big">
-        <position forcerange="-87 87"/>
+        <position forcelimited="false"/>
       </default>
       <default class="servo_small">
-        <position forcerange="-12 12"/>
+        <position forcelimited="false"/>
       </default>
     </default>
   </default>
@@ -79,21 +81,21 @@
       <body name="link1" gravcomp="1" pos="0 0 0.333">
         <inertial pos="0.003875 0.002081 -0.04762" mass="4.970684"
                   fullinertia="0.70337 0.70661 0.009117 -0.000139 0.006772 0.019169"/>
-        <joint name="joint1" damping="451" range="-2.8973 2.8973"/>
+        <joint name="joint1" range="-2.8973 2.8973"/>
         <geom name="link1_ring" class="ring" pos="0 0 -0.185" size="0.072 0.01"/>
         <geom name="link1_capsule" class="link" fromto="0 0 -0.18 0 0 -0.07" size="0.065"/>
 
         <body name="link2" gravcomp="1" quat="1 -1 0 0">
           <inertial pos="-0.003141 -0.02872 0.003495" mass="0.646926"
                     fullinertia="0.007962 0.02811 0.025995 -0.003925 0.010254 0.000704"/>
-          <joint name="joint2" damping="451" range="-1.7628 1.7628"/>
+          <joint name="joint2" range="-1.7628 1.7628"/>
           <geom name="link2_ring" class="ring" size="0.07 0.066"/>
           <geom name="link2_capsule" class="link" fromto="0 -0.04 0 0 -0.17 0" size="0.06"/>
 
           <body name="link3" gravcomp="1" pos="0 -0.316 0" quat="1 1 0 0">
             <inertial pos="0.027518 0.039252 -0.066502" mass="3.228604"
                       fullinertia="0.037242 0.036155 0.01083 -0.004761 -0.011396 -0.012805"/>
-            <joint name="joint3" damping="351" range="-2.8973 2.8973"/>
+            <joint name="joint3" range="-2.8973 2.8973"/>
             <geom name="link3_ring" class="ring" pos="0 0 -0.15" size="0.064 0.01"/>
             <geom name="link3_capsule" class="link" fromto="0 0 -0.145 0 0 -0.03" size="0.06"/>
             <geom name="link3_elbow" class="link" fromto="0 0 -0.03 0.0825 0 -0.01" size="0.055"/>
@@ -101,14 +103,14 @@
             <body name="link4" gravcomp="1" pos="0.0825 0 0" quat="1 1 0 0">
               <inertial pos="-0.05317 0.104419 0.027454" mass="3.587895"
                         fullinertia="0.025853 0.019552 0.028323 0.007796 -0.001332 0.008641"/>
-              <joint name="joint4" damping="351" range="-3.0718 -0.0698"/>
+              <joint name="joint4" range="-3.0718 -0.0698"/>
               <geom name="link4_ring" class="ring" size="0.062 0.062"/>
               <geom name="link4_capsule" class="link" fromto="0 0.02 0 -0.0825 0.1 0" size="0.055"/>
 
               <body name="link5" gravcomp="1" pos="-0.0825 0.384 0" quat="1 -1 0 0">
                 <inertial pos="-0.011953 0.041065 -0.038437" mass="1.225946"
                           fullinertia="0.035549 0.029474 0.008627 -0.002117 -0.004037 0.000229"/>
-                <joint name="joint5" damping="201" range="-2.8973 2.8973"/>
+                <joint name="joint5" range="-2.8973 2.8973"/>
                 <geom name="link5_ring" class="ring" pos="0 0 -0.29" size="0.06 0.01"/>
                 <geom name="link5_capsule" class="link" fromto="0 0 -0.285 0 0 -0.07" size="0.055"/>
                 <geom name="link5_wrist" class="link" fromto="0 0.03 -0.07 0 0.03 -0.01" size="0.045"/>
@@ -116,14 +118,14 @@
                 <body name="link6" gravcomp="1" quat="1 1 0 0">
                   <inertial pos="0.060149 -0.014117 -0.010517" mass="1.666555"
                             fullinertia="0.001964 0.00435 0.005433 0.000109 -0.001158 0.000341"/>
-                  <joint name="joint6" damping="201" range="-0.0175 3.7525"/>
+                  <joint name="joint6" range="-0.0175 3.7525"/>
                   <geom name="link6_ring" class="ring" size="0.058 0.05"/>
                   <geom name="link6_capsule" class="link" fromto="0 0 0 0.088 0 0" size="0.05"/>
 
                   <body name="link7" gravcomp="1" pos="0.088 0 0" quat="1 1 0 0">
                     <inertial pos="0.010517 -0.004252 0.061597" mass="0.735522"
                               fullinertia="0.012516 0.010027 0.004815 -0.000428 -0.001196 -0.000741"/>
-                    <joint name="joint7" damping="201" range="-2.8973 2.8973"/>
+                    <joint name="joint7" range="-2.8973 2.8973"/>
                     <geom name="link7_capsule" class="link" fromto="0 0 -0.02 0 0 0.07" size="0.05"/>
                     <geom name="flange" class="ring" pos="0 0 0.1" size="0.045 0.007"/>
 
@@ -180,13 +182,13 @@
   </tendon>
 
   <actuator>
-    <position name="actuator1" class="servo_big" joint="joint1" kp="4500" ctrlrange="-2.8973 2.8973"/>
-    <position name="actuator2" class="servo_big" joint="joint2" kp="4500" ctrlrange="-1.7628 1.7628"/>
-    <position name="actuator3" class="servo_big" joint="joint3" kp="3500" ctrlrange="-2.8973 2.8973"/>
-    <position name="actuator4" class="servo_big" joint="joint4" kp="3500" ctrlrange="-3.0718 -0.0698"/>
-    <position name="actuator5" class="servo_small" joint="joint5" kp="2000" ctrlrange="-2.8973 2.8973"/>
-    <position name="actuator6" class="servo_small" joint="joint6" kp="2000" ctrlrange="-0.0175 3.7525"/>
-    <position name="actuator7" class="servo_small" joint="joint7" kp="2000" ctrlrange="-2.8973 2.8973"/>
+    <position name="actuator1" class="servo_big" joint="joint1" kp="4500" kv="450" ctrlrange="-2.8973 2.8973"/>
+    <position name="actuator2" class="servo_big" joint="joint2" kp="4500" kv="450" ctrlrange="-1.7628 1.7628"/>
+    <position name="actuator3" class="servo_big" joint="joint3" kp="3500" kv="350" ctrlrange="-2.8973 2.8973"/>
+    <position name="actuator4" class="servo_big" joint="joint4" kp="3500" kv="350" ctrlrange="-3.0718 -0.0698"/>
+    <position name="actuator5" class="servo_small" joint="joint5" kp="2000" kv="200" ctrlrange="-2.8973 2.8973"/>
+    <position name="actuator6" class="servo_small" joint="joint6" kp="2000" kv="200" ctrlrange="-0.0175 3.7525"/>
+    <position name="actuator7" class="servo_small" joint="joint7" kp="2000" kv="200" ctrlrange="-2.8973 2.8973"/>
     <!-- ctrl = opening of each finger in metres (0.04 open, 0 closed). The servo drives the mean
          opening (tendon gripper_opening), so both fingers get half its force and the equality only
          keeps them symmetric (driving finger_joint1 alone makes finger_joint2 ring through the
