@@ -58,7 +58,9 @@ def _policy_cfg(preset: Preset, image_size: int):
     from arvla_jax.policy import ARVLATConfig
 
     cfg = ARVLATConfig.tiny() if preset.policy == "tiny" else ARVLATConfig()
-    return dataclasses.replace(cfg, image_size=image_size)
+    # Spatial-softmax pooling keeps where things are in the image, which a pick-and-place policy
+    # needs; global average pooling throws it away.
+    return dataclasses.replace(cfg, image_size=image_size, vision_pool="spatial_softmax")
 
 
 def _train_cfg(preset: Preset, args):
