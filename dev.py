@@ -61,7 +61,7 @@ def main() -> None:
     ensure_osmesa()
     env.setdefault("MUJOCO_GL", "osmesa")
     env.setdefault("JAX_PLATFORMS", "cpu")
-    os.execve(PY, [PY, "-m", "pytest", "-q", "-p", "no:cacheprovider", os.path.join(ROOT, "tests"), *rest], env)
+    os.execve(PY, [PY, "-m", "pytest", "-p", "no:cacheprovider", os.path.join(ROOT, "tests"), *rest], env)
 
 
 if __name__ == "__main__":
