@@ -34,7 +34,7 @@ PRESETS = {
                    train_steps=800, eval_episodes=50, video_episodes=4),
     # The GPU configuration: 50 demos, >= 10k steps.
     "default": Preset(image_size=128, n_demos=50, collect_batch=50, policy="default", train="default",
-                      train_steps=12_000, eval_episodes=50, video_episodes=6),
+                      train_steps=10_000, eval_episodes=50, video_episodes=6),
 }
 
 

@@ -10,17 +10,21 @@ export PYTHONUNBUFFERED=1 ARVLA_JAX_CACHE=/tmp/xla_cache MUJOCO_GL=disable
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/device.txt"
-case "${1:-pipeline}" in
-  pipeline)
+pipeline() {
     run=/tmp/run_gpu
     python3 -m arvla_jax.cli demo --preset default --run-dir "$run" ${EXTRA:-} 2>&1 | tee "$OUT/pipeline.log"
     cp "$run"/demo_summary.json "$run"/eval_*.json "$run"/eval_*.mp4 "$run"/train_log.jsonl "$OUT"/ 2>/dev/null
-    ;;
-  bench)
-    python3 -m arvla_jax.cli bench --what physics --backends mjx --worlds 1024,4096,8192 --out "$OUT/bench.jsonl"
-    python3 -m arvla_jax.cli bench --what physics --backends c --worlds 64,1024 --out "$OUT/bench.jsonl"
-    python3 -m arvla_jax.cli bench --what render --backends c --worlds 1024,4096 --out "$OUT/bench.jsonl"
-    python3 -m arvla_jax.cli bench --what rollout --backends mjx --worlds 1024 --out "$OUT/bench.jsonl"
-    python3 -m arvla_jax.cli bench --what train --policy default --out "$OUT/bench.jsonl"
-    ;;
+}
+bench() {
+    b="python3 -m arvla_jax.cli bench --out $OUT/bench.jsonl"
+    $b --what physics --backends mjx --worlds 1024,4096,8192
+    $b --what physics --backends c --worlds 64,1024
+    $b --what render --worlds 1024,4096
+    $b --what train --policy default
+    $b --what rollout --backends mjx --worlds 1024
+}
+case "${1:-pipeline}" in
+  all) pipeline; bench ;;
+  pipeline) pipeline ;;
+  bench) bench ;;
 esac
