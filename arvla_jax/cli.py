@@ -30,8 +30,8 @@ class Preset:
 
 PRESETS = {
     # Fits a 2-core CPU in minutes: small images, few demos, a short training run.
-    "tiny": Preset(image_size=64, n_demos=20, collect_batch=20, policy="tiny", train="tiny",
-                   train_steps=800, eval_episodes=50, video_episodes=4),
+    "tiny": Preset(image_size=64, n_demos=40, collect_batch=40, policy="tiny", train="tiny",
+                   train_steps=2000, eval_episodes=50, video_episodes=4),
     # The GPU configuration: 50 demos, >= 10k steps.
     "default": Preset(image_size=128, n_demos=50, collect_batch=50, policy="default", train="default",
                       train_steps=10_000, eval_episodes=50, video_episodes=6),
@@ -90,7 +90,8 @@ def cmd_collect(args) -> dict:
     preset = lookup(PRESETS, args.preset, "preset")
     env = _env(args.task, args.backend, args.image_size or preset.image_size)
     out = args.out or os.path.join(args.run_dir, "demos.hdf5")
-    summary = collect_demos(env, out, args.n_demos or preset.n_demos, batch_size=preset.collect_batch)
+    summary = collect_demos(env, out, args.n_demos or preset.n_demos, batch_size=preset.collect_batch,
+                            noise_std=args.expert_noise)
     print(f"collected {summary['n_demos']} demos (expert success {100 * summary['expert_success_rate']:.1f}% "
           f"over {summary['expert_attempts']} episodes) -> {out}")
     return summary
@@ -240,6 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--run-dir", default=run_dir_default, help="where outputs go")
         sp.add_argument("--image-size", type=int, default=None)
         sp.add_argument("--encoder", default="hash", help="instruction encoder")
+        sp.add_argument("--expert-noise", type=float, default=0.2,
+                        help="std of the noise added to executed expert motions while collecting (labels stay clean)")
 
     sp = sub.add_parser("collect", help="collect expert demonstrations as LIBERO HDF5")
     common(sp)

@@ -14,33 +14,42 @@ from arvla_jax.errors import ArvlaError
 from envs.experts import expert_for_task
 
 
-def make_collect_fn(env, max_steps: int):
-    """`collect(init_indices [B]) -> trajectory dict of [B, T, ...]` (jit it at the call site).
+def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
+    """`collect(init_indices [B], key) -> trajectory dict of [B, T, ...]` (jit it at the call site).
 
     Every world runs the full `max_steps`; `first_success` [B] says where each demo ends.
+    With `noise_std > 0` the executed motion (not the gripper) is perturbed by Gaussian noise
+    while the recorded label stays the expert's clean action for the visited state (DART-style
+    noise injection): the demonstrations then show how to recover from small deviations, which a
+    behaviour-cloned policy needs once its own errors compound in closed loop.
     """
     expert_cfg, expert_idx, expert_step, expert_init = expert_for_task(env)
+    motion = jnp.array([1, 1, 1, 1, 1, 1, 0], jnp.float32)
 
-    def one_world(init_index):
+    def one_world(init_index, key):
         state = env.reset_to(init_index)
 
-        def body(carry, _):
+        def body(carry, step_key):
             state, est, first_success, t = carry
             action, est = expert_step(expert_cfg, expert_idx, state.pipeline_state, est)
             record = {k: v for k, v in state.obs.items()}
             record["actions"] = action
-            state = env.step(state, action)
+            noise = noise_std * motion * jax.random.normal(step_key, (7,))
+            state = env.step(state, jnp.clip(action + noise, -1.0, 1.0))
             success = state.info["success"]
             first_success = jnp.where((first_success < 0) & success, t, first_success)
             record["success"] = success
             return (state, est, first_success, t + 1), record
 
         carry0 = (state, expert_init(), jnp.int32(-1), jnp.int32(0))
-        (state, _, first_success, _), traj = jax.lax.scan(body, carry0, None, length=max_steps)
+        (state, _, first_success, _), traj = jax.lax.scan(body, carry0, jax.random.split(key, max_steps))
         traj["first_success"] = first_success
         return traj
 
-    return jax.vmap(one_world)
+    def collect(init_indices, key):
+        return jax.vmap(one_world)(init_indices, jax.random.split(key, init_indices.shape[0]))
+
+    return collect
 
 
 def trajectories_to_episodes(traj: dict, *, keep_failures: bool = False) -> list[Episode]:
@@ -69,7 +78,7 @@ def trajectories_to_episodes(traj: dict, *, keep_failures: bool = False) -> list
 
 
 def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = None, batch_size: int = 50,
-                  seed: int = 0, progress: bool = True) -> dict:
+                  seed: int = 0, noise_std: float = 0.1, progress: bool = True) -> dict:
     """Collects `n_demos` successful expert demonstrations from the task's fixed initial states.
 
     Worlds are launched in batches over initial-state indices (cycling the table of 50); failed
@@ -82,20 +91,22 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     if not env.cfg.render:
         raise ArvlaError("demonstrations need camera images: build the env with render=True")
     max_steps = max_steps or env.task.max_steps
-    collect = jax.jit(make_collect_fn(env, max_steps))
+    collect = jax.jit(make_collect_fn(env, max_steps, noise_std))
+    key = jax.random.PRNGKey(seed)
     n_init = int(env.init_qpos.shape[0])
     episodes: list[Episode] = []
     attempts = successes = 0
     t0 = time.perf_counter()
     next_index = seed % n_init
-    bar = tqdm(total=n_demos, desc="collect", unit="demo", disable=not progress)
+    bar = tqdm(total=n_demos, desc="collect", unit="demo", disable=not progress, mininterval=2.0)
     while len(episodes) < n_demos:
         if attempts >= 4 * n_demos + batch_size:
             raise ArvlaError(f"the expert succeeded in only {successes} of {attempts} episodes; "
                              f"cannot collect {n_demos} demonstrations")
         idx = (next_index + np.arange(batch_size)) % n_init
         next_index = int(idx[-1] + 1) % n_init
-        traj = collect(jnp.asarray(idx, jnp.int32))
+        key, batch_key = jax.random.split(key)
+        traj = collect(jnp.asarray(idx, jnp.int32), batch_key)
         batch = trajectories_to_episodes(traj)
         attempts += batch_size
         successes += len(batch)
@@ -105,6 +116,7 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     bar.close()
     wall = time.perf_counter() - t0
     env_args = {"task": env.task.name, "backend": env.cfg.backend, "image_size": env.cfg.image_size,
+                "expert_noise_std": noise_std,
                 "timestep": env.cfg.timestep, "control_hz": env.cfg.control_hz}
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     write_demos(out_path, episodes, instruction=env.task.instruction, env_args=env_args,
@@ -112,4 +124,4 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     lengths = [len(e.actions) for e in episodes]
     return {"path": out_path, "n_demos": len(episodes), "expert_attempts": attempts,
             "expert_successes": successes, "expert_success_rate": successes / attempts,
-            "mean_length": float(np.mean(lengths)), "wall_s": wall}
+            "mean_length": float(np.mean(lengths)), "noise_std": noise_std, "wall_s": wall}

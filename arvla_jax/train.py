@@ -116,7 +116,7 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
               "instructions": instructions}
     log_path = os.path.join(run_dir, "train_log.jsonl")
     bar = tqdm(range(start, train_cfg.steps), desc="train", unit="step", disable=not progress,
-               initial=start, total=train_cfg.steps)
+               initial=start, total=train_cfg.steps, mininterval=2.0)
     metrics = None
     t0, n_timed = time.perf_counter(), 0
     with open(log_path, "a") as log:

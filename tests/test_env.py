@@ -27,7 +27,7 @@ def env():
 def expert_run(env):
     """The expert on 4 initial states, max 120 steps (its episodes take about 70)."""
     collect = jax.jit(make_collect_fn(env, 120))
-    return jax.device_get(collect(jnp.arange(4)))
+    return jax.device_get(collect(jnp.arange(4), jax.random.PRNGKey(0)))
 
 
 def test_unknown_task_lists_valid_names():
