@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from arvla_jax.cli import policy_config
+
 
 def device_name() -> str:
     d = jax.devices()[0]
@@ -86,8 +88,7 @@ def bench_rollout(task: str, backend: str, n_worlds: int, image_size: int, polic
     from arvla_jax.evaluate import make_policy_rollout
     from envs.libero_env import EnvConfig, LiberoEnv
 
-    cfg = policy_lib.ARVLATConfig.tiny() if policy == "tiny" else policy_lib.ARVLATConfig()
-    cfg = cfg.__class__(**{**cfg.__dict__, "image_size": image_size})
+    cfg = policy_config(policy, image_size)
     env = LiberoEnv(EnvConfig(task=task, backend=backend, render=True, image_size=image_size))
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
     stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32), passthrough=np.zeros(7, bool))
@@ -108,8 +109,7 @@ def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10
     from arvla_jax.data import WindowedDataset
     from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
 
-    cfg = policy_lib.ARVLATConfig.tiny() if policy == "tiny" else policy_lib.ARVLATConfig()
-    cfg = cfg.__class__(**{**cfg.__dict__, "image_size": image_size})
+    cfg = policy_config(policy, image_size)
     n_frames = 2000
     rng = np.random.default_rng(0)
     ds = WindowedDataset(
@@ -122,17 +122,21 @@ def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10
     opt = make_optimizer(tcfg)
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
     opt_state = opt.init(params)
-    step = make_train_step(cfg, opt, batch_size)
+    step = jax.jit(make_train_step(cfg, opt, batch_size))
     lang = jnp.zeros((1, cfg.lang_dim))
-
-    def run(params, opt_state, key):
-        def body(carry, k):
-            p, o = carry
-            p, o, m = step(p, o, ds, lang, k)
-            return (p, o), m["loss"]
-        return jax.lax.scan(body, (params, opt_state), jax.random.split(key, n_steps))[1]
-
-    compile_s, wall = _timeit(run, params, opt_state, jax.random.PRNGKey(1))
+    key = jax.random.PRNGKey(1)
+    # The same host loop over one jitted step as train.train (XLA:CPU runs conv gradients far
+    # slower inside lax.scan, so the training loop does not scan over steps).
+    t0 = time.perf_counter()
+    compiled = step.lower(params, opt_state, ds, lang, key).compile()
+    compile_s = time.perf_counter() - t0
+    params, opt_state, m = compiled(params, opt_state, ds, lang, key)  # burn-in
+    jax.block_until_ready(m)
+    t0 = time.perf_counter()
+    for i in range(n_steps):
+        params, opt_state, m = compiled(params, opt_state, ds, lang, jax.random.fold_in(key, i))
+    jax.block_until_ready(m)
+    wall = time.perf_counter() - t0
     return {"bench": "train", "policy": policy, "batch_size": batch_size, "image_size": image_size,
             "params": policy_lib.param_count(params), "compile_s": compile_s,
             "samples_per_s": batch_size * n_steps / wall, "steps_per_s": n_steps / wall}

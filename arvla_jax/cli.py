@@ -55,9 +55,14 @@ def _backend(name: str) -> str:
 
 
 def _policy_cfg(preset: Preset, image_size: int):
+    return policy_config(preset.policy, image_size)
+
+
+def policy_config(size: str, image_size: int):
+    """The presets' ARVLAT configuration: `size` is "tiny" or "default"."""
     from arvla_jax.policy import ARVLATConfig
 
-    cfg = ARVLATConfig.tiny() if preset.policy == "tiny" else ARVLATConfig()
+    cfg = ARVLATConfig.tiny() if size == "tiny" else ARVLATConfig()
     # Spatial-softmax pooling keeps where things are in the image, which a pick-and-place policy
     # needs; global average pooling throws it away.
     return dataclasses.replace(cfg, image_size=image_size, vision_pool="spatial_softmax")
