@@ -246,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--run-dir", default=run_dir_default, help="where outputs go")
         sp.add_argument("--image-size", type=int, default=None)
         sp.add_argument("--encoder", default="hash", help="instruction encoder")
-        sp.add_argument("--expert-noise", type=float, default=0.2,
+        sp.add_argument("--expert-noise", type=float, default=0.05,
                         help="std of the noise added to executed expert motions while collecting (labels stay clean)")
 
     sp = sub.add_parser("collect", help="collect expert demonstrations as LIBERO HDF5")

@@ -78,7 +78,7 @@ def trajectories_to_episodes(traj: dict, *, keep_failures: bool = False) -> list
 
 
 def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = None, batch_size: int = 50,
-                  seed: int = 0, noise_std: float = 0.1, progress: bool = True) -> dict:
+                  seed: int = 0, noise_std: float = 0.05, progress: bool = True) -> dict:
     """Collects `n_demos` successful expert demonstrations from the task's fixed initial states.
 
     Worlds are launched in batches over initial-state indices (cycling the table of 50); failed
