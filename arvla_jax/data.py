@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -37,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from arvla_jax.fileio import atomic_write
 from arvla_jax.errors import ArvlaError
 
 FORMAT_VERSION = 1
@@ -167,10 +167,7 @@ def write_demos(
     except TypeError as err:
         raise ArvlaError(f"write_demos: env_args must be JSON-serialisable: {err}") from None
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_write(path) as tmp_name:
         with h5py.File(tmp_name, "w") as f:
             data = f.create_group("data")
             data.attrs["problem_info"] = json.dumps(problem_info)
@@ -191,20 +188,6 @@ def write_demos(
                     else:
                         demo.create_dataset(key, data=arr)
             f.flush()
-        with open(tmp_name, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)  # make the rename itself durable
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
     return path
 
 

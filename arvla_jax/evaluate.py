@@ -17,6 +17,7 @@ import numpy as np
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax.errors import ArvlaError
+from arvla_jax.fileio import atomic_write
 
 CAMERA_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
 
@@ -111,11 +112,9 @@ def format_table(rows: list[dict]) -> str:
 
 
 def write_json(path: str, payload) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        with open(tmp, "w") as f:
+            json.dump(payload, f, indent=2)
 
 
 def timed(fn, *args):

@@ -21,6 +21,7 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax.data import make_windowed_dataset
+from arvla_jax.evaluate import write_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,9 +87,7 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     os.makedirs(run_dir, exist_ok=True)
     ckpt_dir = os.path.join(run_dir, "checkpoints")
     config = run_config(policy_cfg, task_names, encoder.name)
-    with open(os.path.join(run_dir, "run_config.json.tmp"), "w") as f:
-        json.dump({**config, "train": dataclasses.asdict(train_cfg)}, f, indent=2)
-    os.replace(os.path.join(run_dir, "run_config.json.tmp"), os.path.join(run_dir, "run_config.json"))
+    write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
     all_actions = np.concatenate([e.actions for e in episodes], 0)
     stats = norm_lib.fit_action_stats(all_actions)
     ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids)

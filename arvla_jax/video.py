@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import cv2
 import numpy as np
 
+from arvla_jax.fileio import atomic_write
 from arvla_jax.errors import ArvlaError
 
 CAPTION_HEIGHT = 14  # px of caption strip above each tile at scale 1
@@ -47,10 +47,7 @@ def write_mp4(path: str | os.PathLike, frames, fps: int = 20, scale: int = 1) ->
         frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)))
         h, w = h + h % 2, w + w % 2
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.mp4", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_write(path, suffix=".tmp.mp4") as tmp_name:
         writer = cv2.VideoWriter(tmp_name, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
         if not writer.isOpened():
             raise ArvlaError(f"OpenCV cannot open an mp4v writer for {str(path)!r} ({w}x{h} at {fps} fps)")
@@ -59,13 +56,6 @@ def write_mp4(path: str | os.PathLike, frames, fps: int = 20, scale: int = 1) ->
                 writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
         finally:
             writer.release()
-        with open(tmp_name, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
     return path
 
 

@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from arvla_jax.errors import ArvlaError
+from arvla_jax.fileio import atomic_write
 from envs.scene import build_scene
 from envs.tasks.base import INIT_STATE_DIR, TaskSpec, init_state_path
 
@@ -85,7 +86,6 @@ def generate_and_save(task: TaskSpec) -> str:
     qpos = sample_init_states(task)
     os.makedirs(INIT_STATE_DIR, exist_ok=True)
     path = init_state_path(task)
-    tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, qpos=qpos, task=task.name, seed=task.seed)
-    os.replace(tmp, path)
+    with atomic_write(path, suffix=".tmp.npz") as tmp:
+        np.savez_compressed(tmp, qpos=qpos, task=task.name, seed=task.seed)
     return path
