@@ -136,10 +136,11 @@ def _from_mjx(physics: Physics, d, ctrl) -> PhysState:
                                       int(m.site_bodyid[physics.tcp_site]))
     nbody = m.nbody
     body_contact = jnp.zeros((nbody, nbody), bool)
-    if d.contact.dist.shape[0]:
+    contact = d._impl.contact if hasattr(d, "_impl") else d.contact
+    if contact.dist.shape[0]:
         geom_body = jnp.asarray(m.geom_bodyid)
-        b1, b2 = geom_body[d.contact.geom1], geom_body[d.contact.geom2]
-        active = d.contact.dist < 0
+        b1, b2 = geom_body[contact.geom1], geom_body[contact.geom2]
+        active = contact.dist < 0
         body_contact = body_contact.at[b1, b2].max(active).at[b2, b1].max(active)
     return PhysState(
         time=d.time, qpos=d.qpos, qvel=d.qvel, ctrl=ctrl, xpos=d.xpos, xquat=d.xquat,
