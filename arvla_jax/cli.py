@@ -158,7 +158,8 @@ def cmd_eval(args) -> dict:
     from arvla_jax.policy import ARVLATConfig
 
     policy_cfg = ARVLATConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in run_cfg["policy"].items()})
-    params, stats, extras, _ = load_policy(args.run_dir, policy_cfg)
+    expected = {k: run_cfg[k] for k in ("policy", "tasks", "encoder")}
+    params, stats, extras, _ = load_policy(args.run_dir, policy_cfg, expected_config=expected)
     env = _env(args.task, args.backend, policy_cfg.image_size)
     if env.task.instruction not in extras["instructions"]:
         print(f"note: task {env.task.name!r} was not in the training set {extras['instructions']}")
