@@ -264,7 +264,8 @@ def paraphrase(key: jax.Array, instruction_ids: jax.Array, table: jax.Array, cou
     """
     if jnp.ndim(table) != 2 or tuple(jnp.shape(counts)) != (jnp.shape(table)[0],):
         raise ArvlaError(
-            f"table must be [n, max_variants] and counts [n]; got {tuple(jnp.shape(table))} and {tuple(jnp.shape(counts))}"
+            "table must be [n, max_variants] and counts [n]; "
+            f"got {tuple(jnp.shape(table))} and {tuple(jnp.shape(counts))}"
         )
     instruction_ids = jnp.asarray(instruction_ids, jnp.int32)
     n_variants = jnp.asarray(counts, jnp.int32)[instruction_ids]  # [B]

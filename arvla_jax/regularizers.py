@@ -191,7 +191,8 @@ def info_nce(
     """
     if jnp.ndim(z_a) != 2 or jnp.shape(z_a) != jnp.shape(z_b):
         raise ArvlaError(
-            f"z_a and z_b must both be [B, D] with the same shape; got {tuple(jnp.shape(z_a))} and {tuple(jnp.shape(z_b))}"
+            "z_a and z_b must both be [B, D] with the same shape; "
+            f"got {tuple(jnp.shape(z_a))} and {tuple(jnp.shape(z_b))}"
         )
     if not temperature > 0.0:
         raise ArvlaError(f"temperature must be > 0, got {temperature}")
@@ -240,7 +241,8 @@ def total_loss(bc_loss: jax.Array, terms: Mapping[str, jax.Array], cfg: SpinVLAC
         if not switches[name]:
             continue
         if name not in terms:
-            raise ArvlaError(f"use_{name}=True but terms has no {name!r}; given: {', '.join(sorted(terms)) or '(none)'}")
+            given = ", ".join(sorted(terms)) or "(none)"
+            raise ArvlaError(f"use_{name}=True but terms has no {name!r}; given: {given}")
         loss = loss + weights[name] * metrics[f"{name}_loss"]
     metrics["loss"] = loss
     return loss, metrics

@@ -1,7 +1,6 @@
 """Augmentations: crop geometry against a float64 NumPy bilinear reference, jitter and noise
 statistics, paraphrase draws; everything under jit."""
 
-import functools
 import math
 
 import jax
@@ -131,7 +130,8 @@ def test_action_noise_statistics():
     diff = np.asarray(noisy - actions, np.float64)
     np.testing.assert_allclose(diff.std(), 0.01, rtol=0.03)  # 3584 samples: std error about 1.2%
     assert abs(diff.mean()) < 3 * 0.01 / np.sqrt(diff.size)
-    np.testing.assert_array_equal(np.asarray(augment.action_noise(jax.random.key(9), actions, 0.0)), np.asarray(actions))
+    silent = augment.action_noise(jax.random.key(9), actions, 0.0)
+    np.testing.assert_array_equal(np.asarray(silent), np.asarray(actions))
 
 
 def test_paraphrase_table_and_draws():

@@ -64,7 +64,9 @@ def test_consistency_masked_matches_least_squares_and_ignores_padding():
     np.testing.assert_allclose(float(got), _np_consistency(pred, basis, mask), rtol=RTOL)
     # padded values do not matter
     scrambled = np.where(mask[..., None], pred, 1e3 * rng.standard_normal(pred.shape))
-    again = reg.consistency_loss(jnp.asarray(scrambled, jnp.float32), jnp.asarray(basis, jnp.float32), jnp.asarray(mask))
+    again = reg.consistency_loss(
+        jnp.asarray(scrambled, jnp.float32), jnp.asarray(basis, jnp.float32), jnp.asarray(mask)
+    )
     np.testing.assert_allclose(float(again), float(got), rtol=RTOL)
     # an all-True mask is the unmasked loss
     full = reg.consistency_loss(jnp.asarray(pred, jnp.float32), jnp.asarray(basis, jnp.float32), jnp.ones((B, T), bool))
@@ -143,7 +145,9 @@ def test_temporal_matches_eq5():
     start = rng.standard_normal((B, 1, D_ACT))
     following = np.concatenate([start, start + np.cumsum(v_bar, axis=0)[None]], axis=1)
     assert float(reg.temporal_loss(jnp.asarray(following, jnp.float32), jnp.asarray(v_bar, jnp.float32))) < 1e-9
-    grad = jax.grad(reg.temporal_loss)(jnp.asarray(pred, jnp.float32), jnp.asarray(v_bar, jnp.float32), jnp.asarray(mask))
+    grad = jax.grad(reg.temporal_loss)(
+        jnp.asarray(pred, jnp.float32), jnp.asarray(v_bar, jnp.float32), jnp.asarray(mask)
+    )
     assert np.all(np.isfinite(np.asarray(grad)))
     assert np.all(np.asarray(grad)[4] == 0.0)  # the all-padding row gets no gradient
 
