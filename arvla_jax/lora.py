@@ -238,7 +238,8 @@ def _add_deltas(policy_params: PyTree, lora_params: dict, cfg: LoRAConfig, sign:
         a = factors["A"]
         if keep is not None:
             a = a * keep[adapter_key][None, :]  # [r, in]
-        delta = (sign * cfg.scale) * (factors["B"] @ a).T  # [in, out]
+        # full float32: a TF32 product would round B off the spectral subspace
+        delta = (sign * cfg.scale) * jnp.matmul(factors["B"], a, precision=jax.lax.Precision.HIGHEST).T  # [in, out]
         start = 0
         for member in _members(adapter_key):
             parts = member.split(".")
@@ -339,7 +340,7 @@ def spectral_projector(action_basis, keys: Sequence[str] = (ACTION_HEAD,)) -> Ca
     basis = jnp.asarray(action_basis, jnp.float32)
     if basis.ndim != 2:
         raise ArvlaError(f"action_basis must be [d, k_d]; got shape {tuple(basis.shape)}")
-    projector = basis @ basis.T  # [d, d]
+    projector = jnp.matmul(basis, basis.T, precision=jax.lax.Precision.HIGHEST)  # [d, d]
     keys = tuple(keys)
 
     def projector_fn(tree: dict) -> dict:
@@ -356,7 +357,8 @@ def spectral_projector(action_basis, keys: Sequence[str] = (ACTION_HEAD,)) -> Ca
                 raise ArvlaError(
                     f"LoRA entry {k!r} has B {jnp.shape(b)}; the action basis is for d={projector.shape[0]}"
                 )
-            out[k] = dict(tree[k], B=(projector @ b).astype(b.dtype))
+            projected = jnp.matmul(projector, b, precision=jax.lax.Precision.HIGHEST)  # [d, r]
+            out[k] = dict(tree[k], B=projected.astype(b.dtype))
         return out
 
     return projector_fn

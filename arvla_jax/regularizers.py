@@ -30,6 +30,7 @@ import jax.numpy as jnp
 from arvla_jax import nn
 from arvla_jax.errors import ArvlaError
 
+_EXACT = jax.lax.Precision.HIGHEST  # full float32 matmuls (no TF32/bf16 passes on GPUs) for the projections
 TERMS = ("infonce", "consist", "temporal")  # the keys `total_loss` accepts in `terms`
 _RIDGE = 1e-6  # Tikhonov term of the masked least-squares fit in `consistency_loss`
 
@@ -111,17 +112,17 @@ def consistency_loss(pred_actions: jax.Array, basis: jax.Array, mask: jax.Array 
     vec = pred_actions.reshape(batch, horizon * dim).astype(jnp.float32)  # [B, T*d]
     basis = jnp.asarray(basis, jnp.float32)
     if mask is None:
-        coords = vec @ basis  # [B, k]
-        residual = vec - coords @ basis.T  # [B, T*d]
+        coords = jnp.matmul(vec, basis, precision=_EXACT)  # [B, k]
+        residual = vec - jnp.matmul(coords, basis.T, precision=_EXACT)  # [B, T*d]
         return jnp.mean(jnp.sum(jnp.square(residual), axis=-1))
     step_mask = _check_mask(mask, batch, horizon)  # [B, T]
     entry_mask = jnp.repeat(step_mask, dim, axis=1).astype(jnp.float32)  # [B, T*d]
     masked_basis = entry_mask[:, :, None] * basis[None]  # [B, T*d, k]
-    gram = jnp.einsum("bnk,bnj->bkj", masked_basis, masked_basis)  # [B, k, k]
+    gram = jnp.einsum("bnk,bnj->bkj", masked_basis, masked_basis, precision=_EXACT)  # [B, k, k]
     gram = gram + _RIDGE * jnp.eye(basis.shape[1], dtype=jnp.float32)
-    rhs = jnp.einsum("bnk,bn->bk", masked_basis, vec)  # [B, k]
+    rhs = jnp.einsum("bnk,bn->bk", masked_basis, vec, precision=_EXACT)  # [B, k]
     coords = jnp.linalg.solve(gram, rhs[..., None])[..., 0]  # [B, k]
-    residual = entry_mask * (vec - coords @ basis.T)  # [B, T*d]
+    residual = entry_mask * (vec - jnp.matmul(coords, basis.T, precision=_EXACT))  # [B, T*d]
     per_traj = jnp.sum(jnp.square(residual), axis=-1)  # [B]
     return _mean_over_valid(per_traj, jnp.any(step_mask, axis=1))
 
