@@ -154,7 +154,7 @@ def test_dropout_drops_input_features_of_the_branch(params):
         np.testing.assert_allclose(x @ (w0 + delta), x @ w0 + branch, rtol=1e-4, atol=1e-4)
         dropped += int((~kept).sum())
         total += kept.size
-    assert abs(dropped / total - cfg.dropout) < 0.06  # 512 features
+    assert total == 320 and abs(dropped / total - cfg.dropout) < 0.07  # 3 std of a binomial over 320 features
     other = lora.apply_lora(params, lp, cfg, key=jax.random.key(5), train=True)
     ff_out = "encoder.layers.0.ff.layers.1.w".split(".")
     assert not np.array_equal(lora._get(other, ff_out), lora._get(merged, ff_out))
