@@ -36,7 +36,10 @@ Two recurrences compute the same table (`method=`), both a `lax.scan` holding on
 cumulative min, D[i, j] = S_j + min_{k<=j} (a_k - S_k) with S the row's running cost and
 a_k = c_ik + min(D[i-1, k-1], D[i-1, k]). "wavefront" scans the n + m - 1 anti-diagonals, each a
 vector of the band's cells with one parity of j - i. The band's storage is static: 2r + 1 cells
-plus the largest length difference allowed, `max_len_diff` (see `dtw_distance`).
+plus the largest length difference allowed, `max_len_diff` (see `dtw_distance`). Measured on a
+shared 2-core CPU for all 4950 pairs of 100 trajectories of 300 x 7 frames, radius 10, the
+wavefront took about 0.3-0.4 s and the rows scan about 0.9 s (its two prefix scans per row cost
+more than twice the steps), so "wavefront" is the default; benchmarks/bench_dtw.py measures both.
 
 **Affinity.** Eq. (3) as printed: W_ij = s_i s_j exp(-d_ij / (2 sigma^2)) + eps delta_ij, with the
 Gaussian applied to d, not d^2, and sigma the median of the non-zero DTW distances between
@@ -70,7 +73,7 @@ from arvla_jax.errors import ArvlaError
 from arvla_jax.fileio import atomic_write
 
 DTW_COSTS = ("euclidean", "sqeuclidean_sqrt", "cityblock")
-DTW_METHODS = ("rows", "wavefront")
+DTW_METHODS = ("wavefront", "rows")
 KERNELS = ("paper", "squared")
 BANK_FORMAT = "arvla-spectral-bank"
 BANK_VERSION = 1
@@ -80,13 +83,13 @@ BANK_VERSION = 1
 
 
 def _frame_cost(a, b, cost: str):
-    """Cost between frames a [..., d] and b [..., d] -> [...] (before the final transform)."""
+    """Cost between frames a [..., d, P] and b [..., d, P] -> [..., P] (before the final sqrt)."""
     diff = a - b
     if cost == "euclidean":
-        return jnp.sqrt(jnp.sum(diff * diff, axis=-1))
+        return jnp.sqrt(jnp.sum(diff * diff, axis=-2))
     if cost == "sqeuclidean_sqrt":
-        return jnp.sum(diff * diff, axis=-1)
-    return jnp.sum(jnp.abs(diff), axis=-1)  # cityblock
+        return jnp.sum(diff * diff, axis=-2)
+    return jnp.sum(jnp.abs(diff), axis=-2)  # cityblock
 
 
 def _check_dtw_args(radius, cost, method, max_len_diff):
@@ -107,12 +110,12 @@ def _check_traj(name, x, mask):
         raise ArvlaError(f"{name} must be [T, d], got shape {tuple(x.shape)}")
     if x.shape[0] == 0:
         raise ArvlaError(f"{name} has no frames (shape {tuple(x.shape)})")
-    if mask is not None and tuple(mask.shape) != (x.shape[0],):
-        raise ArvlaError(f"mask for {name} must be [{x.shape[0]}], got shape {tuple(mask.shape)}")
+    if mask is not None and tuple(np.shape(mask)) != (x.shape[0],):
+        raise ArvlaError(f"mask for {name} must be [{x.shape[0]}], got shape {tuple(np.shape(mask))}")
 
 
 def _compact(x, mask):
-    """Valid frames moved to the front, in order, and their count: ([T, d], int32 scalar)."""
+    """Valid frames of x [T, d] moved to the front, in order, and their count -> ([T, d], int32 [])."""
     if mask is None:
         return x, jnp.int32(x.shape[0])
     mask = jnp.asarray(mask, bool)
@@ -126,64 +129,85 @@ def _band_storage(t1: int, t2: int, radius: int, max_len_diff: int):
     return -min(t1 - 1, half), min(t2 - 1, half)
 
 
+# The two recurrences below work on P pairs at once with the pair axis last (x [T1, d, P],
+# y [T2, d, P], lengths [P], band state [W, P]): every step's arithmetic then vectorises over
+# pairs. On CPU this ran 2.8x faster than vmapping a one-pair scan, whose batch axis comes first.
+
+
 def _dtw_rows(x, y, n, m, lo, hi, kl, kh, cost):
-    t1 = x.shape[0]
+    t1, n_pairs = x.shape[0], x.shape[2]
     width = kh - kl + 1
-    offs = jnp.arange(kl, kh + 1)  # k = j - i of each stored cell
-    in_band = (offs >= lo) & (offs <= hi)
+    offs = jnp.arange(kl, kh + 1)[:, None]  # [W, 1], k = j - i of each stored cell
+    in_band = (offs >= lo) & (offs <= hi)  # [W, P]
     # row j of y sits at j - kl; the tail pad keeps every row's window inside (no clamped start)
-    y_pad = jnp.pad(y, ((-kl, kh + max(0, t1 - y.shape[0])), (0, 0)))
-    inf = jnp.asarray(jnp.inf, x.dtype)
-    inf1 = jnp.full((1,), jnp.inf, x.dtype)
+    y_pad = jnp.pad(y, ((-kl, kh + max(0, t1 - y.shape[0])), (0, 0), (0, 0)))
+    inf1 = jnp.full((1, n_pairs), jnp.inf, x.dtype)
+    end = jnp.clip(m - n - kl, 0, width - 1)[None]  # [1, P]
 
     def row(carry, inputs):
         prev, out = carry  # prev[k - kl] = D[i-1, i-1+k]
         i, x_i = inputs
         j = i + offs
         valid = in_band & (j >= 0) & (j < m) & (i < n)
-        c = _frame_cost(x_i, lax.dynamic_slice_in_dim(y_pad, i, width), cost)  # [W]
+        c = _frame_cost(x_i, lax.dynamic_slice_in_dim(y_pad, i, width), cost)  # [W, P]
         up = jnp.concatenate([prev[1:], inf1])  # D[i-1, j]
-        a = jnp.where(valid, c + jnp.minimum(prev, up), inf)  # best entry into (i, j) from row i-1
-        run = jnp.cumsum(jnp.where(valid, c, 0.0))
-        cur = jnp.where(valid, run + lax.cummin(a - run), inf)  # then any run of horizontal steps
-        out = jnp.where(i == n - 1, cur[jnp.clip(m - n - kl, 0, width - 1)], out)
+        a = jnp.where(valid, c + jnp.minimum(prev, up), jnp.inf)  # best entry into (i, j) from row i-1
+        # lax.cumsum/cummin lower to an O(W^2) reduce_window on CPU; the scan is O(W log W)
+        run = lax.associative_scan(jnp.add, jnp.where(valid, c, 0.0), axis=0)
+        cur = jnp.where(valid, run + lax.associative_scan(jnp.minimum, a - run, axis=0), jnp.inf)
+        out = jnp.where(i == n - 1, jnp.take_along_axis(cur, end, 0)[0], out)
         return (cur, out), None
 
-    init = jnp.full((width,), jnp.inf, x.dtype).at[-kl].set(0.0)  # D[-1, -1] = 0
-    (_, out), _ = lax.scan(row, (init, inf), (jnp.arange(t1), x))
+    init = jnp.full((width, n_pairs), jnp.inf, x.dtype).at[-kl].set(0.0)  # D[-1, -1] = 0
+    out = jnp.full((n_pairs,), jnp.inf, x.dtype)
+    (_, out), _ = lax.scan(row, (init, out), (jnp.arange(t1), x))
     return out
 
 
 def _dtw_wavefront(x, y, n, m, lo, hi, kl, kh, cost):
-    t1, t2 = x.shape[0], y.shape[0]
+    t1, t2, n_pairs = x.shape[0], y.shape[0], x.shape[2]
+    steps = t1 + t2 - 1
     width = (kh - kl) // 2 + 1
-    p = jnp.arange(width)
-    inf = jnp.asarray(jnp.inf, x.dtype)
-    inf1 = jnp.full((1,), jnp.inf, x.dtype)
+    p = jnp.arange(width)[:, None]  # [W, 1]
+    inf1 = jnp.full((1, n_pairs), jnp.inf, x.dtype)
+    # cell p of diagonal s is (i0 - p, j0 + p): x read backwards, y forwards, both as one
+    # contiguous window; i0 and j0 are monotone in s, so the pads come from the end diagonals
+    ends = [0, min(1, steps - 1), max(steps - 2, 0), steps - 1]
+    i0s = [(s - kl - (s - kl) % 2) // 2 for s in ends]
+    j0s = [(s + kl + (s - kl) % 2) // 2 for s in ends]
+    x_front = max(0, max(i0s) - (t1 - 1))
+    y_front = max(0, -min(j0s))
+    x_rev = jnp.pad(x[::-1], ((x_front, max(0, width - 1 - min(i0s))), (0, 0), (0, 0)))
+    y_pad = jnp.pad(y, ((y_front, max(0, max(j0s) + width - t2)), (0, 0), (0, 0)))
 
     def diagonal(carry, s):
-        prev2, prev1, out = carry  # anti-diagonals s-2 and s-1
+        prev2, prev1, out = carry  # anti-diagonals s-2 and s-1, [W, P]
         par = (s - kl) % 2
         k = kl + par + 2 * p  # offsets j - i with the parity of s
-        i, j = (s - k) // 2, (s + k) // 2
+        i0, j0 = (s - kl - par) // 2, (s + kl + par) // 2
+        i, j = i0 - p, j0 + p
         valid = (k <= kh) & (k >= lo) & (k <= hi) & (i >= 0) & (i < n) & (j >= 0) & (j < m)
-        c = _frame_cost(x[jnp.clip(i, 0, t1 - 1)], y[jnp.clip(j, 0, t2 - 1)], cost)
+        x_win = lax.dynamic_slice_in_dim(x_rev, t1 - 1 - i0 + x_front, width)
+        y_win = lax.dynamic_slice_in_dim(y_pad, j0 + y_front, width)
+        c = _frame_cost(x_win, y_win, cost)  # [W, P]
         # on diagonal s-1, offsets k-1 and k+1 sit at p-1, p (par 0) or p, p+1 (par 1)
         side = jnp.where(par == 0, jnp.concatenate([inf1, prev1[:-1]]), jnp.concatenate([prev1[1:], inf1]))
-        cur = jnp.where(valid, c + jnp.minimum(prev2, jnp.minimum(prev1, side)), inf)
-        p_end = jnp.clip((m - n - kl - par) // 2, 0, width - 1)
-        out = jnp.where(s == n + m - 2, cur[p_end], out)
+        cur = jnp.where(valid, c + jnp.minimum(prev2, jnp.minimum(prev1, side)), jnp.inf)
+        p_end = jnp.clip((m - n - kl - par) // 2, 0, width - 1)[None]
+        out = jnp.where(s == n + m - 2, jnp.take_along_axis(cur, p_end, 0)[0], out)
         return (prev1, cur, out), None
 
     par0 = (-kl) % 2
-    prev2 = jnp.full((width,), jnp.inf, x.dtype).at[(-kl - par0) // 2].set(0.0)  # D[-1, -1] = 0
-    prev1 = jnp.full((width,), jnp.inf, x.dtype)
-    (_, _, out), _ = lax.scan(diagonal, (prev2, prev1, inf), jnp.arange(t1 + t2 - 1))
+    prev2 = jnp.full((width, n_pairs), jnp.inf, x.dtype).at[(-kl - par0) // 2].set(0.0)  # D[-1, -1] = 0
+    prev1 = jnp.full((width, n_pairs), jnp.inf, x.dtype)
+    out = jnp.full((n_pairs,), jnp.inf, x.dtype)
+    (_, _, out), _ = lax.scan(diagonal, (prev2, prev1, out), jnp.arange(steps))
     return out
 
 
-def _dtw_core(x, y, n, m, radius, cost, method, max_len_diff):
-    """Banded DTW of the first n frames of x [T1, d] and first m of y [T2, d]; static band storage."""
+def _dtw_batch(x, y, n, m, radius, cost, method, max_len_diff):
+    """Banded DTW of the first n[p] frames of x[:, :, p] and the first m[p] of y[:, :, p]:
+    x [T1, d, P], y [T2, d, P], n, m int32 [P] -> [P]."""
     kl, kh = _band_storage(x.shape[0], y.shape[0], radius, max_len_diff)
     lo = -(radius + jnp.maximum(0, n - m))
     hi = radius + jnp.maximum(0, m - n)
@@ -206,7 +230,7 @@ def dtw_distance(
     mask_y=None,
     radius: int = 10,
     cost: str = "euclidean",
-    method: str = "rows",
+    method: str = "wavefront",
     max_len_diff: int | None = None,
 ):
     """Exact Sakoe-Chiba-banded DTW between the valid frames of x [T1, d] and y [T2, d] -> [].
@@ -233,7 +257,7 @@ def dtw_distance(
         max_len_diff = max(x.shape[0], y.shape[0]) - 1 if masked else abs(x.shape[0] - y.shape[0])
     x, n = _compact(x.astype(dtype), mask_x)
     y, m = _compact(y.astype(dtype), mask_y)
-    return _dtw_core(x, y, n, m, radius, cost, method, max_len_diff)
+    return _dtw_batch(x[:, :, None], y[:, :, None], n[None], m[None], radius, cost, method, max_len_diff)[0]
 
 
 def pairwise_dtw(
@@ -241,19 +265,21 @@ def pairwise_dtw(
     masks=None,
     radius: int = 10,
     cost: str = "euclidean",
-    method: str = "rows",
+    method: str = "wavefront",
     max_len_diff: int | None = None,
     batch_size: int | None = None,
 ):
     """All-pairs banded DTW of trajs [N, T, d] with masks [N, T] (None = all valid) -> [N, N].
 
-    Only the N (N - 1) / 2 pairs i < j are computed (vmapped, or `lax.map` over chunks of
-    `batch_size` pairs to bound memory) and mirrored: the result is exactly symmetric with a zero
-    diagonal. Other arguments as in `dtw_distance`; without masks the lengths are equal and
-    max_len_diff defaults to 0.
+    Only the N (N - 1) / 2 pairs i < j are computed, all at once (batched along a trailing pair
+    axis) or `lax.map`ped over chunks of `batch_size` pairs to bound memory, then mirrored: the
+    result is exactly symmetric with a zero diagonal. Other arguments as in `dtw_distance`;
+    without masks all lengths are T and max_len_diff defaults to 0.
     """
     _check_dtw_args(radius, cost, method, max_len_diff)
-    if batch_size is not None and (not isinstance(batch_size, (int, np.integer)) or batch_size < 1):
+    if batch_size is not None and (
+        isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1
+    ):
         raise ArvlaError(f"batch_size must be None or an int >= 1, got {batch_size!r}")
     trajs = jnp.asarray(trajs)
     if trajs.ndim != 3 or trajs.shape[1] == 0:
@@ -271,16 +297,20 @@ def pairwise_dtw(
     rows, cols = np.triu_indices(n_traj, 1)
     if rows.size == 0:
         return jnp.zeros((n_traj, n_traj), trajs.dtype)
+    frames = jnp.transpose(trajs, (1, 2, 0))  # [T, d, N]
 
-    def pair(ij):
-        a, b = ij[0], ij[1]
-        return _dtw_core(trajs[a], trajs[b], lengths[a], lengths[b], radius, cost, method, max_len_diff)
+    def pairs(a, b):  # a, b int32 [P] -> [P]
+        return _dtw_batch(frames[:, :, a], frames[:, :, b], lengths[a], lengths[b], radius, cost, method, max_len_diff)
 
-    pairs = jnp.stack([jnp.asarray(rows, jnp.int32), jnp.asarray(cols, jnp.int32)], axis=1)  # [P, 2]
-    if batch_size is None:
-        vals = jax.vmap(pair)(pairs)
+    if batch_size is None or batch_size >= rows.size:
+        vals = pairs(jnp.asarray(rows, jnp.int32), jnp.asarray(cols, jnp.int32))
     else:
-        vals = lax.map(pair, pairs, batch_size=batch_size)
+        n_chunks = -(-rows.size // batch_size)
+        fill = n_chunks * batch_size - rows.size  # padded with copies of pair (0, 1), dropped below
+        a = np.concatenate([rows, np.zeros(fill, rows.dtype)]).reshape(n_chunks, batch_size)
+        b = np.concatenate([cols, np.ones(fill, cols.dtype)]).reshape(n_chunks, batch_size)
+        vals = lax.map(lambda ab: pairs(ab[0], ab[1]), jnp.asarray(np.stack([a, b], 1), jnp.int32))
+        vals = vals.reshape(-1)[: rows.size]
     dist = jnp.zeros((n_traj, n_traj), vals.dtype)
     return dist.at[rows, cols].set(vals).at[cols, rows].set(vals)
 
@@ -357,7 +387,7 @@ def laplacian_spectrum(laplacian):
 class KChoice(NamedTuple):
     k: jax.Array  # int32 [], k* = clip(max(k_variance, k_gap), min(min_k, N), max_k)
     k_variance: jax.Array  # int32 [], fewest leading components holding >= `variance` of the eigen-mass
-    k_gap: jax.Array  # int32 [], components before the largest eigen-gap in the first part of the spectrum
+    k_gap: jax.Array  # int32 [], components before the largest eigen-gap in the searched range
 
 
 def choose_k(eigvals, variance: float = 0.85, gap_fraction: float = 1.0 / 3.0, min_k: int = 3, max_k=None):
@@ -367,10 +397,16 @@ def choose_k(eigvals, variance: float = 0.85, gap_fraction: float = 1.0 / 3.0, m
     D^-1/2 W D^-1/2 in decreasing order (clipped at 0: eq. 3's kernel need not be PSD). Read as
     kernel PCA, mu_i is the variance along the i-th principal direction of the demos in the kernel's
     feature space, so k_variance is the least k with sum_{i<=k} mu_i >= variance * sum_i mu_i.
-    Gap: over the first G = max(1, floor(gap_fraction * N)) eigenvalue gaps lambda_{k+1} - lambda_k
-    (k = 1..G, never past N - 1), k_gap is the k of the largest (the first on ties): the components
-    before the gap. "At least 85%" makes the variance share a floor, so k* = max(k_variance, k_gap),
-    then at least min_k and at most max_k (default N); with fewer than min_k demos, k* = N.
+
+    Gap: k_gap is the k of the largest gap lambda_{k+1} - lambda_k (the first on ties) for k from
+    min_k to G = max(min_k, floor(gap_fraction * N)), never past N - 1: the components before the
+    largest gap within the first third of the spectrum. The minimum of components is applied to
+    the search, not only to its result: lambda_1 = 0 for any connected graph, and with the median
+    bandwidth the step from 0 to lambda_2 was the largest gap in every clustered test set, which
+    would make the criterion always say 1.
+
+    "At least 85%" makes the variance share a floor, so k* = max(k_variance, k_gap), then at least
+    min_k and at most max_k (default N); with N <= min_k demos, k* = N.
     """
     eigvals = jnp.asarray(eigvals)
     if eigvals.ndim != 1 or eigvals.shape[0] == 0:
@@ -380,20 +416,24 @@ def choose_k(eigvals, variance: float = 0.85, gap_fraction: float = 1.0 / 3.0, m
     if not 0.0 < gap_fraction <= 1.0:
         raise ArvlaError(f"gap_fraction must be in (0, 1], got {gap_fraction!r}")
     n = eigvals.shape[0]
-    max_k = n if max_k is None else int(max_k)
-    if not 1 <= max_k <= n or min_k < 1:
-        raise ArvlaError(f"need min_k >= 1 and 1 <= max_k <= N = {n}, got min_k={min_k!r}, max_k={max_k!r}")
+    max_k = n if max_k is None else max_k
+    if isinstance(min_k, bool) or not isinstance(min_k, (int, np.integer)) or min_k < 1:
+        raise ArvlaError(f"min_k must be an int >= 1, got {min_k!r}")
+    if isinstance(max_k, bool) or not isinstance(max_k, (int, np.integer)) or not 1 <= max_k <= n:
+        raise ArvlaError(f"max_k must be None or an int in [1, N = {n}], got {max_k!r}")
     mu = jnp.maximum(1.0 - eigvals, 0.0)
     share = jnp.cumsum(mu) / jnp.sum(mu)
     reached = (share >= variance) | (jnp.arange(n) == n - 1)  # the last always counts (rounding)
     k_variance = jnp.argmax(reached).astype(jnp.int32) + 1
-    if n > 1:
-        n_gaps = min(max(1, int(math.floor(gap_fraction * n))), n - 1)
-        gaps = jnp.diff(eigvals)[:n_gaps]
-        k_gap = jnp.argmax(gaps).astype(jnp.int32) + 1
+    first = min(min_k, n)
+    last = min(max(min_k, int(math.floor(gap_fraction * n))), n - 1)
+    if first <= last:
+        gaps = jnp.diff(eigvals)[first - 1 : last]  # gaps after lambda_first .. lambda_last
+        k_gap = (jnp.argmax(gaps) + first).astype(jnp.int32)
     else:
-        k_gap = jnp.int32(1)
-    k = jnp.clip(jnp.maximum(k_variance, k_gap), min(min_k, max_k), max_k).astype(jnp.int32)
+        k_gap = jnp.int32(first)
+    low = min(min_k, max_k)
+    k = jnp.clip(jnp.maximum(k_variance, k_gap), low, max_k).astype(jnp.int32)
     return KChoice(k=k, k_variance=k_variance, k_gap=k_gap)
 
 
@@ -431,7 +471,7 @@ def eigen_trajectories(resampled, eigvecs, k: int):
 class SpectralConfig:
     max_n: int = 100  # demos drawn at random for the decomposition (paper B.4)
     cost: str = "euclidean"  # DTW frame cost, one of DTW_COSTS
-    method: str = "rows"  # DTW recurrence, one of DTW_METHODS (same result)
+    method: str = "wavefront"  # DTW recurrence, one of DTW_METHODS (same result; wavefront measured faster)
     eps: float = 1e-6  # ridge on the affinity's diagonal (eq. 3, paper B.4)
     kernel: str = "paper"  # "paper": exp(-d / 2 sigma^2) as eq. 3 is printed; "squared": exp(-d^2 / 2 sigma^2)
     variance: float = 0.85  # share of the normalised affinity's eigen-mass that k* must hold (B.4)
@@ -519,6 +559,29 @@ def bank_cache_key(actions, masks, success, T, radius, key, cfg: SpectralConfig)
     return h.hexdigest()
 
 
+def spectral_decomposition(demos, masks, radius: int, cfg: SpectralConfig, max_len_diff: int | None = None):
+    """DTW -> sigma -> W -> L -> eigh -> k* for demos [n, T, d] with masks [n, T], all successful.
+
+    -> (dist [n, n], sigma [], eigvals [n] ascending, eigvecs [n, n], KChoice). radius, cfg and
+    max_len_diff are static. sigma is NaN (and W with it) when no two demos differ."""
+    dist = pairwise_dtw(demos, masks, radius, cfg.cost, cfg.method, max_len_diff)
+    everyone = jnp.ones(dist.shape[0], bool)
+    sigma = median_bandwidth(dist, everyone)
+    w = affinity(dist, everyone, cfg.eps, sigma, cfg.kernel)
+    eigvals, eigvecs = laplacian_spectrum(normalized_laplacian(w))
+    return dist, sigma, eigvals, eigvecs, choose_k(eigvals, cfg.variance, cfg.gap_fraction, cfg.min_k)
+
+
+def _span_inputs(demos, masks, eigvecs, T: int, k: int):
+    resampled = resample(demos, masks, T)  # [n, T, d]
+    return jnp.mean(resampled, axis=0), eigen_trajectories(resampled, eigvecs, k)
+
+
+# build_bank is an entry point run once on the host (like a train step), so it jits its stages here.
+_decompose_jit = jax.jit(spectral_decomposition, static_argnames=("radius", "cfg", "max_len_diff"))
+_span_jit = jax.jit(_span_inputs, static_argnames=("T", "k"))
+
+
 def build_bank(
     actions,
     masks=None,
@@ -584,21 +647,14 @@ def build_bank(
     t_used = int(lengths.max())
     demos, demo_mask = demos[:, :t_used], demo_mask[:, :t_used]
 
-    dist = pairwise_dtw(
-        demos, demo_mask, radius, cfg.cost, cfg.method, max_len_diff=int(lengths.max() - lengths.min())
+    dist, sigma, eigvals, eigvecs, choice = _decompose_jit(
+        demos, demo_mask, radius=radius, cfg=cfg, max_len_diff=int(lengths.max() - lengths.min())
     )
-    everyone = jnp.ones(len(chosen), bool)
-    sigma = median_bandwidth(dist, everyone)
     if not bool(jnp.isfinite(sigma)) or float(sigma) <= 0.0:
         raise ArvlaError("every pair of selected demos has DTW distance 0 (or NaN): the bandwidth sigma is undefined")
-    w = affinity(dist, everyone, cfg.eps, sigma, cfg.kernel)
-    eigvals, eigvecs = laplacian_spectrum(normalized_laplacian(w))
-    choice = choose_k(eigvals, cfg.variance, cfg.gap_fraction, cfg.min_k)
     k_star = int(choice.k)
-
-    resampled = resample(demos, demo_mask, int(T))  # [n, T, d]
-    rows = [np.asarray(eigen_trajectories(resampled, eigvecs, k_star), np.float64)]
-    mean = jnp.mean(resampled, axis=0)
+    mean, eigen = _span_jit(demos, demo_mask, eigvecs, T=int(T), k=k_star)
+    rows = [np.asarray(eigen, np.float64)]
     if cfg.include_mean:
         rows.append(np.asarray(mean, np.float64).reshape(1, -1))
     u, sv, _ = np.linalg.svd(np.concatenate(rows).T, full_matrices=False)
