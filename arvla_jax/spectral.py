@@ -38,15 +38,21 @@ a_k = c_ik + min(D[i-1, k-1], D[i-1, k]). "wavefront" scans the n + m - 1 anti-d
 vector of the band's cells with one parity of j - i. The band's storage is static: 2r + 1 cells
 plus the largest length difference allowed, `max_len_diff` (see `dtw_distance`). Measured on a
 shared 2-core CPU for all 4950 pairs of 100 trajectories of 300 x 7 frames, radius 10, the
-wavefront took about 0.3-0.4 s and the rows scan about 0.9 s (its two prefix scans per row cost
-more than twice the steps), so "wavefront" is the default; benchmarks/bench_dtw.py measures both.
+wavefront took 0.3-0.5 s and the rows scan 0.9-1.2 s (its two prefix scans per row cost more than
+twice the steps save), so "wavefront" is the default; benchmarks/bench_dtw.py measures both. The
+two agree to 1e-6 relative; the rows' prefix sums lose at most float32 eps times a row's cost sum.
+Unequal lengths widen the band itself (by |n - m|) and, under jit, the storage of every pair (by
+max_len_diff): 100 demos of 240-300 frames (max_len_diff 58) took about 3 s on that CPU.
 
 **Affinity.** Eq. (3) as printed: W_ij = s_i s_j exp(-d_ij / (2 sigma^2)) + eps delta_ij, with the
 Gaussian applied to d, not d^2, and sigma the median of the non-zero DTW distances between
 successful demos. As printed the kernel is not scale invariant: d / (2 sigma^2) ~ 1 / (2 sigma) for a
 typical pair, so for DTW distances much larger than 1 (hundreds of 7-D frames) every affinity is
-close to 1 and the spectrum has one dominant mode. `kernel="squared"` gives the usual
-exp(-d^2 / (2 sigma^2)), whose exponent does not depend on the scale of d.
+close to 1: W ~ 1 - d / (2 sigma^2), one eigenvalue of the normalised affinity near 1 and the rest
+near 0. The cluster structure then survives only in small gaps between Laplacian eigenvalues near 1
+(about 1e-3 in the tests, well above float32 rounding, and k* still came out right there).
+`kernel="squared"` gives the usual exp(-d^2 / (2 sigma^2)), whose exponent does not depend on the
+scale of d.
 
 **k*.** See `choose_k`. **Projection.** See `build_bank`: an orthonormal basis of the span of the
 mean demo and k* "eigen-trajectories", time-resampled demos weighted by the leading eigenvectors.
@@ -62,7 +68,7 @@ import os
 import warnings
 import zipfile
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -441,7 +447,7 @@ def choose_k(eigvals, variance: float = 0.85, gap_fraction: float = 1.0 / 3.0, m
 
 
 def resample(trajs, masks, t: int):
-    """Linear interpolation of each valid prefix of trajs [N, T_max, d] (masks [N, T_max] or None)
+    """Linear interpolation of the valid frames of trajs [N, T_max, d] (masks [N, T_max] or None)
     to t frames, first and last valid frames kept -> [N, t, d]."""
     if not isinstance(t, (int, np.integer)) or t < 2:
         raise ArvlaError(f"resample length T must be an int >= 2, got {t!r}")
@@ -756,10 +762,14 @@ def load_bank(path: str | os.PathLike, T: int | None = None, d: int | None = Non
         )
     gram_err = float(np.max(np.abs(basis.T @ basis - np.eye(ints["k"])))) if np.all(np.isfinite(basis)) else np.inf
     if gram_err > 1e-4:
-        raise ArvlaError(f"spectral bank file {str(path)!r}: basis columns are not orthonormal (max |B^T B - I| = {gram_err:.3g})")
+        raise ArvlaError(
+            f"spectral bank file {str(path)!r}: basis columns are not orthonormal (max |B^T B - I| = {gram_err:.3g})"
+        )
     for name, want in (("T", T), ("d", d)):
         if want is not None and ints[name] != want:
-            raise ArvlaError(f"spectral bank file {str(path)!r} is for {name}={ints[name]}, but {name}={want} was asked for")
+            raise ArvlaError(
+                f"spectral bank file {str(path)!r} is for {name}={ints[name]}, but {name}={want} was asked for"
+            )
     return SpectralBank(
         basis=jnp.asarray(fields["basis"], jnp.float32),
         mean=jnp.asarray(fields["mean"], jnp.float32),

@@ -274,14 +274,12 @@ def test_k_star_recovers_cluster_count(n_families, kernel, scale):
 
 
 def test_resample_is_linear_interpolation():
-    rng = np.random.default_rng(8)
     trajs, masks = _padded_set([9, 16, 2], d=3, t_max=16, seed=9)
     got = np.asarray(sp.resample(trajs, masks, 11))
     for i, n in enumerate([9, 16, 2]):
         grid = np.linspace(0.0, n - 1, 11)
         want = np.stack([np.interp(grid, np.arange(n), trajs[i, :n, c].astype(np.float64)) for c in range(3)], 1)
         np.testing.assert_allclose(got[i], want, atol=1e-5)
-    del rng
 
 
 @pytest.fixture(scope="module")
