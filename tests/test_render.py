@@ -181,8 +181,9 @@ def test_parity_with_mujoco_renderer(scene):
 
 
 def test_parity_on_project_scene():
-    scene_mod = pytest.importorskip("envs.scene")
-    model, info = scene_mod.build_scene()
+    from envs.scene import build_scene
+
+    model, info = build_scene()
     data = mujoco.MjData(model)
     data.qpos[np.asarray(info.arm_qpos_adr)] = np.asarray(info.home_qpos)
     mujoco.mj_forward(model, data)

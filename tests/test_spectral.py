@@ -138,7 +138,7 @@ def test_band_edges_radius_zero_and_monotone():
 
 
 def test_dtw_matches_dtaidistance():
-    dtw_ndim = pytest.importorskip("dtaidistance.dtw_ndim")
+    from dtaidistance import dtw_ndim
     rng = np.random.default_rng(4)
     for n, m, radius in [(50, 50, 10), (50, 37, 3), (37, 50, 3), (30, 30, 0), (20, 26, 30)]:
         x, y = rng.normal(size=(n, 7)), rng.normal(size=(m, 7))
@@ -151,7 +151,7 @@ def test_dtw_matches_dtaidistance():
 
 
 def test_fastdtw_is_an_upper_bound_on_unconstrained_dtw():
-    fastdtw = pytest.importorskip("fastdtw")
+    import fastdtw
     from scipy.spatial.distance import euclidean
 
     rng = np.random.default_rng(5)
