@@ -30,8 +30,8 @@ class Preset:
 
 PRESETS = {
     # Fits a 2-core CPU in minutes: small images, few demos, a short training run.
-    "tiny": Preset(image_size=64, n_demos=40, collect_batch=40, policy="tiny", train="tiny",
-                   train_steps=2000, eval_episodes=50, video_episodes=4),
+    "tiny": Preset(image_size=64, n_demos=50, collect_batch=50, policy="tiny", train="tiny",
+                   train_steps=2500, eval_episodes=50, video_episodes=4),
     # The GPU configuration: 50 demos, >= 10k steps.
     "default": Preset(image_size=128, n_demos=50, collect_batch=50, policy="default", train="default",
                       train_steps=10_000, eval_episodes=50, video_episodes=6),

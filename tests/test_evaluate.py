@@ -1,0 +1,53 @@
+"""The closed-loop rollout: one jitted scan of policy (or expert), renderer, controller and physics."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from arvla_jax import normalize as norm_lib
+from arvla_jax import policy as policy_lib
+from arvla_jax.collect import make_collect_fn
+from arvla_jax.errors import ArvlaError
+from arvla_jax.evaluate import format_table, make_policy_rollout, summarize
+from envs.libero_env import EnvConfig, LiberoEnv
+
+IMAGE = 32
+CFG = dataclasses.replace(policy_lib.ARVLATConfig.tiny(), image_size=IMAGE, vision_pool="spatial_softmax")
+
+
+@pytest.fixture(scope="module")
+def env():
+    return LiberoEnv(EnvConfig(render=True, image_size=IMAGE))
+
+
+def test_expert_rollout_matches_collection(env):
+    idx = jnp.arange(3)
+    result = jax.device_get(jax.jit(make_policy_rollout(env, None, 100, expert=True))(None, None, None, idx))
+    traj = jax.device_get(jax.jit(make_collect_fn(env, 100))(idx, jax.random.PRNGKey(0)))
+    assert np.all(result["success"])
+    # Same protocol, same dynamics: the evaluation stops at the step after which the goal holds.
+    np.testing.assert_array_equal(result["length"], traj["first_success"] + 1)
+
+
+def test_policy_rollout_shapes_and_video_frames(env):
+    params = policy_lib.init(jax.random.PRNGKey(0), CFG)
+    stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
+                                 passthrough=np.zeros(7, bool))
+    rollout = jax.jit(make_policy_rollout(env, CFG, 12, record=True))
+    result = jax.device_get(rollout(params, stats, jnp.zeros(CFG.lang_dim), jnp.arange(2)))
+    assert result["success"].shape == (2,) and not result["nan_action"].any()
+    assert result["agentview_rgb"].shape == (2, 13, IMAGE, IMAGE, 3)  # initial frame + 12 steps
+    assert np.all(result["length"] == 12)  # an untrained policy does not finish in 12 steps
+    row = summarize("libero_spatial/0", result, 1.0, policy_name="arvlat")
+    assert row["success_rate"] == 0.0 and row["episodes"] == 2
+    assert "libero_spatial/0" in format_table([row])
+
+
+def test_nan_actions_are_reported_with_the_episode():
+    result = {"success": np.array([False, False]), "length": np.array([5, 5]),
+              "nan_action": np.array([False, True])}
+    with pytest.raises(ArvlaError, match=r"episodes \[1\]"):
+        summarize("libero_spatial/0", result, 1.0, policy_name="arvlat")
