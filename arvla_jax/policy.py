@@ -249,17 +249,20 @@ def apply(
     n_rec: int | None = None,
     train: bool = False,
     key: jax.Array | None = None,
+    return_features: bool = False,
 ) -> jax.Array:
     """Normalised actions in [-1, 1]: float32 `[B, 7]` = (pos 3, axis-angle rot 3, gripper 1).
 
     images: uint8 `[B, K, C, H, W, 3]` (cameras in CAMERA_ORDER); proprio: float32 `[B, K, P]`;
     lang_emb: float32 `[B, Dl]`. `n_rec` (static) overrides `cfg.n_rec`. With `train=False` and
     `cfg.early_exit_tau` set, each sample stops recursing once converged (`apply_with_depth`).
-    `train=True` with `cfg.dropout > 0` needs `key`.
+    `train=True` with `cfg.dropout > 0` needs `key`. `return_features=True` returns
+    `(actions, h)` with `h [B, d_model]` the last timestep's feature after the final pass (what the
+    heads read; the training-only contrastive heads read it too); it always runs all passes.
     """
     check_inputs(cfg, images, proprio, lang_emb)
     n_rec = _resolve_n_rec(cfg, n_rec)
-    if not train and cfg.early_exit_tau is not None:
+    if not train and cfg.early_exit_tau is not None and not return_features:
         return apply_with_depth(params, cfg, images, proprio, lang_emb, n_rec=n_rec)[0]
     use_dropout = train and cfg.dropout > 0.0
     if use_dropout and key is None:
@@ -273,7 +276,8 @@ def apply(
 
     # the same weights every pass; scan traces the encoder once however large n_rec is
     x, _ = jax.lax.scan(one_pass, x, pass_keys, length=n_rec)  # [B, K, d]
-    return _heads(params, x[:, -1])
+    h = x[:, -1]  # [B, d]
+    return (_heads(params, h), h) if return_features else _heads(params, h)
 
 
 def _cosine(a: jax.Array, b: jax.Array) -> jax.Array:
