@@ -356,3 +356,17 @@ def loss_fn(
     grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))
     loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
     return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}
+
+
+def bc_loss(cfg: ARVLATConfig, pred_actions: jax.Array, target_actions: jax.Array) -> tuple[jax.Array, dict]:
+    """The behaviour-cloning loss of `loss_fn` on given predictions: `(loss [], metrics)`.
+
+    pred_actions, target_actions: normalised float32 `[B, 7]`. Shared by training loops that
+    need the prediction (or the feature behind it) for more than this loss.
+    """
+    sq_err = jnp.square(pred_actions - target_actions.astype(jnp.float32))  # [B, 7]
+    pos = jnp.mean(jnp.sum(sq_err[:, POS], axis=-1))
+    rot = jnp.mean(jnp.sum(sq_err[:, ROT], axis=-1))
+    grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))
+    loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
+    return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}
