@@ -393,7 +393,8 @@ def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:
     """A uniformly random batch of windows (with replacement); pure JAX, `batch_size` static.
 
     Returns {"images": uint8 [B, K, C, H, W, 3], "proprio": float32 [B, K, 8],
-    "actions": float32 [B, 7] (the action at each window's last frame), "task_id": int32 [B]}.
+    "actions": float32 [B, 7] (the action at each window's last frame), "task_id": int32 [B],
+    "frame": int32 [B] (that last frame's index)}.
     """
     n_windows = ds.window_idx.shape[0]
     w = jax.random.randint(key, (batch_size,), 0, n_windows)  # (B,)
@@ -404,4 +405,5 @@ def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:
         "proprio": jnp.take(jnp.asarray(ds.proprio), frames, axis=0),  # (B, K, 8)
         "actions": jnp.take(jnp.asarray(ds.actions), last, axis=0),  # (B, 7)
         "task_id": jnp.take(jnp.asarray(ds.task_id), last, axis=0),  # (B,)
+        "frame": last,  # (B,) index of each window's last frame in the flattened dataset
     }

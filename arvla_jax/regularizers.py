@@ -179,7 +179,12 @@ def l2_normalize(x: jax.Array, eps: float = 1e-12) -> jax.Array:
 
 
 def info_nce(
-    z_a: jax.Array, z_b: jax.Array, temperature: float = 0.07, *, symmetric: bool = False
+    z_a: jax.Array,
+    z_b: jax.Array,
+    temperature: float = 0.07,
+    *,
+    symmetric: bool = False,
+    candidates: jax.Array | None = None,
 ) -> jax.Array:
     """Eq. 2 over a batch of B demonstrations, float32 [].
 
@@ -189,6 +194,10 @@ def info_nce(
     `-log(exp(s_ii / tau) / sum_j exp(s_ij / tau))` with `s = z_a z_b^T`, averaged over i and
     computed with logsumexp. `symmetric=True` averages this with the same loss with the roles
     of the two views swapped (anchors from `z_b`).
+
+    candidates: optional bool `[B, B]`; entry (i, j) False drops pair (i, j) from the
+    denominators (both directions), e.g. two windows of the same demonstration, which are
+    neither a positive pair nor a negative one. The diagonal always counts.
     """
     if jnp.ndim(z_a) != 2 or jnp.shape(z_a) != jnp.shape(z_b):
         raise ArvlaError(
@@ -201,6 +210,12 @@ def info_nce(
     z_b = l2_normalize(z_b.astype(jnp.float32))
     logits = (z_a @ z_b.T) / temperature  # [B, B]
     positives = jnp.diagonal(logits)  # [B]
+    if candidates is not None:
+        batch = jnp.shape(z_a)[0]
+        if tuple(jnp.shape(candidates)) != (batch, batch):
+            raise ArvlaError(f"candidates must be [B, B] = [{batch}, {batch}], got {tuple(jnp.shape(candidates))}")
+        keep = jnp.asarray(candidates, bool) | jnp.eye(batch, dtype=bool)
+        logits = jnp.where(keep, logits, -jnp.inf)
     a_to_b = jnp.mean(jax.nn.logsumexp(logits, axis=1) - positives)
     if not symmetric:
         return a_to_b
@@ -222,8 +237,16 @@ def contrastive_head(params: dict, x: jax.Array) -> jax.Array:
 # eq. 6
 
 
-def total_loss(bc_loss: jax.Array, terms: Mapping[str, jax.Array], cfg: SpinVLAConfig) -> tuple[jax.Array, dict]:
+def total_loss(
+    bc_loss: jax.Array,
+    terms: Mapping[str, jax.Array],
+    cfg: SpinVLAConfig,
+    weights: Mapping[str, jax.Array] | None = None,
+) -> tuple[jax.Array, dict]:
     """Eq. 6: `(loss [], metrics)`.
+
+    weights: optional traced lambdas keyed like `terms`, in place of the config's (an ablation
+    that varies them shares one compiled step); the `use_*` switches still apply.
 
     terms: raw (unweighted) scalar terms keyed by names in `TERMS`; a term that its `use_*`
     switch turns off may be missing, and is left out of the sum (not multiplied by 0, so a NaN
@@ -232,7 +255,8 @@ def total_loss(bc_loss: jax.Array, terms: Mapping[str, jax.Array], cfg: SpinVLAC
     unknown = sorted(set(terms) - set(TERMS))
     if unknown:
         raise ArvlaError(f"unknown regularizer terms {unknown}; valid terms: {', '.join(TERMS)}")
-    weights = {"infonce": cfg.lambda_infonce, "consist": cfg.lambda_consist, "temporal": cfg.lambda_temporal}
+    config_weights = {"infonce": cfg.lambda_infonce, "consist": cfg.lambda_consist, "temporal": cfg.lambda_temporal}
+    weights = {**config_weights, **(weights or {})}
     switches = {"infonce": cfg.use_infonce, "consist": cfg.use_consist, "temporal": cfg.use_temporal}
     loss = jnp.asarray(bc_loss, jnp.float32)
     metrics = {"bc_loss": loss}

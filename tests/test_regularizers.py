@@ -174,6 +174,29 @@ def test_info_nce_matches_eq2():
         np.testing.assert_allclose(float(got), _np_info_nce(z_a, z_b, tau, symmetric), rtol=RTOL)
 
 
+def test_info_nce_candidates_drop_same_demo_pairs():
+    """Pairs marked False leave the denominators: a float64 loop over the kept entries."""
+    rng = np.random.default_rng(6)
+    z_a = rng.standard_normal((6, 8))
+    z_b = z_a + 0.3 * rng.standard_normal((6, 8))
+    demo = np.array([0, 0, 1, 2, 2, 2])
+    cand = demo[:, None] != demo[None, :]  # the diagonal is False here; it must still count
+    na = z_a / np.linalg.norm(z_a, axis=1, keepdims=True)
+    nb = z_b / np.linalg.norm(z_b, axis=1, keepdims=True)
+    s = na @ nb.T / 0.1
+    keep = cand | np.eye(6, dtype=bool)
+    want_ab = np.mean([-s[i, i] + np.log(np.sum(np.exp(s[i][keep[i]]))) for i in range(6)])
+    want_ba = np.mean([-s[j, j] + np.log(np.sum(np.exp(s[:, j][keep[:, j]]))) for j in range(6)])
+    got = reg.info_nce(jnp.asarray(z_a, jnp.float32), jnp.asarray(z_b, jnp.float32), 0.1,
+                       candidates=jnp.asarray(cand))
+    np.testing.assert_allclose(float(got), want_ab, rtol=RTOL, atol=1e-6)
+    got_sym = reg.info_nce(jnp.asarray(z_a, jnp.float32), jnp.asarray(z_b, jnp.float32), 0.1,
+                           symmetric=True, candidates=jnp.asarray(cand))
+    np.testing.assert_allclose(float(got_sym), 0.5 * (want_ab + want_ba), rtol=RTOL, atol=1e-6)
+    with pytest.raises(ArvlaError, match="candidates"):
+        reg.info_nce(jnp.asarray(z_a), jnp.asarray(z_b), 0.1, candidates=jnp.ones((5, 5), bool))
+
+
 def test_info_nce_minimal_for_matching_views_and_log_b_for_random():
     rng = np.random.default_rng(6)
     n = 16
