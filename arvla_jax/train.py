@@ -70,23 +70,40 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
     return train_step
 
 
-def run_config(policy_cfg, task_names, encoder_name: str) -> dict:
+def run_config(policy_cfg, task_names, encoder_name: str, spin=None) -> dict:
     """What a checkpoint must agree with to be resumed or evaluated (the training schedule may
-    change between resumes, e.g. to train longer, so it is logged but not compared)."""
-    return {"policy": dataclasses.asdict(policy_cfg), "tasks": list(task_names), "encoder": encoder_name}
+    change between resumes, e.g. to train longer, so it is logged but not compared). A SpinVLA
+    run adds its regularizer config under "spinvla"."""
+    config = {"policy": dataclasses.asdict(policy_cfg), "tasks": list(task_names), "encoder": encoder_name}
+    if spin is not None:
+        config["spinvla"] = dataclasses.asdict(spin)
+    return config
+
+
+def _spin_setup(spin, episodes, stats, instructions, encoder, run_dir, key):
+    """SpinVLA's extra inputs: paraphrase texts embedded once, the spectral bank (cached in run_dir)."""
+    from arvla_jax import augment
+    from arvla_jax import spin_train
+
+    texts, table, counts = augment.paraphrase_table(instructions)
+    text_emb = jnp.asarray(encoder.encode(texts), jnp.float32)
+    actions = [np.asarray(norm_lib.normalize(stats, jnp.asarray(e.actions, jnp.float32))) for e in episodes]
+    reg, bank = spin_train.prepare(actions, table, counts, spin, key=key, cache_dir=run_dir)
+    return text_emb, reg, bank
 
 
 def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instructions: list[str],
-          task_ids, task_names, encoder, progress: bool = True) -> dict:
+          task_ids, task_names, encoder, progress: bool = True, spin=None) -> dict:
     """Trains on `episodes` (list of data.Episode), resuming from `run_dir`'s latest checkpoint.
 
+    `spin` (a `spin_train.SpinTrainConfig`) adds SpinVLA's regularizers to the same jitted step.
     Returns a summary with the final loss and samples/s. The loss log is `run_dir/train_log.jsonl`.
     """
     from tqdm import tqdm
 
     os.makedirs(run_dir, exist_ok=True)
     ckpt_dir = os.path.join(run_dir, "checkpoints")
-    config = run_config(policy_cfg, task_names, encoder.name)
+    config = run_config(policy_cfg, task_names, encoder.name, spin)
     write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
     all_actions = np.concatenate([e.actions for e in episodes], 0)
     stats = norm_lib.fit_action_stats(all_actions)
@@ -97,8 +114,21 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
 
     optimizer = make_optimizer(train_cfg)
     key = jax.random.PRNGKey(train_cfg.seed)
-    key, init_key = jax.random.split(key)
-    params = policy_lib.init(init_key, policy_cfg)
+    key, init_key, bank_key = jax.random.split(key, 3)
+    if spin is None:
+        params = policy_lib.init(init_key, policy_cfg)
+        step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
+        step_args = (ds, lang_table)
+    else:
+        from arvla_jax import spin_train
+
+        text_emb, reg, bank = _spin_setup(spin, episodes, stats, instructions, encoder, run_dir, bank_key)
+        print(f"spectral bank: k*={bank.k_star} of {int(bank.eigvals.shape[0])} demos, basis rank {bank.k}, "
+              f"T={bank.T}; weights (infonce, consist, temporal) = {np.asarray(reg.weights).tolist()}")
+        params = spin_train.init_params(init_key, policy_cfg, spin)
+        step = spin_train.make_spin_train_step(policy_cfg, spin, optimizer, train_cfg.batch_size)
+        step_fn = jax.jit(lambda p, o, d, t, r, k: step(p, o, d, t, r, k))
+        step_args = (ds, text_emb, reg)
     opt_state = optimizer.init(params)
     start = 0
     if ckpt_lib.latest_step(ckpt_dir) is not None:
@@ -106,9 +136,8 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
             ckpt_dir, expected_config=config, params_template=params, opt_state_template=opt_state)
         print(f"resuming from step {start} in {ckpt_dir}")
 
-    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
     t_compile = time.perf_counter()
-    compiled = step_fn.lower(params, opt_state, ds, lang_table, key).compile()
+    compiled = step_fn.lower(params, opt_state, *step_args, key).compile()
     compile_s = time.perf_counter() - t_compile
 
     extras = {"action_stats": norm_lib.to_dict(stats),
@@ -121,7 +150,7 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     with open(log_path, "a") as log:
         for step in bar:
             step_key = jax.random.fold_in(key, step)
-            params, opt_state, metrics = compiled(params, opt_state, ds, lang_table, step_key)
+            params, opt_state, metrics = compiled(params, opt_state, *step_args, step_key)
             n_timed += 1
             if (step + 1) % train_cfg.log_every == 0 or step + 1 == train_cfg.steps:
                 m = {k: float(v) for k, v in jax.device_get(metrics).items()}
@@ -147,7 +176,27 @@ def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None
     """(params, ActionStats, extras, config) from a run's latest checkpoint."""
     ckpt_dir = os.path.join(run_dir, "checkpoints")
     template = policy_lib.init(jax.random.PRNGKey(0), policy_cfg)
+    spin_reg = _spin_reg_config(run_dir)
+    if spin_reg is not None:
+        # SpinVLA checkpoints also hold the training-only contrastive head; the policy is its own subtree
+        from arvla_jax.regularizers import contrastive_head_init
+
+        head = contrastive_head_init(jax.random.PRNGKey(0), policy_cfg.d_model, spin_reg["head_hidden"],
+                                     spin_reg["head_dim"])
+        template = {"policy": template, "contrastive": head}
     step, params, _, config, extras = ckpt_lib.load_checkpoint(
         ckpt_dir, expected_config=expected_config, params_template=template)
+    if "spinvla" in config:
+        params = params["policy"]
     stats = norm_lib.from_dict(extras["action_stats"])
     return params, stats, extras, config
+
+
+def _spin_reg_config(run_dir: str) -> dict | None:
+    """The SpinVLAConfig (as a dict) of a SpinVLA run in `run_dir`, else None."""
+    path = os.path.join(run_dir, "run_config.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        spin = json.load(f).get("spinvla")
+    return None if spin is None else spin["reg"]
