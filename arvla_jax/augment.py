@@ -209,16 +209,11 @@ def action_noise(key: jax.Array, actions: jax.Array, sigma: float = 0.01) -> jax
 # ---------------------------------------------------------------------------------------------
 # language paraphrases (texts on the host, choice on the device)
 
-PARAPHRASES: dict[str, list[str]] = {
-    "pick up the black bowl between the plate and the ramekin and place it on the plate": [
-        "grab the black bowl that sits between the plate and the ramekin and put it on the plate",
-        "take the black bowl located between the ramekin and the plate and set it down on the plate",
-        "lift the black bowl in between the plate and the ramekin, then put it onto the plate",
-        "move the black bowl from the gap between the plate and the ramekin onto the plate",
-        "put the black bowl that is between the ramekin and the plate on top of the plate",
-        "the black bowl between the plate and the ramekin goes on the plate: pick it up and put it there",
-    ],
-}
+def _default_paraphrases() -> Mapping[str, Sequence[str]]:
+    """The training paraphrases of the 40 LIBERO instructions (`envs.tasks.paraphrases.TRAIN`)."""
+    from envs.tasks.paraphrases import TRAIN
+
+    return TRAIN
 
 
 def paraphrase_table(
@@ -227,12 +222,12 @@ def paraphrase_table(
     """Host-side: `(texts, table int32 [n, max_variants], counts int32 [n])`.
 
     `texts` lists, for each instruction in order, the instruction itself then its paraphrases
-    (`PARAPHRASES` by default; duplicates and the instruction's own text dropped). Row i of
+    (the LIBERO training paraphrases by default; duplicates and the instruction's own text dropped). Row i of
     `table` holds the indices into `texts` of instruction i's `counts[i]` variants; the unused
     tail of a row repeats the instruction's own index, so even an out-of-range draw stays on the
     right instruction. An instruction with no paraphrases has one variant, itself.
     """
-    paraphrases = PARAPHRASES if paraphrases is None else paraphrases
+    paraphrases = _default_paraphrases() if paraphrases is None else paraphrases
     instructions = list(instructions)
     if not instructions:
         raise ArvlaError("paraphrase_table needs at least one instruction")

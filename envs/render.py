@@ -85,6 +85,8 @@ class RenderParams(NamedTuple):
     light_intensity: jax.Array  # [] diffuse scale of the directional light
     ambient: jax.Array          # [] ambient term
     background: jax.Array       # [3] colour of pixels that hit nothing, in [0, 1]
+    cam_offset_pos: jax.Array | None = None  # [C, 3] camera shift in its own frame, m (None: none)
+    cam_offset_rot: jax.Array | None = None  # [C, 3, 3] camera rotation after the shift, own frame (None: none)
 
 
 class Frames(NamedTuple):
@@ -172,6 +174,8 @@ def default_params(spec: RenderSpec) -> RenderParams:
         light_intensity=jnp.asarray(0.6, jnp.float32),
         ambient=jnp.asarray(0.3, jnp.float32),
         background=jnp.asarray([0.45, 0.55, 0.65], jnp.float32),
+        cam_offset_pos=jnp.zeros((len(spec.cam_ids), 3), jnp.float32),
+        cam_offset_rot=jnp.tile(jnp.eye(3, dtype=jnp.float32), (len(spec.cam_ids), 1, 1)),
     )
 
 
@@ -410,6 +414,10 @@ def render(spec: RenderSpec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params: R
     cam_mat = jnp.asarray(cam_xmat, jnp.float32).reshape(-1, 3, 3)[cam_idx]
     u, v = _pixel_grid(spec)
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params)
+    if params.cam_offset_pos is not None:  # pose perturbation, in each camera's own frame
+        cam_pos = cam_pos + jnp.einsum("cij,cj->ci", cam_mat, params.cam_offset_pos)
+    if params.cam_offset_rot is not None:
+        cam_mat = jnp.einsum("cij,cjk->cik", cam_mat, params.cam_offset_rot)
 
     def one(cp, cm, cu, cv):
         return _render_camera(spec, geom_pos, geom_mat, cp, cm, cu, cv, params)

@@ -136,12 +136,15 @@ def test_action_noise_statistics():
 
 def test_paraphrase_table_and_draws():
     base = "pick up the black bowl between the plate and the ramekin and place it on the plate"
-    assert len(augment.PARAPHRASES[base]) >= 5
+    from envs.tasks.paraphrases import TRAIN
+
+    assert len(TRAIN[base]) == 3
     other = "open the top drawer"
     instructions = [other, base, "close the microwave"]
     table_src = {other: ["pull the top drawer open", "open the drawer at the top", other]}
-    texts, table, counts = augment.paraphrase_table(instructions, {**augment.PARAPHRASES, **table_src})
-    assert counts.tolist() == [3, 1 + len(augment.PARAPHRASES[base]), 1]
+    texts, table, counts = augment.paraphrase_table(instructions, {**TRAIN, **table_src})
+    assert counts.tolist() == [3, 1 + len(TRAIN[base]), 1]
+    assert augment.paraphrase_table([base])[0] == [base, *TRAIN[base]]  # the default table
     assert texts[table[0, 0]] == other and texts[table[1, 0]] == base and texts[table[2, 0]] == "close the microwave"
     owner = {}
     for i in range(len(instructions)):
