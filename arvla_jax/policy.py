@@ -13,6 +13,10 @@ in through `VISION_BACKBONES`), and rotation is LIBERO's 3-D axis-angle delta in
     F    = Encoder^n_rec (F')   one encoder, tied weights [B, K, d]
     h    = F[:, -1];  action = [tanh(pos(h)) 3, tanh(rot(h)) 3, tanh(grip(h)) 1]
 
+With `head="flow"` the three tanh heads give way to a flow-matching head (`flow.py`) that reads
+the same `h` and models a chunk of `action_horizon` actions: trained with the flow-matching loss,
+sampled by Euler integration from noise; `apply` returns the chunk's first action.
+
 Library code never jits; callers do (`jax.jit(functools.partial(apply, cfg=cfg))` or a train
 step). Inputs are checked in Python at trace time, so a wrong shape raises ArvlaError rather
 than an XLA error.
@@ -27,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax import nn
+from arvla_jax import flow, nn
 from arvla_jax.errors import ArvlaError, lookup
 
 ACTION_DIM = 7  # pos 3 + axis-angle rot 3 + gripper 1
@@ -58,9 +62,24 @@ class ARVLATConfig:
     lambda_pos: float = 1.0  # loss weight on position squared error
     lambda_rot: float = 1.0  # loss weight on rotation squared error
     lambda_grip: float = 0.5  # loss weight on gripper squared error
+    head: str = "tanh"  # action head, key into ACTION_HEADS: "tanh" | "flow"
+    action_horizon: int = 1  # H, actions per predicted chunk (the tanh heads predict one)
+    # flow head only (flat fields, so the config survives its asdict / JSON round trip):
+    flow_hidden: int = 256  # width of the velocity MLP's hidden layers
+    flow_layers: int = 3  # hidden layers of the velocity MLP
+    flow_time_dim: int = 64  # size of the sinusoidal flow-time embedding (even)
+    flow_euler_steps: int = 10  # Euler steps from noise to actions at inference
+    flow_tau_dist: str = "uniform"  # training flow time: "uniform" | "beta" (pi0's)
 
     def __post_init__(self):
         lookup(VISION_BACKBONES, self.vision_backbone, "vision backbone")
+        lookup(ACTION_HEADS, self.head, "action head")
+        if not isinstance(self.action_horizon, (int, np.integer)) or self.action_horizon < 1:
+            raise ArvlaError(f"action_horizon must be an int >= 1, got {self.action_horizon!r}")
+        if self.head == "tanh" and self.action_horizon != 1:
+            raise ArvlaError(f"head='tanh' predicts one action: action_horizon={self.action_horizon} needs head='flow'")
+        if self.head == "flow":
+            self.flow_head()  # validates the flow fields
         lookup(_POOLS, self.vision_pool, "vision pool")
         if self.d_model % self.n_heads:
             raise ArvlaError(f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
@@ -83,7 +102,27 @@ class ARVLATConfig:
             n_layers=2,
             n_heads=4,
             ff_mult=2,
+            flow_hidden=64,
         )
+
+    def flow_head(self) -> flow.FlowHeadConfig:
+        """The flow head's config (meaningful with head="flow"), 7-D actions over `action_horizon`."""
+        return flow.FlowHeadConfig(
+            horizon=self.action_horizon,
+            action_dim=ACTION_DIM,
+            hidden=self.flow_hidden,
+            n_layers=self.flow_layers,
+            time_dim=self.flow_time_dim,
+            n_euler_steps=self.flow_euler_steps,
+            tau_dist=self.flow_tau_dist,
+        )
+
+
+# action heads on the last-step feature h [B, d]: name -> what it is
+ACTION_HEADS = {
+    "tanh": "deterministic tanh heads, one action [B, 7], squared-error loss",
+    "flow": "flow-matching head over an action chunk [B, H, 7] (flow.py), sampled from noise",
+}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -160,7 +199,7 @@ def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
     (k_vision, k_vl, k_prop, k_gate, k_wv, k_wp, k_enc, k_pos, k_rot, k_grip) = jax.random.split(key, 10)
     d = cfg.d_model
     vl_in = cfg.n_cameras * cfg.vision_dim + cfg.lang_dim
-    return {
+    params = {
         "vision": backbone.init(k_vision, cfg),
         "vision_lang": nn.linear_init(k_vl, vl_in, d),  # W_vl
         "vision_lang_norm": nn.layer_norm_init(d),
@@ -170,11 +209,15 @@ def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
         "gate_vision": nn.linear_init(k_wv, d, d, bias=False),  # W_v
         "gate_proprio": nn.linear_init(k_wp, cfg.proprio_hidden, d, bias=False),  # W_p'
         "encoder": nn.transformer_encoder_init(k_enc, d, cfg.n_layers, cfg.ff_mult),
-        # small heads: actions start near 0 (the normalised mean), off tanh's flat tails
-        "head_pos": nn.linear_init(k_pos, d, 3, scale=_HEAD_INIT_SCALE),
-        "head_rot": nn.linear_init(k_rot, d, 3, scale=_HEAD_INIT_SCALE),
-        "head_grip": nn.linear_init(k_grip, d, 1, scale=_HEAD_INIT_SCALE),
     }
+    if cfg.head == "flow":
+        params["head_flow"] = flow.init(k_pos, cfg.flow_head(), d)  # reads h, like the tanh heads
+        return params
+    # small heads: actions start near 0 (the normalised mean), off tanh's flat tails
+    params["head_pos"] = nn.linear_init(k_pos, d, 3, scale=_HEAD_INIT_SCALE)
+    params["head_rot"] = nn.linear_init(k_rot, d, 3, scale=_HEAD_INIT_SCALE)
+    params["head_grip"] = nn.linear_init(k_grip, d, 1, scale=_HEAD_INIT_SCALE)
+    return params
 
 
 def param_count(params) -> int:
@@ -201,11 +244,27 @@ def check_inputs(cfg: ARVLATConfig, images, proprio, lang_emb, target_actions=No
         )
     if tuple(np.shape(lang_emb)) != (batch, cfg.lang_dim):
         raise ArvlaError(f"lang_emb must be float32 [B={batch}, Dl={cfg.lang_dim}]; got {_shape_str(lang_emb)}")
-    if target_actions is not None and tuple(np.shape(target_actions)) != (batch, ACTION_DIM):
+    if target_actions is not None and cfg.head == "flow":
+        _check_flow_targets(cfg, batch, target_actions)
+    elif target_actions is not None and tuple(np.shape(target_actions)) != (batch, ACTION_DIM):
         raise ArvlaError(
             f"target_actions must be float32 [B={batch}, {ACTION_DIM}]; got {_shape_str(target_actions)}"
         )
     return batch
+
+
+def _check_flow_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
+    horizon, shape = cfg.action_horizon, tuple(np.shape(target_actions))
+    if shape == (batch, horizon, ACTION_DIM) or (horizon == 1 and shape == (batch, ACTION_DIM)):
+        return
+    if horizon == 1:
+        expected = f"[B={batch}, {ACTION_DIM}] or [B={batch}, 1, {ACTION_DIM}]"
+    else:
+        expected = f"[B={batch}, H={horizon}, {ACTION_DIM}]"
+    raise ArvlaError(
+        f"target_actions must be float32 {expected} (head='flow', action_horizon={horizon}); "
+        f"got {_shape_str(target_actions)}"
+    )
 
 
 def fuse(params: dict, cfg: ARVLATConfig, images, proprio, lang_emb) -> jax.Array:
@@ -230,6 +289,32 @@ def _heads(params: dict, h: jax.Array) -> jax.Array:
     rot = jnp.tanh(nn.linear(params["head_rot"], h))  # [B, 3]
     grip = jnp.tanh(nn.linear(params["head_grip"], h))  # [B, 1]
     return jnp.concatenate([pos, rot, grip], axis=-1)  # [B, 7]
+
+
+_FLOW_DEFAULT_SEED = 0  # noise seed of the flow head's samples when the caller passes no key
+
+
+def _act(params: dict, cfg: ARVLATConfig, h: jax.Array, key: jax.Array | None, *, chunk: bool = False) -> jax.Array:
+    """The action head on `h [B, d]`: `[B, 7]`, or with `chunk=True` `[B, H, 7]` (tanh: H = 1).
+
+    The flow head's samples are clipped to [-1, 1], the range of the normalised targets. Without
+    a key its noise comes from a fixed seed: the same noise every call, so evaluation (which
+    passes none) is deterministic and reproducible; pass a fresh key for independent samples.
+    """
+    if cfg.head == "tanh":
+        actions = _heads(params, h)  # [B, 7]
+        return actions[:, None] if chunk else actions
+    key = jax.random.key(_FLOW_DEFAULT_SEED) if key is None else key
+    sampled = jnp.clip(flow.sample(params["head_flow"], cfg.flow_head(), h, key), -1.0, 1.0)  # [B, H, 7]
+    return sampled if chunk else sampled[:, 0]
+
+
+def _split_head_key(cfg: ARVLATConfig, key: jax.Array | None) -> tuple:
+    """`(trunk key, head key)`: the tanh heads draw nothing, so there `key` goes to dropout as is."""
+    if cfg.head == "tanh" or key is None:
+        return key, None
+    trunk_key, head_key = jax.random.split(key)
+    return trunk_key, head_key
 
 
 def _resolve_n_rec(cfg: ARVLATConfig, n_rec: int | None) -> int:
@@ -259,11 +344,44 @@ def apply(
     `train=True` with `cfg.dropout > 0` needs `key`. `return_features=True` returns
     `(actions, h)` with `h [B, d_model]` the last timestep's feature after the final pass (what the
     heads read; the training-only contrastive heads read it too); it always runs all passes.
+    With `cfg.head="flow"` the actions are the first of a sampled chunk (`apply_chunk` returns all
+    of it), clipped to [-1, 1]; `key` seeds the sampling noise (split off the dropout key), and
+    without one a fixed seed is used: deterministic output, the same noise every call.
     """
     check_inputs(cfg, images, proprio, lang_emb)
     n_rec = _resolve_n_rec(cfg, n_rec)
     if not train and cfg.early_exit_tau is not None and not return_features:
-        return apply_with_depth(params, cfg, images, proprio, lang_emb, n_rec=n_rec)[0]
+        return apply_with_depth(params, cfg, images, proprio, lang_emb, n_rec=n_rec, key=key)[0]
+    key, head_key = _split_head_key(cfg, key)
+    h = _last_step_feature(params, cfg, images, proprio, lang_emb, n_rec, train, key)  # [B, d]
+    actions = _act(params, cfg, h, head_key)  # [B, 7]
+    return (actions, h) if return_features else actions
+
+
+def apply_chunk(
+    params: dict,
+    cfg: ARVLATConfig,
+    images: jax.Array,
+    proprio: jax.Array,
+    lang_emb: jax.Array,
+    *,
+    n_rec: int | None = None,
+    key: jax.Array | None = None,
+) -> jax.Array:
+    """The predicted action chunk, float32 `[B, H, 7]` with H = `cfg.action_horizon`.
+
+    Inputs and `key` as in `apply` (evaluation: no dropout, all passes); its `[:, 0]` equals
+    `apply(..., key=key)` without early exit. The tanh heads give a chunk of one, `[B, 1, 7]`.
+    """
+    check_inputs(cfg, images, proprio, lang_emb)
+    n_rec = _resolve_n_rec(cfg, n_rec)
+    trunk_key, head_key = _split_head_key(cfg, key)
+    h = _last_step_feature(params, cfg, images, proprio, lang_emb, n_rec, False, trunk_key)  # [B, d]
+    return _act(params, cfg, h, head_key, chunk=True)
+
+
+def _last_step_feature(params, cfg, images, proprio, lang_emb, n_rec: int, train: bool, key) -> jax.Array:
+    """`h [B, d]`: the last timestep's feature after `n_rec` passes of the tied encoder."""
     use_dropout = train and cfg.dropout > 0.0
     if use_dropout and key is None:
         raise ArvlaError(f"train=True with dropout={cfg.dropout} needs a PRNG key: apply(..., key=key)")
@@ -276,8 +394,7 @@ def apply(
 
     # the same weights every pass; scan traces the encoder once however large n_rec is
     x, _ = jax.lax.scan(one_pass, x, pass_keys, length=n_rec)  # [B, K, d]
-    h = x[:, -1]  # [B, d]
-    return (_heads(params, h), h) if return_features else _heads(params, h)
+    return x[:, -1]  # [B, d]
 
 
 def _cosine(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -294,6 +411,7 @@ def apply_with_depth(
     *,
     n_rec: int | None = None,
     tau: float | None = None,
+    key: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Inference with per-sample early exit (paper §4.3): `(actions [B, 7], depth int32 [B])`.
 
@@ -303,14 +421,16 @@ def apply_with_depth(
     every sample has stopped; finished samples are frozen while the others continue. `tau`
     defaults to `cfg.early_exit_tau`; with neither set every sample takes `n_rec` passes.
     Not reverse-differentiable when early exit is on (a while loop): train with `apply`.
+    `key` seeds the flow head's sampling noise as in `apply`, to the same actions (tanh ignores it).
     """
     batch = check_inputs(cfg, images, proprio, lang_emb)
     n_rec = _resolve_n_rec(cfg, n_rec)
     tau = cfg.early_exit_tau if tau is None else tau
+    _, key = _split_head_key(cfg, key)  # the head's share, as in apply
     x = fuse(params, cfg, images, proprio, lang_emb)  # [B, K, d]
     if tau is None:
         x, _ = jax.lax.scan(lambda x, _: (_encoder_pass(params, cfg, x), None), x, None, length=n_rec)
-        return _heads(params, x[:, -1]), jnp.full((batch,), n_rec, jnp.int32)
+        return _act(params, cfg, x[:, -1], key), jnp.full((batch,), n_rec, jnp.int32)
 
     def keep_going(carry):
         passes, _, _, done, _ = carry
@@ -328,7 +448,7 @@ def apply_with_depth(
 
     start = (jnp.int32(0), x, x[:, -1], jnp.zeros((batch,), bool), jnp.zeros((batch,), jnp.int32))
     _, x, _, _, depth = jax.lax.while_loop(keep_going, one_pass, start)
-    return _heads(params, x[:, -1]), depth
+    return _act(params, cfg, x[:, -1], key), depth
 
 
 def loss_fn(
@@ -347,8 +467,20 @@ def loss_fn(
     norm summed over its dimensions then averaged over the batch. `metrics` holds the unweighted
     terms and the loss. `target_actions`: normalised float32 `[B, 7]`. All `n_rec` passes run
     (no early exit); `key` drives dropout when `cfg.dropout > 0`.
+
+    With `cfg.head="flow"` the loss is `flow_loss` on the feature h (the lambda_* weights do not
+    enter), targets are `[B, H, 7]` (`[B, 7]` also when action_horizon is 1), and `key` is
+    required: it draws the flow noise and time (and the dropout masks), fresh for every step.
     """
     check_inputs(cfg, images, proprio, lang_emb, target_actions)
+    if cfg.head == "flow":
+        if key is None:
+            raise ArvlaError(
+                "head='flow' draws noise and flow time in the loss: loss_fn(..., key=key), a fresh key per step"
+            )
+        trunk_key, flow_key = jax.random.split(key)
+        h = _last_step_feature(params, cfg, images, proprio, lang_emb, cfg.n_rec, True, trunk_key)  # [B, d]
+        return flow_loss(params, cfg, h, target_actions, flow_key)
     pred = apply(params, cfg, images, proprio, lang_emb, train=True, key=key)  # [B, 7]
     sq_err = jnp.square(pred - target_actions.astype(jnp.float32))  # [B, 7]
     pos = jnp.mean(jnp.sum(sq_err[:, POS], axis=-1))
@@ -356,6 +488,23 @@ def loss_fn(
     grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))
     loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
     return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}
+
+
+def flow_loss(
+    params: dict, cfg: ARVLATConfig, features: jax.Array, target_actions: jax.Array, key: jax.Array
+) -> tuple[jax.Array, dict]:
+    """The flow head's loss on given features `h [B, d]` (from `apply(..., return_features=True)`).
+
+    `flow.loss`: tau = 0 noise, tau = 1 data, A_tau = tau A + (1 - tau) eps, target A - eps,
+    squared norm over the chunk, batch mean. target_actions: normalised float32 `[B, H, 7]`
+    (or `[B, 7]` when action_horizon is 1). `(loss [], {"loss", "velocity_mse"})`.
+    """
+    if cfg.head != "flow":
+        raise ArvlaError(f"flow_loss needs cfg.head='flow', got head={cfg.head!r}")
+    batch = np.shape(features)[0]
+    _check_flow_targets(cfg, batch, target_actions)
+    chunk = jnp.reshape(target_actions, (batch, cfg.action_horizon, ACTION_DIM))  # [B, H, 7]
+    return flow.loss(params["head_flow"], cfg.flow_head(), features, chunk, key)
 
 
 def bc_loss(cfg: ARVLATConfig, pred_actions: jax.Array, target_actions: jax.Array) -> tuple[jax.Array, dict]:
