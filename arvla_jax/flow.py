@@ -125,6 +125,12 @@ def cond_dim_of(params: dict, cfg: FlowHeadConfig) -> int:
 
 
 def _check_cond(params: dict, cfg: FlowHeadConfig, cond) -> int:
+    layers = params["layers"]
+    if len(layers) != cfg.n_layers + 1 or np.shape(layers[-1]["w"])[1] != cfg.chunk_size:
+        raise ArvlaError(
+            f"flow params have {len(layers) - 1} hidden layers and {np.shape(layers[-1]['w'])[1]} outputs; "
+            f"cfg wants n_layers={cfg.n_layers} and H*A={cfg.chunk_size}: init them with this cfg"
+        )
     cond_dim = cond_dim_of(params, cfg)
     shape = np.shape(cond)
     if len(shape) != 2 or shape[1] != cond_dim:

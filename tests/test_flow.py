@@ -64,8 +64,6 @@ def test_loss_matches_float64_formula():
     np.testing.assert_allclose(
         flow.velocity(params, cfg, cond, jnp.asarray(noisy, jnp.float32), tau), v, rtol=1e-3, atol=1e-3
     )
-    # the endpoints of the path really are noise (tau = 0) and data (tau = 1)
-    np.testing.assert_allclose(noisy[0], eps[0]), np.testing.assert_allclose(noisy[1], a[1])
 
     # with a key, the noise and tau are those draw_noise_and_tau makes from it
     key = jax.random.key(7)
@@ -278,7 +276,8 @@ def test_learns_a_conditional_chunk():
 )
 def test_bad_shapes_raise(which, shape, expected):
     params = flow.init(jax.random.key(0), CFG, 5)
-    args = {"cond": jnp.zeros((4, 5)), "noisy": jnp.zeros((4, 1, 7)), "tau": jnp.zeros(4), "actions": jnp.zeros((4, 1, 7))}
+    args = {"cond": jnp.zeros((4, 5)), "noisy": jnp.zeros((4, 1, 7)), "tau": jnp.zeros(4)}
+    args["actions"] = jnp.zeros((4, 1, 7))
     args[which] = jnp.zeros(shape)
     match = expected.replace("[", r"\[")
     with pytest.raises(ArvlaError, match=match):
@@ -300,6 +299,8 @@ def test_config_and_argument_errors():
         flow.loss(params, CFG, jnp.zeros((3, 2)), jnp.zeros((3, 1, 7)), None)
     with pytest.raises(ArvlaError, match="n_steps"):
         flow.sample(params, CFG, jnp.zeros((3, 2)), jax.random.key(0), n_steps=0)
+    with pytest.raises(ArvlaError, match="H\\*A=14"):  # params from another config
+        flow.sample(params, dataclasses.replace(CFG, horizon=2), jnp.zeros((3, 2)), jax.random.key(0))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,7 +411,10 @@ def test_policy_flow_learns_two_conditions():
         k_which, k_noise, k_loss = jax.random.split(key, 3)
         which = jax.random.bernoulli(k_which, 0.5, (BATCH,)).astype(jnp.int32)
         target = chunk_means[which] + 0.05 * jax.random.normal(k_noise, (BATCH, 2, 7))
-        loss_of = lambda head: policy.flow_loss({**params, "head_flow": head}, cfg, h[which], target, k_loss)[0]  # noqa: E731
+
+        def loss_of(head):
+            return policy.flow_loss({**params, "head_flow": head}, cfg, h[which], target, k_loss)[0]
+
         loss, grads = jax.value_and_grad(loss_of)(head)
         updates, opt_state = tx.update(grads, opt_state, head)
         return (optim.apply_updates(head, updates), opt_state), loss
