@@ -7,7 +7,12 @@ origin is its bottom centre.
 Contacts are explicit `<pair>`s only (every geom has contype = conaffinity = 0), in three families:
   * fingers:  left/right finger pad and the hand box vs every collision geom of every movable object
   * support:  each movable object's base vs the table top plane; both finger pads vs the table
-  * stacking: movable bases vs each other and vs each fixture's base (its top is the support)
+  * stacking: movable bases vs each other, vs each fixture's base (its top is the support) and vs
+              the support geoms of movable containers (basket walls)
+With `fixture_contacts=True` two more: the fingers vs each fixture's handle geoms (drawer handles
+and fronts, stove knob, microwave door), and movable bases vs each fixture's support geoms (drawer
+floors, microwave and caddy walls, wine-rack stopper); without them drawers, knob and door cannot
+be worked and nothing can be put inside a fixture.
 Nothing else collides: the arm links pass through objects, bowl walls through other objects and the
 table, and fixtures through each other. This keeps MJX's per-step contact work small; the task set
 here never needs the rest.
@@ -82,7 +87,7 @@ DEFAULT_LAYOUT: dict[str, tuple[float, float, float]] = {
     "plate_1": (0.06, 0.20, 0.0),
     "glazed_rim_porcelain_ramekin_1": (-0.22, 0.02, 0.0),
     "cookies_1": (-0.20, 0.22, 0.0),
-    "wooden_cabinet_1": (0.03, -0.27, 2.6925),   # drawer fronts toward the robot, turned to the centre
+    "wooden_cabinet_1": (0.03, -0.27, 2.6925),   # LIBERO's yaw: the drawer fronts (local -y) face +y
     "flat_stove_1": (-0.41, -0.14, 0.0),
 }
 _SPARE_X = tuple(-0.25 + 0.05 * i for i in range(9))       # fallback grid for other instances
@@ -174,13 +179,15 @@ def _add_arena(spec: mujoco.MjSpec) -> None:
     world.add_camera(name="agentview", pos=list(AGENTVIEW_POS), quat=list(AGENTVIEW_QUAT), fovy=AGENTVIEW_FOVY_DEG)
 
 
-def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *,
-                timestep: float = 0.005) -> tuple[mujoco.MjModel, SceneInfo]:
+def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: float = 0.005,
+                fixture_contacts: bool = False) -> tuple[mujoco.MjModel, SceneInfo]:
     """The Panda, the LIBERO table and `objects` (instance names such as `plate_1`), compiled.
 
     Movable objects start (qpos0) at DEFAULT_LAYOUT or a free spot; the arm's qpos0 is all zeros,
     so start episodes from keyframe `home` (arm at HOME_QPOS, fingers open) or `SceneInfo.home_qpos`.
-    Unknown object types raise ArvlaError.
+    Drawer, knob and door joints start at 0. `fixture_contacts` adds the contact pairs that
+    articulated fixtures and fixture containers need (see the module docstring); the pick-and-place
+    tasks leave it off. Unknown object types raise ArvlaError.
     """
     names = tuple(objects)
     if len(set(names)) != len(names):
@@ -226,6 +233,16 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *,
         _add_pair(spec, a.base_geom, b.base_geom, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
     for a, f in itertools.product(movable, fixtures):
         _add_pair(spec, a.base_geom, f.base_geom, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+    for a, container in itertools.permutations(movable, 2):
+        for g in container.support_geoms:
+            _add_pair(spec, a.base_geom, g, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+    if fixture_contacts:
+        for f in fixtures:
+            for g in f.handle_geoms:
+                for finger in ("left_finger_pad", "right_finger_pad", "hand_collision"):
+                    _add_pair(spec, finger, g, FINGER_FRICTION, FINGER_SOLREF, FINGER_SOLIMP, FINGER_CONDIM)
+            for a, g in itertools.product(movable, f.support_geoms):
+                _add_pair(spec, a.base_geom, g, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
 
     model = spec.compile()
     info = _scene_info(model, names)
