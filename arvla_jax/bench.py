@@ -7,6 +7,7 @@ with `block_until_ready`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -142,6 +143,55 @@ def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10
             "samples_per_s": batch_size * n_steps / wall, "steps_per_s": n_steps / wall}
 
 
+def bench_spin_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10) -> dict:
+    """The SpinVLA step (BC + InfoNCE + consistency + temporal, augmentations) on the same data as
+    `bench_train`: what the regularizers cost per step."""
+    from arvla_jax import augment, spin_train
+    from arvla_jax.data import WindowedDataset
+    from arvla_jax.regularizers import SpinVLAConfig
+    from arvla_jax.train import TrainConfig, make_optimizer
+
+    cfg = policy_config(policy, image_size)
+    spin = spin_train.SpinTrainConfig() if policy == "default" else dataclasses.replace(
+        spin_train.SpinTrainConfig(), reg=SpinVLAConfig.tiny())
+    n_eps, ep_len = 25, 80
+    n_frames = n_eps * ep_len
+    rng = np.random.default_rng(0)
+    t = np.arange(n_frames) % ep_len
+    ds = WindowedDataset(
+        images=jnp.asarray(rng.integers(0, 255, (n_frames, 2, image_size, image_size, 3), np.uint8)),
+        proprio=jnp.asarray(rng.normal(size=(n_frames, 8)).astype(np.float32)),
+        actions=jnp.asarray(rng.uniform(-1, 1, (n_frames, 7)).astype(np.float32)),
+        window_idx=jnp.asarray(np.arange(n_frames)[:, None] - np.minimum(t[:, None], np.arange(cfg.n_frames - 1, -1, -1)),
+                               jnp.int32),
+        task_id=jnp.zeros(n_frames, jnp.int32))
+    demo_actions = [np.cumsum(rng.normal(size=(ep_len, 7)), 0).astype(np.float32) * 0.05 for _ in range(n_eps)]
+    t0 = time.perf_counter()
+    texts, table, counts = augment.paraphrase_table(["pick up the black bowl between the plate and the ramekin "
+                                                     "and place it on the plate"])
+    reg, bank = spin_train.prepare(demo_actions, table, counts, spin)
+    bank_s = time.perf_counter() - t0
+    text_emb = jnp.zeros((len(texts), cfg.lang_dim))
+    opt = make_optimizer(TrainConfig(batch_size=batch_size))
+    params = spin_train.init_params(jax.random.PRNGKey(0), cfg, spin)
+    opt_state = opt.init(params)
+    step = jax.jit(spin_train.make_spin_train_step(cfg, spin, opt, batch_size))
+    key = jax.random.PRNGKey(1)
+    t0 = time.perf_counter()
+    compiled = step.lower(params, opt_state, ds, text_emb, reg, key).compile()
+    compile_s = time.perf_counter() - t0
+    params, opt_state, m = compiled(params, opt_state, ds, text_emb, reg, key)  # burn-in
+    jax.block_until_ready(m)
+    t0 = time.perf_counter()
+    for i in range(n_steps):
+        params, opt_state, m = compiled(params, opt_state, ds, text_emb, reg, jax.random.fold_in(key, i))
+    jax.block_until_ready(m)
+    wall = time.perf_counter() - t0
+    return {"bench": "spin_train", "policy": policy, "batch_size": batch_size, "image_size": image_size,
+            "traj_batch": spin.traj_batch, "traj_len": spin.traj_len, "bank_build_s": bank_s,
+            "compile_s": compile_s, "samples_per_s": batch_size * n_steps / wall, "steps_per_s": n_steps / wall}
+
+
 def main(args) -> list[dict]:
     what = args.what.split(",")
     worlds = [int(w) for w in args.worlds.split(",")]
@@ -169,4 +219,7 @@ def main(args) -> list[dict]:
     if "train" in what:
         for bs in (32, 128):
             emit(bench_train(getattr(args, "policy", "tiny"), bs, args.image_size))
+    if "spin_train" in what:
+        for bs in (32, 128):
+            emit(bench_spin_train(getattr(args, "policy", "tiny"), bs, args.image_size))
     return rows

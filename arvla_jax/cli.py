@@ -139,59 +139,65 @@ def cmd_train(args) -> dict:
     return summary
 
 
-def cmd_eval(args) -> dict:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from arvla_jax.evaluate import format_table, make_policy_rollout, summarize, timed, write_json
-    from arvla_jax.language import get_encoder
+def _load_run(run_dir: str):
+    """(params, stats, extras, policy_cfg, run_cfg) of a trained run directory."""
+    from arvla_jax.policy import ARVLATConfig
     from arvla_jax.train import load_policy
-    from arvla_jax.video import grid, tile_cameras, write_mp4
 
-    preset = lookup(PRESETS, args.preset, "preset")
-    cfg_path = os.path.join(args.run_dir, "run_config.json")
+    cfg_path = os.path.join(run_dir, "run_config.json")
     if not os.path.exists(cfg_path):
-        raise ArvlaError(f"{args.run_dir} has no run_config.json: train there first (`arvla train --run-dir ...`)")
+        raise ArvlaError(f"{run_dir} has no run_config.json: train there first (`arvla train --run-dir ...`)")
     with open(cfg_path) as f:
         run_cfg = json.load(f)
-    from arvla_jax.policy import ARVLATConfig
-
     policy_cfg = ARVLATConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in run_cfg["policy"].items()})
-    expected = {k: run_cfg[k] for k in ("policy", "tasks", "encoder")}
-    params, stats, extras, _ = load_policy(args.run_dir, policy_cfg, expected_config=expected)
+    expected = {k: run_cfg[k] for k in ("policy", "tasks", "encoder", "spinvla") if k in run_cfg}
+    params, stats, extras, _ = load_policy(run_dir, policy_cfg, expected_config=expected)
+    return params, stats, extras, policy_cfg, run_cfg
+
+
+def cmd_eval(args) -> list[dict]:
+    import jax
+    import numpy as np
+
+    from arvla_jax.evaluate import format_table, make_evaluator, write_json
+    from arvla_jax.language import get_encoder
+    from arvla_jax.video import grid, tile_cameras, write_mp4
+    from envs.perturb import get_perturbation
+
+    preset = lookup(PRESETS, args.preset, "preset")
+    conditions = [c.strip() for c in getattr(args, "perturb", "none").split(",") if c.strip()]
+    for c in conditions:
+        get_perturbation(c)
+    params, stats, extras, policy_cfg, run_cfg = _load_run(args.run_dir)
     env = _env(args.task, args.backend, policy_cfg.image_size)
     if env.task.instruction not in extras["instructions"]:
         print(f"note: task {env.task.name!r} was not in the training set {extras['instructions']}")
     encoder = get_encoder(run_cfg.get("encoder", "hash"))
-    lang = jnp.asarray(encoder.encode([env.task.instruction])[0], jnp.float32)
     n = min(args.episodes or preset.eval_episodes, env.init_qpos.shape[0])
-    rollout = jax.jit(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=True))
-    t0 = time.perf_counter()
-    compiled = rollout.lower(params, stats, lang, jnp.arange(n)).compile()
-    compile_s = time.perf_counter() - t0
-    result, wall = timed(compiled, params, stats, lang, jnp.arange(n))
-    row = summarize(env.task.name, {k: result[k] for k in ("success", "length", "nan_action")}, wall,
-                    policy_name="arvlat")
-    row.update(compile_s=compile_s, episodes_per_min=60 * n / wall, device=str(jax.devices()[0].device_kind),
-               backend=env.cfg.backend)
-    n_vid = min(args.video or preset.video_episodes, n)
-    video_path = os.path.join(args.run_dir, "eval_" + env.task.file_stem + ".mp4")
-    if n_vid:
-        result = jax.device_get(result)
-        succ = np.asarray(result["success"])
-        tiles, captions = [], []
-        for b in range(n_vid):
-            T = int(result["length"][b]) + 1
-            tiles.append(tile_cameras(result["agentview_rgb"][b, :T], result["eye_in_hand_rgb"][b, :T]))
-            captions.append(f"ep {b} {'success' if succ[b] else 'fail'}")
-        write_mp4(video_path, grid(tiles, captions=captions), fps=20, scale=2 if policy_cfg.image_size < 128 else 1)
-        row["video"] = video_path
-    print(format_table([row]))
-    json_path = os.path.join(args.run_dir, "eval_" + env.task.file_stem + ".json")
-    write_json(json_path, row)
-    row["json"] = json_path
-    return row
+    evaluate = make_evaluator(env, policy_cfg, encoder, n, record=True)
+    rows = []
+    for condition in conditions:
+        row, result = evaluate(params, stats, condition, getattr(args, "perturb_seed", 0))
+        suffix = "" if condition == "none" else "_" + condition
+        n_vid = min(args.video or preset.video_episodes, n)
+        if n_vid:
+            result = jax.device_get(result)
+            succ = np.asarray(result["success"])
+            tiles, captions = [], []
+            for b in range(n_vid):
+                T = int(result["length"][b]) + 1
+                tiles.append(tile_cameras(result["agentview_rgb"][b, :T], result["eye_in_hand_rgb"][b, :T]))
+                captions.append(f"ep {b} {'success' if succ[b] else 'fail'}")
+            video_path = os.path.join(args.run_dir, f"eval_{env.task.file_stem}{suffix}.mp4")
+            write_mp4(video_path, grid(tiles, captions=captions), fps=20,
+                      scale=2 if policy_cfg.image_size < 128 else 1)
+            row["video"] = video_path
+        json_path = os.path.join(args.run_dir, f"eval_{env.task.file_stem}{suffix}.json")
+        write_json(json_path, row)
+        row["json"] = json_path
+        rows.append(row)
+    print(format_table(rows))
+    return rows
 
 
 def cmd_demo(args) -> None:
@@ -207,7 +213,7 @@ def cmd_demo(args) -> None:
     collect_summary = cmd_collect(args)
     args.demos = args.out
     train_summary = cmd_train(args)
-    eval_row = cmd_eval(args)
+    eval_row = cmd_eval(args)[0]
     print()
     print(format_table([expert_row, eval_row]))
     summary = {"expert": expert_row, "collect": collect_summary, "train": train_summary, "eval": eval_row,
@@ -220,6 +226,99 @@ def cmd_demo(args) -> None:
     print(f"video:           {eval_row.get('video')}")
     print(f"results JSON:    {eval_row['json']} and {os.path.join(run_dir, 'demo_summary.json')}")
     print(f"total time:      {summary['total_wall_s']:.0f} s")
+
+
+def _spin_cfg(preset: Preset):
+    from arvla_jax.regularizers import SpinVLAConfig
+    from arvla_jax.spin_train import SpinTrainConfig
+
+    cfg = SpinTrainConfig()
+    return dataclasses.replace(cfg, reg=SpinVLAConfig.tiny()) if preset.policy == "tiny" else cfg
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ArvlaError(f"expected a comma list of integers, got {text!r}") from None
+
+
+def _demos_or_collect(args, path: str, n_demos: int, perturbation: str = "none", perturbation_seed: int = 0):
+    """The demonstrations at `path`, collected first if the file is not there yet."""
+    from arvla_jax.collect import collect_demos
+    from arvla_jax.data import read_demos
+
+    if not os.path.exists(path):
+        preset = lookup(PRESETS, args.preset, "preset")
+        env = _env(args.task, args.backend, args.image_size or preset.image_size)
+        summary = collect_demos(env, path, n_demos, batch_size=min(preset.collect_batch, max(n_demos, 10)),
+                                noise_std=args.expert_noise, perturbation=perturbation,
+                                perturbation_seed=perturbation_seed)
+        print(f"collected {summary['n_demos']} demos under {perturbation!r} -> {path}")
+    return read_demos(path)
+
+
+def cmd_ablation(args) -> dict:
+    """SpinVLA's Table 2: each regularizer switched off in turn, 3 seeds, in distribution and shifted."""
+    from arvla_jax.ablation import run_ablation
+    from arvla_jax.language import get_encoder
+    from envs.perturb import get_perturbation
+
+    if args.report:
+        from arvla_jax.ablation import report
+
+        table = report(args.run_dir, args.task)
+        print(table)
+        return {"table": table}
+    preset = lookup(PRESETS, args.preset, "preset")
+    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    for c in conditions:
+        get_perturbation(c)
+    demos = _demos_or_collect(args, os.path.join(args.run_dir, "demos.hdf5"), args.n_demos or preset.n_demos)
+    image_size = demos.episodes[0].agentview_rgb.shape[1]
+    policy_cfg = _policy_cfg(preset, image_size)
+    env = _env(args.task, args.backend, image_size)
+    rows = tuple(r for r in args.rows.split(",") if r) if args.rows else None
+    out = run_ablation(args.run_dir, env, demos.episodes, policy_cfg=policy_cfg, train_cfg=_train_cfg(preset, args),
+                       spin=_spin_cfg(preset), seeds=_ints(args.seeds), conditions=conditions,
+                       n_episodes=args.episodes or preset.eval_episodes, encoder=get_encoder(args.encoder), rows=rows)
+    print()
+    print(out["table"])
+    print(f"\nresults: {os.path.join(args.run_dir, 'ablation.json')} (device: {out['device']})")
+    return out
+
+
+def cmd_adapt(args) -> dict:
+    """Plain vs spectral LoRA: adapt a trained policy to a perturbed look from a few demos."""
+    from arvla_jax.ablation import AdaptConfig, run_adaptation
+    from arvla_jax.language import get_encoder
+    from arvla_jax.lora import LoRAConfig
+    from envs.perturb import get_perturbation
+
+    preset = lookup(PRESETS, args.preset, "preset")
+    if get_perturbation(args.condition).kind != "render":
+        raise ArvlaError(f"adaptation needs a visual perturbation, not {args.condition!r}")
+    base_run = args.base_run or os.path.join(args.run_dir, "no_reg", "seed0")
+    base_demos = _demos_or_collect(args, os.path.join(args.run_dir, "demos.hdf5"), preset.n_demos)
+    out_dir = os.path.join(args.run_dir, f"adapt_{args.condition}")
+    target = _demos_or_collect(args, os.path.join(out_dir, "demos.hdf5"), args.n_target_demos, args.condition,
+                               perturbation_seed=1000)
+    _, _, _, policy_cfg, run_cfg = _load_run(base_run)
+    adapt_cfg = AdaptConfig.tiny() if preset.policy == "tiny" and args.adapt_steps is None else AdaptConfig()
+    if preset.policy == "tiny":
+        adapt_cfg = dataclasses.replace(AdaptConfig(), steps=args.adapt_steps or 300)
+    elif args.adapt_steps:
+        adapt_cfg = dataclasses.replace(adapt_cfg, steps=args.adapt_steps)
+    env = _env(args.task, args.backend, policy_cfg.image_size)
+    lora_cfg = LoRAConfig.tiny() if preset.policy == "tiny" else LoRAConfig()
+    out = run_adaptation(out_dir, env, base_run, base_demos.episodes, target.episodes, policy_cfg=policy_cfg,
+                         adapt_cfg=adapt_cfg, lora_cfg=lora_cfg, encoder=get_encoder(run_cfg.get("encoder", "hash")),
+                         condition=args.condition, seeds=_ints(args.seeds),
+                         n_episodes=args.episodes or preset.eval_episodes)
+    print()
+    print(out["table"])
+    print(f"\nresults: {os.path.join(out_dir, 'adaptation.json')} (device: {out['device']})")
+    return out
 
 
 def cmd_init_states(args) -> None:
@@ -271,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     common(sp)
     sp.add_argument("--episodes", type=int, default=None)
     sp.add_argument("--video", type=int, default=None, help="episodes to write to the MP4")
+    sp.add_argument("--perturb", default="none",
+                    help="comma list of perturbations to evaluate under: none, light, color, camera, paraphrase")
+    sp.add_argument("--perturb-seed", type=int, default=0, help="seed of the per-episode perturbation draws")
     sp.set_defaults(fn=cmd_eval)
 
     sp = sub.add_parser("demo", help="collect, train, evaluate and print a table on the small default")
@@ -282,6 +384,28 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--video", type=int, default=None)
     sp.set_defaults(fn=cmd_demo)
 
+    sp = sub.add_parser("ablation", help="SpinVLA ablation (paper Table 2): rows x seeds, in distribution and shifted")
+    common(sp, run_dir_default="runs/ablation")
+    sp.add_argument("--n-demos", type=int, default=None)
+    sp.add_argument("--steps", type=int, default=None, help="train steps per run (default: the preset's)")
+    sp.add_argument("--batch-size", type=int, default=None)
+    sp.add_argument("--episodes", type=int, default=None, help="evaluation episodes per run and condition")
+    sp.add_argument("--seeds", default="0,1,2")
+    sp.add_argument("--conditions", default="none,color,light", help="perturbations to evaluate under")
+    sp.add_argument("--rows", default=None, help="subset of: full, no_infonce, no_consist, no_temporal, no_reg")
+    sp.add_argument("--report", action="store_true", help="only tabulate the evaluations already in RUN_DIR")
+    sp.set_defaults(fn=cmd_ablation)
+
+    sp = sub.add_parser("adapt", help="plain vs spectral LoRA adaptation to a perturbed look from few demos")
+    common(sp, run_dir_default="runs/ablation")
+    sp.add_argument("--base-run", default=None, help="trained run to adapt (default RUN_DIR/no_reg/seed0)")
+    sp.add_argument("--condition", default="color", help="visual perturbation to adapt to: color, light, camera")
+    sp.add_argument("--n-target-demos", type=int, default=10)
+    sp.add_argument("--adapt-steps", type=int, default=None)
+    sp.add_argument("--episodes", type=int, default=None)
+    sp.add_argument("--seeds", default="0,1,2")
+    sp.set_defaults(fn=cmd_adapt)
+
     sp = sub.add_parser("init-states", help="regenerate a task's stored initial states")
     sp.add_argument("--task", default="libero_spatial/0")
     sp.set_defaults(fn=cmd_init_states)
@@ -289,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("bench", help="throughput benchmarks, JSON lines")
     sp.add_argument("--task", default="libero_spatial/0")
     sp.add_argument("--what", default="physics,render,rollout,train",
-                    help="comma list of: physics, render, rollout, train")
+                    help="comma list of: physics, render, rollout, train, spin_train")
     sp.add_argument("--backends", default="c,mjx")
     sp.add_argument("--worlds", default="16,64", help="comma list of world counts")
     sp.add_argument("--image-size", type=int, default=128)

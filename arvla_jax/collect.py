@@ -15,7 +15,9 @@ from envs.experts import expert_for_task
 
 
 def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
-    """`collect(init_indices [B], key) -> trajectory dict of [B, T, ...]` (jit it at the call site).
+    """`collect(init_indices [B], key, render_params=None) -> trajectory dict of [B, T, ...]` (jit
+    it at the call site). `render_params` (batched `[B, ...]`, e.g. `envs.perturb.render_params_for`)
+    renders each world with its own look; the expert never looks, so only the images change.
 
     Every world runs the full `max_steps`; `first_success` [B] says where each demo ends.
     With `noise_std > 0` the executed motion (not the gripper) is perturbed by Gaussian noise
@@ -26,8 +28,8 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
     expert_cfg, expert_idx, expert_step, expert_init = expert_for_task(env)
     motion = jnp.array([1, 1, 1, 1, 1, 1, 0], jnp.float32)
 
-    def one_world(init_index, key):
-        state = env.reset_to(init_index)
+    def one_world(init_index, key, render_params):
+        state = env.reset_to(init_index, render_params)
 
         def body(carry, step_key):
             state, est, first_success, t = carry
@@ -46,8 +48,11 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
         traj["first_success"] = first_success
         return traj
 
-    def collect(init_indices, key):
-        return jax.vmap(one_world)(init_indices, jax.random.split(key, init_indices.shape[0]))
+    def collect(init_indices, key, render_params=None):
+        keys = jax.random.split(key, init_indices.shape[0])
+        if render_params is None:
+            return jax.vmap(lambda i, k: one_world(i, k, None))(init_indices, keys)
+        return jax.vmap(one_world)(init_indices, keys, render_params)
 
     return collect
 
@@ -78,8 +83,12 @@ def trajectories_to_episodes(traj: dict, *, keep_failures: bool = False) -> list
 
 
 def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = None, batch_size: int = 50,
-                  seed: int = 0, noise_std: float = 0.05, progress: bool = True) -> dict:
+                  seed: int = 0, noise_std: float = 0.05, progress: bool = True, perturbation: str = "none",
+                  perturbation_seed: int = 0) -> dict:
     """Collects `n_demos` successful expert demonstrations from the task's fixed initial states.
+
+    `perturbation` (a render perturbation of `envs.perturb`) records the demos under shifted looks,
+    one draw per attempted episode from `perturbation_seed` (adaptation data for a shifted domain).
 
     Worlds are launched in batches over initial-state indices (cycling the table of 50); failed
     expert episodes are dropped and counted. Returns a summary (expert success rate etc.).
@@ -106,7 +115,13 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
         idx = (next_index + np.arange(batch_size)) % n_init
         next_index = int(idx[-1] + 1) % n_init
         key, batch_key = jax.random.split(key)
-        traj = collect(jnp.asarray(idx, jnp.int32), batch_key)
+        render_params = None
+        if perturbation != "none":
+            from envs.perturb import render_params_for
+
+            draws = render_params_for(env, perturbation, attempts + batch_size, perturbation_seed)
+            render_params = jax.tree.map(lambda x: x[attempts:], draws)
+        traj = collect(jnp.asarray(idx, jnp.int32), batch_key, render_params)
         batch = trajectories_to_episodes(traj)
         attempts += batch_size
         successes += len(batch)
@@ -116,7 +131,8 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     bar.close()
     wall = time.perf_counter() - t0
     env_args = {"task": env.task.name, "backend": env.cfg.backend, "image_size": env.cfg.image_size,
-                "expert_noise_std": noise_std,
+                "expert_noise_std": noise_std, "perturbation": perturbation,
+                "perturbation_seed": perturbation_seed,
                 "timestep": env.cfg.timestep, "control_hz": env.cfg.control_hz}
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     write_demos(out_path, episodes, instruction=env.task.instruction, env_args=env_args,

@@ -103,10 +103,10 @@ def summarize(task_name: str, result: dict, wall_s: float, *, policy_name: str) 
 
 def format_table(rows: list[dict]) -> str:
     """A small success table: one row per (policy, task)."""
-    header = f"{'policy':<10} {'task':<20} {'episodes':>8} {'success':>9} {'mean len':>9}"
+    header = f"{'policy':<10} {'task':<20} {'condition':<11} {'episodes':>8} {'success':>9} {'mean len':>9}"
     lines = [header, "-" * len(header)]
     for r in rows:
-        lines.append(f"{r['policy']:<10} {r['task']:<20} {r['episodes']:>8d} "
+        lines.append(f"{r['policy']:<10} {r['task']:<20} {r.get('condition', 'none'):<11} {r['episodes']:>8d} "
                      f"{100 * r['success_rate']:>8.1f}% {r['mean_length']:>9.1f}")
     return "\n".join(lines)
 
@@ -122,3 +122,39 @@ def timed(fn, *args):
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     return out, time.perf_counter() - t0
+
+
+def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = False):
+    """`evaluate(params, stats, condition="none", seed=0) -> (row, result)` over episodes 0..n-1.
+
+    One compiled rollout serves every checkpoint and every render perturbation (params, stats,
+    instruction embedding and per-episode looks are all arguments); it is compiled on the first
+    call, whose row carries `compile_s`. `condition` names an `envs.perturb` perturbation;
+    `row` is `summarize`'s plus condition, seed, instruction, device and episodes/min.
+    """
+    from envs import perturb
+
+    n = min(n_episodes, int(env.init_qpos.shape[0]))
+    rollout = jax.jit(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record))
+    compiled = {}
+
+    def evaluate(params, stats, condition: str = "none", seed: int = 0, policy_name: str = "arvlat"):
+        instruction = perturb.instruction_for(env.task.instruction, condition, seed)
+        lang = jnp.asarray(encoder.encode([instruction])[0], jnp.float32)
+        looks = perturb.render_params_for(env, condition, n, seed)
+        args = (params, stats, lang, jnp.arange(n), looks)
+        compile_s = None
+        if "fn" not in compiled:
+            t0 = time.perf_counter()
+            compiled["fn"] = rollout.lower(*args).compile()
+            compile_s = time.perf_counter() - t0
+        result, wall = timed(compiled["fn"], *args)
+        row = summarize(env.task.name, {k: result[k] for k in ("success", "length", "nan_action")}, wall,
+                        policy_name=policy_name)
+        row.update(condition=condition, seed=seed, instruction=instruction, episodes_per_min=60 * n / wall,
+                   device=str(jax.devices()[0].device_kind), backend=env.cfg.backend)
+        if compile_s is not None:
+            row["compile_s"] = compile_s
+        return row, result
+
+    return evaluate

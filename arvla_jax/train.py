@@ -55,11 +55,13 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
     from arvla_jax.data import sample_batch
 
     def train_step(params, opt_state, dataset, lang_table, key):
-        batch = sample_batch(dataset, key, batch_size)
+        batch_key, loss_key = jax.random.split(key)
+        batch = sample_batch(dataset, batch_key, batch_size)
         lang = lang_table[batch["task_id"]]
 
-        def loss(p):
-            return policy_lib.loss_fn(p, policy_cfg, batch["images"], batch["proprio"], lang, batch["actions"])
+        def loss(p):  # loss_key: dropout, and the flow head's noise and tau
+            return policy_lib.loss_fn(p, policy_cfg, batch["images"], batch["proprio"], lang, batch["actions"],
+                                      key=loss_key)
 
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)

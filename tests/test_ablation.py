@@ -1,0 +1,79 @@
+"""Ablation and LoRA adaptation: row configs, Table 2 numbers, spectral LoRA keeps the head in its subspace."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from arvla_jax import ablation, lora as lora_lib, spin_train
+from arvla_jax import policy as policy_lib
+from arvla_jax.policy import ARVLATConfig
+
+CFG = dataclasses.replace(ARVLATConfig.tiny(), image_size=16, conv_channels=(8, 8), vision_dim=16, d_model=32,
+                          n_heads=2, n_layers=1, n_frames=2, vision_pool="spatial_softmax")
+
+
+def test_rows_zero_exactly_their_lambdas_and_share_the_graph():
+    spin = spin_train.SpinTrainConfig.tiny()
+    for key, _, zeroed in ablation.ABLATION_ROWS:
+        cfg = ablation.row_config(spin, zeroed).reg
+        assert cfg.use_infonce and cfg.use_consist and cfg.use_temporal  # same compiled step for every row
+        w = spin_train.weights_of(cfg)
+        want = [0.0 if n in zeroed else getattr(spin.reg, n)
+                for n in ("lambda_infonce", "lambda_consist", "lambda_temporal")]
+        np.testing.assert_allclose(w, want, rtol=1e-7, err_msg=key)
+    assert spin_train.weights_of(ablation.row_config(spin, ablation.ABLATION_ROWS[0][2]).reg).tolist() == \
+        pytest.approx([0.2, 0.1, 0.07])
+
+
+def test_table_is_mean_and_sample_std_over_seeds():
+    rates = {("full", "none"): [0.5, 0.6, 0.7], ("full", "color"): [0.2, 0.2, 0.5],
+             ("no_reg", "none"): [0.4, 0.4, 0.4], ("no_reg", "color"): [0.0, 0.1, 0.2]}
+    results = [{"row": r, "condition": c, "seed": s, "success_rate": v, "episodes": 50}
+               for (r, c), vals in rates.items() for s, v in enumerate(vals)]
+    table = ablation.ablation_table(results, ["full", "no_reg"], ["none", "color"], task="libero_spatial/0")
+    lines = table.splitlines()
+    assert lines[0] == "| Configuration | libero_spatial/0 in distribution | libero_spatial/0 colour shift |"
+    for (r, c), vals in rates.items():
+        v = 100 * np.array(vals)
+        assert f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" in table
+    assert lines[2].startswith("| SpinVLA (full) | 60.0 ± 10.0 | 30.0 ± 17.3 |")
+    assert lines[3].startswith("| w/o any regularization | 40.0 ± 0.0 | 10.0 ± 10.0 |")
+
+
+def _episodes(n=3, T=10, seed=0):
+    from tests.test_spin_train import _episodes as make
+
+    return make(n, seed)
+
+
+def test_spectral_lora_keeps_the_head_update_in_the_action_subspace():
+    eps = _episodes()
+    base = policy_lib.init(jax.random.PRNGKey(0), CFG)
+    from arvla_jax import normalize as norm_lib
+
+    stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in eps]))
+    lang = jnp.zeros(CFG.lang_dim)
+    lora_cfg = dataclasses.replace(lora_lib.LoRAConfig.tiny(), action_head=True)
+    adapt = ablation.AdaptConfig(steps=6, batch_size=8, traj_len=8)
+    rng = np.random.default_rng(0)
+    basis = np.linalg.qr(rng.normal(size=(7, 2)))[0].astype(np.float32)  # a 2-D action subspace
+    projector = lora_lib.spectral_projector(basis)
+    spectral, losses = ablation.fine_tune_lora(base, stats, eps, lang, policy_cfg=CFG, lora_cfg=lora_cfg,
+                                               adapt_cfg=adapt, projector_fn=projector)
+    plain, _ = ablation.fine_tune_lora(base, stats, eps, lang, policy_cfg=CFG, lora_cfg=lora_cfg, adapt_cfg=adapt)
+    assert losses and all(np.isfinite(losses))
+    outside = np.eye(7) - basis @ basis.T
+
+    def head_delta(lora_params):
+        merged = lora_lib.merge(base, lora_params, lora_cfg)
+        w = np.concatenate([np.asarray(merged[h]["w"]) - np.asarray(base[h]["w"])
+                            for h in ("head_pos", "head_rot", "head_grip")], axis=1)  # [d_model, 7]
+        return w
+
+    d_spec, d_plain = head_delta(spectral), head_delta(plain)
+    assert np.abs(d_spec).max() > 1e-6  # it did learn
+    np.testing.assert_allclose(d_spec @ outside, 0.0, atol=1e-6 * max(1.0, np.abs(d_spec).max()))
+    assert np.abs(d_plain @ outside).max() > 100 * np.abs(d_spec @ outside).max()
