@@ -304,10 +304,8 @@ def cmd_adapt(args) -> dict:
     target = _demos_or_collect(args, os.path.join(out_dir, "demos.hdf5"), args.n_target_demos, args.condition,
                                perturbation_seed=1000)
     _, _, _, policy_cfg, run_cfg = _load_run(base_run)
-    adapt_cfg = AdaptConfig.tiny() if preset.policy == "tiny" and args.adapt_steps is None else AdaptConfig()
-    if preset.policy == "tiny":
-        adapt_cfg = dataclasses.replace(AdaptConfig(), steps=args.adapt_steps or 300)
-    elif args.adapt_steps:
+    adapt_cfg = AdaptConfig()
+    if args.adapt_steps:
         adapt_cfg = dataclasses.replace(adapt_cfg, steps=args.adapt_steps)
     env = _env(args.task, args.backend, policy_cfg.image_size)
     lora_cfg = LoRAConfig.tiny() if preset.policy == "tiny" else LoRAConfig()

@@ -77,3 +77,21 @@ def test_spectral_lora_keeps_the_head_update_in_the_action_subspace():
     assert np.abs(d_spec).max() > 1e-6  # it did learn
     np.testing.assert_allclose(d_spec @ outside, 0.0, atol=1e-6 * max(1.0, np.abs(d_spec).max()))
     assert np.abs(d_plain @ outside).max() > 100 * np.abs(d_spec @ outside).max()
+
+
+def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
+    import json
+
+    from arvla_jax.errors import ArvlaError
+
+    for row, seed, cond, rate in [("full", 0, "none", 0.5), ("full", 1, "none", 0.7), ("no_reg", 0, "none", 0.3),
+                                  ("full", 0, "color", 0.1)]:
+        d = tmp_path / row / f"seed{seed}"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / f"eval_{cond}.json").write_text(json.dumps(
+            {"condition": cond, "success_rate": rate, "episodes": 50, "device": "NVIDIA H200"}))
+    table = ablation.report(str(tmp_path), "libero_spatial/0")
+    assert "| SpinVLA (full) | 60.0 ± 14.1 | 10.0 ± 0.0 |" in table
+    assert "| w/o any regularization | 30.0 ± 0.0 | – |" in table and "Device: NVIDIA H200." in table
+    with pytest.raises(ArvlaError, match="no ablation evaluations"):
+        ablation.report(str(tmp_path / "empty"), "t")
