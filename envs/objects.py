@@ -136,8 +136,11 @@ def _part_body(parent: mujoco.MjsBody, name: str, pos: Sequence[float], mass_kg:
     return body
 
 
-def _joint(body: mujoco.MjsBody, name: str, jtype: mujoco.mjtJoint, axis: Sequence[float],
+def _joint(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, jtype: mujoco.mjtJoint, axis: Sequence[float],
            range_: Sequence[float], damping: float, armature: float = 0.0) -> str:
+    """A limited slide or hinge joint; `range_` in m or rad whatever the spec's angle unit."""
+    if jtype == mujoco.mjtJoint.mjJNT_HINGE and spec.compiler.degree:
+        range_ = [math.degrees(v) for v in range_]
     body.add_joint(name=name, type=jtype, axis=list(axis), range=list(range_), damping=damping,
                    armature=armature, limited=mujoco.mjtLimited.mjLIMITED_TRUE)
     return name
@@ -667,7 +670,7 @@ def _drawer_cabinet(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str, type
         face_z = (front_z0 + front_z1) / 2
         drawer = _part_body(body, f"{name}_{level}_drawer", (0, 0, 0), DRAWER_MASS_KG,
                             (face_hx, in_hy + w, (front_z1 - front_z0) / 2), (0, y_c, face_z))
-        joints.append(_joint(drawer, f"{name}_{level}_level", mujoco.mjtJoint.mjJNT_SLIDE, DRAWER_AXIS,
+        joints.append(_joint(spec, drawer, f"{name}_{level}_level", mujoco.mjtJoint.mjJNT_SLIDE, DRAWER_AXIS,
                              DRAWER_RANGE_M, DRAWER_DAMPING))
         floor_half_y = in_hy + w / 2
         floor = _geom(spec, drawer, f"{name}_{level}_floor", BOX, (in_hx + w, floor_half_y, DRAWER_FLOOR_M / 2),
@@ -678,8 +681,9 @@ def _drawer_cabinet(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str, type
         for side, sx in (("left", -1), ("right", 1)):
             _geom(spec, drawer, f"{name}_{level}_{side}_wall", BOX, (w / 2, in_hy, wall_half_h),
                   (sx * (in_hx + w / 2), y_c, floor_z + wall_half_h), material=inside)
-        face = _geom(spec, drawer, f"{name}_{level}_front", BOX, (face_hx, DRAWER_FRONT_M / 2, (front_z1 - front_z0) / 2),
-                     (0, -hy + DRAWER_FRONT_M / 2, face_z), group=GROUP_BOTH, material=front)
+        face_half = (face_hx, DRAWER_FRONT_M / 2, (front_z1 - front_z0) / 2)
+        face = _geom(spec, drawer, f"{name}_{level}_front", BOX, face_half, (0, -hy + DRAWER_FRONT_M / 2, face_z),
+                     group=GROUP_BOTH, material=front)
         handle = _geom(spec, drawer, f"{name}_{level}_handle", BOX, HANDLE_HALF_M,
                        (0, -hy - HANDLE_STANDOFF_M, face_z), group=GROUP_BOTH, material=metal)
         standoff_half_y = (HANDLE_STANDOFF_M - HANDLE_HALF_M[1]) / 2
@@ -743,7 +747,7 @@ def flat_stove(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> Object
     _geom(spec, body, f"{name}_burner", CYLINDER, (0.075, 0.0008), (bx, by, 2 * hz), material=burner)
     knob_body = _part_body(body, f"{name}_knob", (STOVE_KNOB_XY_M[0], STOVE_KNOB_XY_M[1], 2 * hz), 0.03,
                            (0.018, 0.016, 0.008), (0, 0, 0.008))
-    joint = _joint(knob_body, f"{name}_button", mujoco.mjtJoint.mjJNT_HINGE, (0, 0, 1), STOVE_KNOB_RANGE_RAD,
+    joint = _joint(spec, knob_body, f"{name}_button", mujoco.mjtJoint.mjJNT_HINGE, (0, 0, 1), STOVE_KNOB_RANGE_RAD,
                    STOVE_KNOB_DAMPING, STOVE_KNOB_ARMATURE)
     _geom(spec, knob_body, f"{name}_knob_disc", CYLINDER, (0.016, 0.003), (0, 0, 0.003), material=knob)
     bar = _geom(spec, knob_body, f"{name}_knob_bar", BOX, STOVE_KNOB_BAR_HALF_M, (0, 0, STOVE_KNOB_BAR_HALF_M[2]),
@@ -752,7 +756,8 @@ def flat_stove(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> Object
           (0.012, 0, 2 * STOVE_KNOB_BAR_HALF_M[2]), material=mark)
     region = _region(body, f"{name}_cook_region", (bx, by, 2 * hz - STOVE_COOK_REGION_HALF_M[2]),
                      STOVE_COOK_REGION_HALF_M)
-    return ObjectParts(name, base.name, (), False, math.hypot(hx, hy), 2 * hz, joints=(joint,), sites=(region,),
+    knob_top = 2 * hz + 2 * STOVE_KNOB_BAR_HALF_M[2] + 0.0005
+    return ObjectParts(name, base.name, (), False, math.hypot(hx, hy), knob_top, joints=(joint,), sites=(region,),
                        handle_geoms=(bar.name,))
 
 
@@ -793,9 +798,9 @@ def microwave(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectP
               group=GROUP_BOTH, material=cavity).name,
     ]
     _geom(spec, body, f"{name}_panel", BOX, (0.035, 0.0005, 0.06), (0.118, -0.0885, 0.11), material=window)
-    hinge_x, hinge_y, hinge_z = MICROWAVE_HINGE_M
+    hinge_x, hinge_y, _ = MICROWAVE_HINGE_M
     door = _part_body(body, f"{name}_door", MICROWAVE_HINGE_M, 0.5, (0.1295, 0.012, 0.0925), (0.1295, -0.013, 0))
-    joint = _joint(door, f"{name}_microjoint", mujoco.mjtJoint.mjJNT_HINGE, (0, 0, 1), MICROWAVE_DOOR_RANGE_RAD,
+    joint = _joint(spec, door, f"{name}_microjoint", mujoco.mjtJoint.mjJNT_HINGE, (0, 0, 1), MICROWAVE_DOOR_RANGE_RAD,
                    MICROWAVE_DOOR_DAMPING)
     panel = _geom(spec, door, f"{name}_door_panel", BOX, (0.1295, 0.012, 0.0925), (0.1295, -0.013, 0),
                   group=GROUP_BOTH, material=door_mat)

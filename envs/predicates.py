@@ -218,7 +218,8 @@ class _Names:
         for s in range(m.nsite):
             root = int(m.body_rootid[m.site_bodyid[s]])
             name = m.site(s).name
-            if name and int(m.site_type[s]) == int(mujoco.mjtGeom.mjGEOM_BOX) and (root == 0 or root in objects.values()):
+            is_box = int(m.site_type[s]) == int(mujoco.mjtGeom.mjGEOM_BOX)
+            if name and is_box and (root == 0 or root in objects.values()):
                 regions[name] = s
         return cls(m, objects, regions)
 
