@@ -95,3 +95,27 @@ def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
     assert "| w/o any regularization | 30.0 ± 0.0 | – |" in table and "Device: NVIDIA H200." in table
     with pytest.raises(ArvlaError, match="no ablation evaluations"):
         ablation.report(str(tmp_path / "empty"), "t")
+
+
+def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
+    """The two commands as a user runs them, CPU-sized: demos, 2 rows x 1 seed, 2 conditions, LoRA."""
+    import json
+
+    from arvla_jax import cli
+
+    run = str(tmp_path)
+    cli.main(["ablation", "--preset", "tiny", "--run-dir", run, "--n-demos", "2", "--steps", "2", "--episodes", "2",
+              "--seeds", "0", "--rows", "full,no_reg", "--conditions", "none,color"])
+    out = json.load(open(tmp_path / "ablation.json"))
+    assert {(r["row"], r["condition"]) for r in out["results"]} == {
+        ("full", "none"), ("full", "color"), ("no_reg", "none"), ("no_reg", "color")}
+    assert all(r["episodes"] == 2 and 0.0 <= r["success_rate"] <= 1.0 for r in out["results"])
+    assert "| SpinVLA (full) |" in capsys.readouterr().out
+    log = [json.loads(line) for line in open(tmp_path / "full" / "seed0" / "train_log.jsonl")]
+    assert {"infonce_loss", "consist_loss", "temporal_loss"} <= set(log[-1])
+    cli.main(["adapt", "--preset", "tiny", "--run-dir", run, "--n-target-demos", "2", "--adapt-steps", "2",
+              "--episodes", "2", "--seeds", "0"])
+    res = json.load(open(tmp_path / "adapt_color" / "adaptation.json"))
+    assert {(r["variant"], r["condition"]) for r in res["results"]} == {
+        (v, c) for v in ("base", "lora", "spectral_lora") for c in ("color", "none")}
+    assert res["n_target_demos"] == 2
