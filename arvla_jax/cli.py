@@ -319,6 +319,39 @@ def cmd_adapt(args) -> dict:
     return out
 
 
+def cmd_joint_variance(args) -> dict:
+    """Per-joint variance over normalised episode time for named sets of demonstration files."""
+    import numpy as np
+
+    from arvla_jax import joint_variance as jv
+    from arvla_jax.evaluate import write_json
+
+    sets, names = {}, None
+    for item in args.set:
+        if "=" not in item:
+            raise ArvlaError(f"--set takes NAME=GLOB[,GLOB...], got {item!r}")
+        label, patterns = item.split("=", 1)
+        trajs, joint_names, files = jv.load_joint_states(patterns.split(","))
+        if names is not None and joint_names != names:
+            raise ArvlaError(f"set {label!r} has joints {joint_names}, the first set {names}: one robot at a time")
+        names = joint_names
+        var = jv.joint_variance(trajs, args.bins)
+        sets[label] = {"files": files, "episodes": len(trajs), "variance": var.tolist(),
+                       "summary": jv.summary(var, joint_names)}
+    if not sets:
+        raise ArvlaError("give at least one --set NAME=GLOB")
+    os.makedirs(args.out, exist_ok=True)
+    png = jv.plot({k: np.asarray(v["variance"]) for k, v in sets.items()}, names,
+                  os.path.join(args.out, "joint_variance.png"), title="per-joint variance across episodes")
+    result = {"joint_names": names, "n_bins": args.bins, "sets": sets, "figure": png}
+    write_json(os.path.join(args.out, "joint_variance.json"), result)
+    for label, v in sets.items():
+        print(f"{label} ({v['episodes']} episodes): " + ", ".join(
+            f"{j} {s['mean_variance']:.4f}" for j, s in v["summary"].items()))
+    print(f"figure: {png}")
+    return result
+
+
 def cmd_init_states(args) -> None:
     from envs.tasks import get_task
     from envs.tasks.init_states import generate_and_save
@@ -403,6 +436,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=int, default=None)
     sp.add_argument("--seeds", default="0,1,2")
     sp.set_defaults(fn=cmd_adapt)
+
+    sp = sub.add_parser("joint-variance", help="per-joint variance over normalised time (HeteroMotion Fig. 3)")
+    sp.add_argument("--set", action="append", default=[], help="NAME=GLOB[,GLOB]: demonstration files of one set")
+    sp.add_argument("--bins", type=int, default=100, help="points of normalised time")
+    sp.add_argument("--out", default="runs/joint_variance")
+    sp.set_defaults(fn=cmd_joint_variance)
 
     sp = sub.add_parser("init-states", help="regenerate a task's stored initial states")
     sp.add_argument("--task", default="libero_spatial/0")
