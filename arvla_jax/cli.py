@@ -1,4 +1,7 @@
-"""`arvla` command line: collect, train, eval, bench, demo, init-states.
+"""`arvla` command line: collect, train, eval, expert, bench, demo, ablation, adapt, init-states.
+
+`eval` and `expert` take `--task T` (one task) or `--suite S` (every task of a LIBERO suite, one
+compiled program per scene, reported per task and per suite in the layout of SpinVLA's Table 1).
 
 Every command takes `--preset` (a named bundle of env, policy and training sizes) and flags that
 override single fields. `arvla demo` runs the whole pipeline on the small embedded default.
@@ -103,12 +106,15 @@ def cmd_collect(args) -> dict:
 
 
 def cmd_expert(args) -> dict:
-    """Expert success over the task's 50 fixed initial states (no rendering needed)."""
+    """Expert success over the task's 50 fixed initial states (no rendering needed); with
+    `--suite`, over every task of the suite, one compiled program per scene."""
     import jax
     import jax.numpy as jnp
 
     from arvla_jax.evaluate import make_policy_rollout, summarize, timed
 
+    if getattr(args, "suite", None):
+        return _suite_report(args, expert=True)
     env = _env(args.task, args.backend, 64, render=False)
     n = env.init_qpos.shape[0]
     rollout = jax.jit(make_policy_rollout(env, None, env.task.max_steps, expert=True))
@@ -117,6 +123,52 @@ def cmd_expert(args) -> dict:
     print(f"expert on {env.task.name}: {row['successes']}/{row['episodes']} = {100 * row['success_rate']:.1f}% "
           f"(mean length {row['mean_length']:.1f} steps, {wall:.1f} s incl. compile)")
     return row
+
+
+def _suite_report(args, *, expert: bool, policy=None) -> dict:
+    """`arvla expert|eval --suite S`: per-task and per-suite table, JSON, and (eval) an MP4 per task."""
+    import numpy as np
+
+    from arvla_jax.evaluate import evaluate_suite, format_suite_table, write_json
+    from arvla_jax.video import grid, tile_cameras, write_mp4
+    from envs.suites import get_suite
+
+    suites = [name.strip() for name in args.suite.split(",") if name.strip()]
+    for name in suites:
+        get_suite(name)
+    preset = lookup(PRESETS, args.preset, "preset")
+    n = getattr(args, "episodes", None) or preset.eval_episodes
+    rows, summaries = [], []
+    kind = "expert" if expert else "eval"
+    os.makedirs(args.run_dir, exist_ok=True)
+    for name in suites:
+        if expert:
+            out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), expert=True, policy_name="expert",
+                                 progress=lambda r: print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes']} "
+                                                          f"mean length {r['mean_length']:.1f}", flush=True))
+        else:
+            params, stats, policy_cfg, encoder = policy
+            n_vid = min(1 if args.video is None else args.video, n)
+            out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), image_size=policy_cfg.image_size,
+                                 policy_cfg=policy_cfg, params=params, stats=stats, encoder=encoder,
+                                 video_episodes=n_vid)
+            for task_name, (agent, wrist, succ, length) in out["videos"].items():
+                tiles = [tile_cameras(agent[b, :int(length[b]) + 1], wrist[b, :int(length[b]) + 1])
+                         for b in range(agent.shape[0])]
+                captions = [f"ep {b} {'success' if succ[b] else 'fail'}" for b in range(agent.shape[0])]
+                path = os.path.join(args.run_dir, f"eval_{task_name.replace('/', '_')}.mp4")
+                write_mp4(path, grid(tiles, captions=captions), fps=20, scale=2 if policy_cfg.image_size < 128 else 1)
+                next(r for r in out["rows"] if r["task"] == task_name)["video"] = path
+        rows += out["rows"]
+        summaries.append(out["suite"])
+        json_path = os.path.join(args.run_dir, f"{kind}_{name}.json")
+        write_json(json_path, {"suite": out["suite"], "tasks": out["rows"]})
+        out["suite"]["json"] = json_path
+        print(f"{name}: {100 * out['suite']['success_rate']:.1f}% over {out['suite']['episodes']} episodes "
+              f"({out['suite']['compiled_programs']} compiled program(s), {out['suite']['wall_s']:.0f} s) -> {json_path}")
+    print()
+    print(format_suite_table(rows, summaries))
+    return {"rows": rows, "suites": summaries, "mean_success": float(np.mean([s["success_rate"] for s in summaries]))}
 
 
 def cmd_train(args) -> dict:
@@ -169,6 +221,11 @@ def cmd_eval(args) -> list[dict]:
     for c in conditions:
         get_perturbation(c)
     params, stats, extras, policy_cfg, run_cfg = _load_run(args.run_dir)
+    if getattr(args, "suite", None):
+        if conditions != ["none"]:
+            raise ArvlaError("--perturb is supported with --task only, not with --suite")
+        encoder = get_encoder(run_cfg.get("encoder", "hash"))
+        return [_suite_report(args, expert=False, policy=(params, stats, policy_cfg, encoder))]
     env = _env(args.task, args.backend, policy_cfg.image_size)
     if env.task.instruction not in extras["instructions"]:
         print(f"note: task {env.task.name!r} was not in the training set {extras['instructions']}")
@@ -353,11 +410,13 @@ def cmd_joint_variance(args) -> dict:
 
 
 def cmd_init_states(args) -> None:
+    from envs.suites import suite_tasks
     from envs.tasks import get_task
     from envs.tasks.init_states import generate_and_save
 
-    path = generate_and_save(get_task(args.task))
-    print(f"wrote {path}")
+    tasks = suite_tasks(args.suite) if args.suite else (get_task(args.task),)
+    for task in tasks:
+        print(f"wrote {generate_and_save(task)}", flush=True)
 
 
 def cmd_bench(args) -> None:
@@ -388,6 +447,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("expert", help="expert success rate over the task's fixed initial states")
     common(sp)
+    sp.add_argument("--suite", default=None,
+                    help="comma list of suites to run instead of --task: libero_spatial, libero_object, libero_goal, "
+                         "libero_10 (one compiled program per scene)")
+    sp.add_argument("--episodes", type=int, default=None, help="initial states per task (default: the preset's 50)")
     sp.set_defaults(fn=cmd_expert)
 
     sp = sub.add_parser("train", help="train ARVLAT on demonstrations")
@@ -404,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--perturb", default="none",
                     help="comma list of perturbations to evaluate under: none, light, color, camera, paraphrase")
     sp.add_argument("--perturb-seed", type=int, default=0, help="seed of the per-episode perturbation draws")
+    sp.add_argument("--suite", default=None,
+                    help="comma list of suites to evaluate instead of --task (per-task and per-suite table, JSON, "
+                         "an MP4 per task of --video episodes, default 1)")
     sp.set_defaults(fn=cmd_eval)
 
     sp = sub.add_parser("demo", help="collect, train, evaluate and print a table on the small default")
@@ -443,8 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="runs/joint_variance")
     sp.set_defaults(fn=cmd_joint_variance)
 
-    sp = sub.add_parser("init-states", help="regenerate a task's stored initial states")
+    sp = sub.add_parser("init-states", help="regenerate a task's (or a whole suite's) stored initial states")
     sp.add_argument("--task", default="libero_spatial/0")
+    sp.add_argument("--suite", default=None, help="regenerate every task of this suite instead")
     sp.set_defaults(fn=cmd_init_states)
 
     sp = sub.add_parser("bench", help="throughput benchmarks, JSON lines")

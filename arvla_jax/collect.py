@@ -11,13 +11,15 @@ import numpy as np
 
 from arvla_jax.data import Episode, write_demos
 from arvla_jax.errors import ArvlaError
-from envs.experts import expert_for_task
+from envs.experts import expert_init, expert_step, task_expert
 
 
 def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
-    """`collect(init_indices [B], key, render_params=None) -> trajectory dict of [B, T, ...]` (jit
-    it at the call site). `render_params` (batched `[B, ...]`, e.g. `envs.perturb.render_params_for`)
-    renders each world with its own look; the expert never looks, so only the images change.
+    """`collect(init_indices [B], key, render_params=None, task_ids=None) -> trajectory dict of
+    [B, T, ...]` (jit it at the call site). `render_params` (batched `[B, ...]`, e.g.
+    `envs.perturb.render_params_for`) renders each world with its own look; the expert never
+    looks, so only the images change. `task_ids` [B] picks each world's task of a multi-task env
+    (default: the first task).
 
     Every world runs the full `max_steps`; `first_success` [B] says where each demo ends.
     With `noise_std > 0` the executed motion (not the gripper) is perturbed by Gaussian noise
@@ -25,15 +27,16 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
     noise injection): the demonstrations then show how to recover from small deviations, which a
     behaviour-cloned policy needs once its own errors compound in closed loop.
     """
-    expert_cfg, expert_idx, expert_step, expert_init = expert_for_task(env)
+    expert_cfg, plans = task_expert(env)
     motion = jnp.array([1, 1, 1, 1, 1, 1, 0], jnp.float32)
 
-    def one_world(init_index, key, render_params):
-        state = env.reset_to(init_index, render_params)
+    def one_world(init_index, key, render_params, task_id):
+        state = env.reset_to(init_index, render_params, task_index=task_id)
+        plan = jax.tree.map(lambda x: x[task_id], plans)
 
         def body(carry, step_key):
             state, est, first_success, t = carry
-            action, est = expert_step(expert_cfg, expert_idx, state.pipeline_state, est)
+            action, est = expert_step(expert_cfg, plan, state.pipeline_state, est)
             record = {k: v for k, v in state.obs.items()}
             record["actions"] = action
             noise = noise_std * motion * jax.random.normal(step_key, (7,))
@@ -48,11 +51,13 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
         traj["first_success"] = first_success
         return traj
 
-    def collect(init_indices, key, render_params=None):
+    def collect(init_indices, key, render_params=None, task_ids=None):
         keys = jax.random.split(key, init_indices.shape[0])
+        if task_ids is None:
+            task_ids = jnp.zeros(init_indices.shape[0], jnp.int32)
         if render_params is None:
-            return jax.vmap(lambda i, k: one_world(i, k, None))(init_indices, keys)
-        return jax.vmap(one_world)(init_indices, keys, render_params)
+            return jax.vmap(lambda i, k, t: one_world(i, k, None, t))(init_indices, keys, task_ids)
+        return jax.vmap(one_world)(init_indices, keys, render_params, task_ids)
 
     return collect
 

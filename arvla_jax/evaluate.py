@@ -27,30 +27,34 @@ def _frame(obs) -> tuple[jax.Array, jax.Array]:
     return images, obs["proprio"]
 
 
-def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
-    """`rollout(params, stats, lang_emb [Dl], init_indices [B], render_params=None) -> dict`.
+def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
+    """`rollout(params, stats, lang_table [T, Dl], task_ids [B], init_indices [B], render_params=None) -> dict`.
 
-    Returns success [B] bool, length [B] (policy steps until success, or max_steps),
-    nan_action [B] bool, and with `record` the camera frames [B, T+1, ...].
-    With `expert=True` the scripted expert acts instead of the policy (same loop, same protocol).
+    One jitted program for every task of `env` (a LiberoEnv over the tasks of one scene): world b
+    runs task `task_ids[b]` from its initial state `init_indices[b]`, fed the instruction
+    embedding `lang_table[task_ids[b]]`, with the task's goal row (and, with `expert=True`, the
+    scripted expert's plan row) gathered per world. Returns success [B] bool, length [B] (policy
+    steps until success, or max_steps), nan_action [B] bool, task_index [B], and with `record`
+    the camera frames [B, T+1, ...]. The expert ignores params, stats and lang_table.
     """
     n_frames = policy_cfg.n_frames if policy_cfg is not None else 1
     if expert:
-        from envs.experts import expert_for_task
-        e_cfg, e_idx, e_step, e_init = expert_for_task(env)
+        from envs.experts import expert_init, expert_step, task_expert
+        e_cfg, e_plans = task_expert(env)
 
-    def one_world(params, stats, lang_emb, init_index, render_params):
-        state = env.reset_to(init_index, render_params)
+    def one_world(params, stats, lang_emb, task_id, init_index, render_params):
+        state = env.reset_to(init_index, render_params, task_index=task_id)
         images, proprio = _frame(state.obs) if env.cfg.render else (None, state.obs["proprio"])
         window = None
         if not expert:
             window = (jnp.repeat(images[None], n_frames, 0), jnp.repeat(proprio[None], n_frames, 0))
-        est = e_init() if expert else None
+        est = expert_init() if expert else None
+        plan = jax.tree.map(lambda x: x[task_id], e_plans) if expert else None
 
         def body(carry, t):
             state, window, est, done, length, nan = carry
             if expert:
-                action, est = e_step(e_cfg, e_idx, state.pipeline_state, est)
+                action, est = expert_step(e_cfg, plan, state.pipeline_state, est)
             else:
                 win_images, win_proprio = window
                 action_n = policy_lib.apply(params, policy_cfg, win_images[None], win_proprio[None],
@@ -73,16 +77,40 @@ def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False
 
         carry0 = (state, window, est, jnp.bool_(False), jnp.int32(0), jnp.bool_(False))
         (state, _, _, done, length, nan), frames = jax.lax.scan(body, carry0, jnp.arange(max_steps))
-        result = {"success": done, "length": length, "nan_action": nan}
+        result = {"success": done, "length": length, "nan_action": nan, "task_index": jnp.asarray(task_id, jnp.int32)}
         if record and env.cfg.render:
             result.update({k: jnp.concatenate([images[i][None], frames[k]], 0)
                            for i, k in enumerate(CAMERA_KEYS)})
         return result
 
-    def rollout(params, stats, lang_emb, init_indices, render_params=None):
+    def rollout(params, stats, lang_table, task_ids, init_indices, render_params=None):
+        def world(task_id, init_index, rp):
+            lang = None if lang_table is None else lang_table[task_id]
+            return one_world(params, stats, lang, task_id, init_index, rp)
+
         if render_params is None:
-            return jax.vmap(lambda i: one_world(params, stats, lang_emb, i, None))(init_indices)
-        return jax.vmap(lambda i, rp: one_world(params, stats, lang_emb, i, rp))(init_indices, render_params)
+            return jax.vmap(lambda t, i: world(t, i, None))(task_ids, init_indices)
+        return jax.vmap(world)(task_ids, init_indices, render_params)
+
+    return rollout
+
+
+def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
+    """`rollout(params, stats, lang_emb [Dl], init_indices [B], render_params=None) -> dict`.
+
+    The single-task form of `make_suite_rollout` (every world runs `env.task`): returns success
+    [B] bool, length [B] (policy steps until success, or max_steps), nan_action [B] bool, and with
+    `record` the camera frames [B, T+1, ...]. With `expert=True` the scripted expert acts instead
+    of the policy (same loop, same protocol).
+    """
+    suite_rollout = make_suite_rollout(env, policy_cfg, max_steps, record=record, expert=expert)
+
+    def rollout(params, stats, lang_emb, init_indices, render_params=None):
+        lang_table = None if lang_emb is None else jnp.asarray(lang_emb)[None]
+        task_ids = jnp.zeros_like(jnp.asarray(init_indices, jnp.int32))
+        result = suite_rollout(params, stats, lang_table, task_ids, init_indices, render_params)
+        result.pop("task_index")
+        return result
 
     return rollout
 
@@ -158,3 +186,92 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
         return row, result
 
     return evaluate
+
+
+# ------------------------------------------------------------------------------------------------
+# whole suites: one program per scene, vmapped over (task, episode)
+
+SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO-Object"),
+                 ("libero_goal", "LIBERO-Goal"), ("libero_10", "LIBERO-Long"))
+
+
+def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", image_size: int = 128,
+                   policy_cfg=None, params=None, stats=None, encoder=None, expert: bool = False,
+                   video_episodes: int = 0, policy_name: str = "arvlat", progress=None) -> dict:
+    """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
+
+    Each scene of the suite (envs.suites) is one compiled rollout over all (task, episode) pairs
+    of its tasks: world k runs task k // n_episodes from initial state k % n_episodes. With
+    `video_episodes` > 0, a second, recording rollout runs the first episodes of every task and
+    their frames come back per task. Returns {"rows": [per-task row], "suite": summary row,
+    "videos": {task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])}}.
+    """
+    from envs.libero_env import EnvConfig, LiberoEnv
+    from envs.suites import get_suite, suite_tasks
+
+    spec = get_suite(suite)
+    if not expert and (policy_cfg is None or encoder is None):
+        raise ArvlaError("evaluate_suite needs policy_cfg, params, stats and encoder (or expert=True)")
+    rows, videos, scene_walls = [], {}, []
+    for scene in spec.scenes:
+        tasks = suite_tasks(suite, scene.name)
+        env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend=backend, image_size=image_size,
+                                  render=not expert or video_episodes > 0))
+        n = min(n_episodes, int(env.task_init_qpos.shape[1]))
+        lang = None if expert else jnp.asarray(encoder.encode([t.instruction for t in tasks]), jnp.float32)
+        task_ids = jnp.repeat(jnp.arange(len(tasks), dtype=jnp.int32), n)
+        init_idx = jnp.tile(jnp.arange(n, dtype=jnp.int32), len(tasks))
+        rollout = jax.jit(make_suite_rollout(env, policy_cfg, spec.max_steps, expert=expert))
+        t0 = time.perf_counter()
+        compiled = rollout.lower(params, stats, lang, task_ids, init_idx).compile()
+        compile_s = time.perf_counter() - t0
+        result, wall = timed(compiled, params, stats, lang, task_ids, init_idx)
+        scene_walls.append(wall)
+        result = jax.device_get(result)
+        for k, task in enumerate(tasks):
+            part = {key: result[key][k * n:(k + 1) * n] for key in ("success", "length", "nan_action")}
+            row = summarize(task.name, part, wall, policy_name=policy_name)
+            row.update(instruction=task.instruction, scene=scene.name, backend=backend,
+                       device=str(jax.devices()[0].device_kind), scene_compile_s=compile_s,
+                       scene_worlds=int(task_ids.shape[0]))
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+        n_vid = min(video_episodes, n)
+        if n_vid:
+            rec = jax.jit(make_suite_rollout(env, policy_cfg, spec.max_steps, record=True, expert=expert))
+            vid_tasks = jnp.repeat(jnp.arange(len(tasks), dtype=jnp.int32), n_vid)
+            vid_idx = jnp.tile(jnp.arange(n_vid, dtype=jnp.int32), len(tasks))
+            frames = jax.device_get(rec(params, stats, lang, vid_tasks, vid_idx))
+            for k, task in enumerate(tasks):
+                sl = slice(k * n_vid, (k + 1) * n_vid)
+                videos[task.name] = (frames["agentview_rgb"][sl], frames["eye_in_hand_rgb"][sl],
+                                     frames["success"][sl], frames["length"][sl])
+    successes = sum(r["successes"] for r in rows)
+    episodes = sum(r["episodes"] for r in rows)
+    summary = {"suite": suite, "policy": policy_name, "tasks": len(rows), "episodes": episodes,
+               "successes": successes, "success_rate": successes / max(episodes, 1),
+               "mean_task_success_rate": float(np.mean([r["success_rate"] for r in rows])),
+               "mean_length": float(np.mean([r["mean_length"] for r in rows])),
+               "wall_s": float(sum(scene_walls)),
+               "compiled_programs": len(spec.scenes)}
+    return {"rows": rows, "suite": summary, "videos": videos}
+
+
+def format_suite_table(rows: list[dict], summaries: list[dict]) -> str:
+    """Per-task success, then one line per policy in the layout of SpinVLA's Table 1 (suites as
+    columns, success in %, '-' for suites not evaluated)."""
+    header = f"{'task':<18} {'success':>9} {'episodes':>8} {'mean len':>9}  instruction"
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        lines.append(f"{r['task']:<18} {100 * r['success_rate']:>8.1f}% {r['episodes']:>8d} {r['mean_length']:>9.1f}  "
+                     f"{r.get('instruction', '')}")
+    lines.append("")
+    head = f"{'Method':<12}" + "".join(f"{title:>16}" for _, title in SUITE_COLUMNS)
+    lines += [head, "-" * len(head)]
+    for policy in dict.fromkeys(s["policy"] for s in summaries):
+        by_suite = {s["suite"]: s for s in summaries if s["policy"] == policy}
+        cells = "".join(f"{100 * by_suite[name]['success_rate']:>16.1f}" if name in by_suite else f"{'-':>16}"
+                        for name, _ in SUITE_COLUMNS)
+        lines.append(f"{policy:<12}" + cells)
+    return "\n".join(lines)

@@ -1,4 +1,9 @@
-"""A LIBERO task on the Franka as a brax `Env`: one unbatched world, `reset(rng)` / `step(state, action)`.
+"""LIBERO tasks on the Franka as a brax `Env`: one unbatched world, `reset(rng)` / `step(state, action)`.
+
+The env holds one compiled scene of a suite (envs.suites) and one or more of its tasks: the
+usual case is one task (`EnvConfig.task`); `EnvConfig.tasks` puts several tasks of the same
+scene in one env, and each world then carries its task index in `state.info["task_index"]`,
+which picks its initial states and its goal row (a traced `envs.tasks.goal_table.GoalTable`).
 
 Batching, episode limits and auto-reset come from brax's own wrappers (`VmapWrapper`,
 `EpisodeWrapper`, `AutoResetWrapper`); `make_env(..., batched=True)` applies them.
@@ -26,11 +31,11 @@ from envs import physics as phys_lib
 from envs import render as render_lib
 from envs.controller import ArmIndex, ControllerConfig, action_to_ctrl, noop_action
 from envs.geometry import mat_to_quat, wxyz_to_xyzw
-from envs.predicates import goal_holds
-from envs.scene import build_scene
+from envs.predicates import resolve_goal
+from envs.suites import build_suite_scene, get_scene
 from envs.tasks import get_task
+from envs.tasks import goal_table as goal_lib
 from envs.tasks.base import load_init_states
-from envs.tasks.init_states import apply_fixture_poses
 
 PANDA_DQ_MAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # franka_ros joint_limits.yaml (facts B.3)
 SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
@@ -45,17 +50,26 @@ class EnvConfig:
     timestep: float = 0.005  # physics step (s)
     control_hz: float = 20.0  # policy rate (LIBERO: 20 Hz)
     n_threads: int | None = None  # C backend thread pool size (default: all cores, at most 16)
+    tasks: tuple[str, ...] | None = None  # several tasks of ONE scene in one env (overrides `task`)
 
 
 class LiberoEnv(Env):
-    """One LIBERO task; every world shares the compiled scene, an episode picks an initial state."""
+    """Tasks of one suite scene; every world shares the compiled scene, an episode picks a task
+    and one of its initial states."""
 
     def __init__(self, cfg: EnvConfig = EnvConfig()):
         self.cfg = cfg
-        self.task = get_task(cfg.task)
-        mj_model, info = build_scene(self.task.objects, timestep=cfg.timestep)
+        self.tasks = tuple(get_task(name) for name in (cfg.tasks or (cfg.task,)))
+        if not self.tasks:
+            raise ArvlaError("EnvConfig.tasks is empty: name at least one task")
+        self.task = self.tasks[0]
+        scenes = {t.scene for t in self.tasks}
+        if len(scenes) != 1:
+            raise ArvlaError(f"the tasks of one env must share a scene; got scenes {sorted(scenes)} for "
+                             f"{[t.name for t in self.tasks]}")
+        self.scene_spec = get_scene(self.task.scene)
+        mj_model, info = build_suite_scene(self.task.suite, self.task.scene, timestep=cfg.timestep)
         self.body = {name: b for name, b in zip(info.object_names, info.object_body)}
-        apply_fixture_poses(mj_model, self.task, self.body)
         self.mj_model, self.scene = mj_model, info
         n_sub = int(round(1.0 / (cfg.control_hz * cfg.timestep)))
         if abs(n_sub * cfg.timestep * cfg.control_hz - 1.0) > 1e-6:
@@ -71,11 +85,20 @@ class LiberoEnv(Env):
             q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos),
             max_step_rad=tuple(v / cfg.control_hz for v in PANDA_DQ_MAX_RAD_S))
         self.controller = ControllerConfig()
-        self.goal = tuple((p, *(self.body[o] for o in objs)) for p, *objs in self.task.goal)
-        self.init_qpos = jnp.asarray(load_init_states(self.task, mj_model), jnp.float32)
+        self.goals = tuple(resolve_goal(mj_model, t.goal) for t in self.tasks)
+        self.goal = self.goals[0]  # static-id form (envs.predicates.goal_holds) of the first task
+        self.goal_table = jax.tree.map(jnp.asarray, goal_lib.stack([goal_lib.build(mj_model, g)
+                                                                     for g in self.goals]))  # [T, G, ...]
+        table = np.stack([load_init_states(t, mj_model) for t in self.tasks])  # [T, N, nq]
+        self.task_init_qpos = jnp.asarray(table, jnp.float32)
+        self.init_qpos = self.task_init_qpos[0]  # [N, nq] of the first task
         self.render_spec = (render_lib.make_render_spec(mj_model, info.cameras, cfg.image_size, cfg.image_size)
                             if cfg.render else None)
         self.render_params = render_lib.default_params(self.render_spec) if cfg.render else None
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.tasks)
 
     # --------------------------------------------------------------------------- brax contract
     @property
@@ -95,13 +118,16 @@ class LiberoEnv(Env):
         return self.cfg.backend
 
     def reset(self, rng: jax.Array) -> State:
-        """Random stored initial state, then LIBERO's settle steps."""
-        index = jax.random.randint(rng, (), 0, self.init_qpos.shape[0])
-        return self.reset_to(index)
+        """Random task and stored initial state, then LIBERO's settle steps."""
+        rng_task, rng_index = jax.random.split(rng)
+        task_index = jax.random.randint(rng_task, (), 0, self.n_tasks)
+        index = jax.random.randint(rng_index, (), 0, self.task_init_qpos.shape[1])
+        return self.reset_to(index, task_index=task_index)
 
-    def reset_to(self, init_index: jax.Array, render_params=None) -> State:
-        """Initial state number `init_index` of the task's fixed table, settled."""
-        qpos = self.init_qpos[init_index]
+    def reset_to(self, init_index: jax.Array, render_params=None, task_index: jax.Array | int = 0) -> State:
+        """Initial state number `init_index` of task `task_index`'s fixed table, settled."""
+        task_index = jnp.asarray(task_index, jnp.int32)
+        qpos = self.task_init_qpos[task_index, init_index]
         # Hold the stored posture exactly, gripper open.
         ctrl0 = jnp.zeros(self.mj_model.nu, jnp.float32)
         ctrl0 = ctrl0.at[jnp.asarray(self.arm.arm_actuators)].set(qpos[jnp.asarray(self.arm.arm_qpos_adr)])
@@ -113,8 +139,8 @@ class LiberoEnv(Env):
 
         phys, _ = jax.lax.scan(settle, phys, None, length=SETTLE_STEPS)
         params = self.render_params if render_params is None else render_params
-        success = goal_holds(phys, self.goal)
-        info = {"success": success, "init_index": jnp.asarray(init_index, jnp.int32),
+        success = self.goal_holds(phys, task_index)
+        info = {"success": success, "init_index": jnp.asarray(init_index, jnp.int32), "task_index": task_index,
                 "render_params": params}
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=phys, obs=self._obs(phys, params), reward=zero, done=zero,
@@ -122,11 +148,16 @@ class LiberoEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         phys = self._physics_step(state.pipeline_state, action)
-        success = goal_holds(phys, self.goal)
+        success = self.goal_holds(phys, state.info["task_index"])
         info = dict(state.info, success=success)
         reward = success.astype(jnp.float32)  # LIBERO's sparse reward
         return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
                              done=reward, metrics={"success": reward}, info=info)
+
+    def goal_holds(self, phys: phys_lib.PhysState, task_index: jax.Array) -> jax.Array:
+        """bool []: the goal of task `task_index` (traced) holds in `phys`."""
+        row = jax.tree.map(lambda x: x[task_index], self.goal_table)
+        return goal_lib.holds(phys, row)
 
     # ------------------------------------------------------------------------------- internals
     def _physics_step(self, phys: phys_lib.PhysState, action: jax.Array) -> phys_lib.PhysState:

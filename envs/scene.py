@@ -1,8 +1,11 @@
-"""LIBERO tabletop arena with the Franka Panda, assembled with mujoco.MjSpec and compiled to MjModel.
+"""LIBERO arenas with the Franka Panda, assembled with mujoco.MjSpec and compiled to MjModel.
 
-World frame: +z up, origin under the table centre, robot base behind the table's -x edge facing +x
-(LIBERO's Tabletop problem). Objects come from the `envs.objects` registry; each gets a body whose
-origin is its bottom centre.
+World frame: +z up, robot base behind the support's -x side facing +x. The arenas of LIBERO's
+problem classes (facts C.3) are in `ARENAS`: the tabletop (LIBERO-Spatial, -Goal; the default),
+the floor (LIBERO-Object: robot on the ground), and LIBERO-10's kitchen, living-room and study
+tables. Whatever the arena, the support surface is the body `main_table` (for the floor arena, the
+floor), whose collision geom `table_top` is a plane at the surface. Objects come from the
+`envs.objects` registry; each gets a body whose origin is its bottom centre.
 
 Contacts are explicit `<pair>`s only (every geom has contype = conaffinity = 0), in three families:
   * fingers:  left/right finger pad and the hand box vs every collision geom of every movable object
@@ -24,7 +27,7 @@ import dataclasses
 import itertools
 import math
 import pathlib
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import mujoco
 
@@ -79,6 +82,41 @@ SUPPORT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 MJX_MAX_GEOM_PAIRS = 24
 MJX_MAX_CONTACT_POINTS = 48
 
+
+@dataclasses.dataclass(frozen=True)
+class Arena:
+    """Where the support surface, the robot and the agentview camera are (facts C.3)."""
+
+    name: str
+    table_top_z: float                                 # support surface height, m (0 for the floor)
+    table_half_size: tuple[float, float, float] | None  # visual table box; None: the floor is the support
+    table_center_xy: tuple[float, float]               # table centre in the world, m
+    robot_base_pos: tuple[float, float, float]         # Panda link0 origin, m
+    agentview_pos: tuple[float, float, float]
+    agentview_quat: tuple[float, float, float, float]  # (w, x, y, z)
+    table_rgba: tuple[float, float, float, float] = (0.72, 0.6, 0.45, 1.0)
+    # stat.extent pinned for rendering: the renderer's near/far clip planes scale with it, and
+    # objects parked far from the table would otherwise grow it (None: the compiler's value)
+    view_extent_m: float | None = None
+
+
+ARENAS: dict[str, Arena] = {a.name: a for a in (
+    # LIBERO_Tabletop_Manipulation (Spatial, Goal): MountedPanda at (-0.16 - L/2, 0, 0)
+    Arena("tabletop", TABLE_TOP_Z, TABLE_HALF_SIZE, (0.0, 0.0), ROBOT_BASE_POS, AGENTVIEW_POS, AGENTVIEW_QUAT),
+    # LIBERO_Floor_Manipulation (Object): OnTheGroundPanda at (-0.6, 0, 0), objects on the floor
+    Arena("floor", 0.0, None, (0.0, 0.0), (-0.6, 0.0, 0.0), (0.8966, 0.0, 0.65), (0.618, 0.343, 0.343, 0.618),
+          table_rgba=(0.55, 0.5, 0.45, 1.0), view_extent_m=2.0),
+    # LIBERO-10's KITCHEN_SCENEn: the tabletop's geometry
+    Arena("kitchen_table", TABLE_TOP_Z, TABLE_HALF_SIZE, (0.0, 0.0), ROBOT_BASE_POS, AGENTVIEW_POS, AGENTVIEW_QUAT,
+          table_rgba=(0.82, 0.8, 0.76, 1.0), view_extent_m=2.4),
+    # LIVING_ROOM_SCENEn: a low 0.70 x 1.6 x 0.024 m table, OnTheGroundPanda at (-0.16 - L/2, 0, 0.42)
+    Arena("living_room_table", 0.41, (0.35, 0.8, 0.012), (0.0, 0.0), (-0.51, 0.0, 0.42), (0.6066, 0.0, 0.96),
+          (0.618, 0.343, 0.343, 0.618), table_rgba=(0.5, 0.36, 0.24, 1.0), view_extent_m=2.0),
+    # STUDY_SCENEn: table centre at (-0.2, 0), top at 0.867; MountedPanda at (-0.25 - L/2, 0, 0)
+    Arena("study_table", 0.867, TABLE_HALF_SIZE, (-0.2, 0.0), (-0.75, 0.0, ROBOT_BASE_POS[2]), (0.4586, 0.0, 1.6104),
+          AGENTVIEW_QUAT, table_rgba=(0.62, 0.5, 0.4, 1.0), view_extent_m=2.4),
+)}
+
 # Default placements (x_m, y_m, yaw_rad) in world coordinates; tasks overwrite the movable ones per
 # episode. Fixtures sit at the centres of LIBERO-Spatial's placement regions.
 DEFAULT_LAYOUT: dict[str, tuple[float, float, float]] = {
@@ -111,20 +149,25 @@ class SceneInfo:
     object_qpos_adr: tuple[int, ...]  # qpos address of the free joint per object (-1 for fixtures)
     table_top_z: float
     home_qpos: tuple[float, ...]      # 7 arm joints: LIBERO init_qpos (facts C.3)
+    robot_base_pos: tuple[float, float, float] = ROBOT_BASE_POS   # link0 origin of the arena's Panda
+    arena: str = "tabletop"
 
 
 def _yaw_quat(yaw_rad: float) -> list[float]:
     return [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
 
 
-def _place(parts: Sequence[objects_lib.ObjectParts], names: Sequence[str]) -> list[tuple[float, float, float]]:
-    """(x, y, yaw) per object: DEFAULT_LAYOUT where listed, else the first free spot of a grid."""
+def _place(parts: Sequence[objects_lib.ObjectParts], names: Sequence[str],
+           layout: Mapping[str, tuple[float, float, float]], center_xy: tuple[float, float]
+           ) -> list[tuple[float, float, float]]:
+    """(x, y, yaw) per object: `layout` where listed, else the first free spot of a grid on the table."""
     placed: list[tuple[float, float, float]] = []
     for part, name in zip(parts, names):
-        if name in DEFAULT_LAYOUT:
-            placed.append(DEFAULT_LAYOUT[name])
+        if name in layout:
+            placed.append(tuple(layout[name]))
             continue
         for x, y in itertools.product(_SPARE_X, _SPARE_Y):
+            x, y = x + center_xy[0], y + center_xy[1]
             clear = all(math.hypot(x - px, y - py) > part.footprint_radius_m + other.footprint_radius_m + 0.01
                         for (px, py, _), other in zip(placed, parts))
             if clear:
@@ -140,9 +183,9 @@ def _add_pair(spec: mujoco.MjSpec, geom1: str, geom2: str, friction, solref, sol
                   friction=list(friction), solref=list(solref), solimp=list(solimp))
 
 
-def _add_arena(spec: mujoco.MjSpec) -> None:
+def _add_arena(spec: mujoco.MjSpec, arena: Arena) -> None:
     floor = spec.add_material(name="floor", rgba=[0.42, 0.42, 0.44, 1.0]).name
-    table = spec.add_material(name="table_wood", rgba=[0.72, 0.6, 0.45, 1.0]).name
+    table = spec.add_material(name="table_wood", rgba=list(arena.table_rgba)).name
     leg = spec.add_material(name="table_leg", rgba=[0.3, 0.3, 0.32, 1.0]).name
     mount = spec.add_material(name="robot_mount", rgba=[0.12, 0.12, 0.13, 1.0]).name
     world = spec.worldbody
@@ -153,42 +196,62 @@ def _add_arena(spec: mujoco.MjSpec) -> None:
         g.contype, g.conaffinity, g.group = 0, 0, group
         return g
 
-    geom(world, "floor", mujoco.mjtGeom.mjGEOM_PLANE, (3.0, 3.0, 0.05), (0, 0, 0), floor, objects_lib.GROUP_VISUAL)
     light = world.add_light(name="sun", pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0])
     light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     light.diffuse = [0.8, 0.8, 0.8]
     light.ambient = [0.25, 0.25, 0.25]
     light.castshadow = False
 
-    hx, hy, hz = TABLE_HALF_SIZE
-    table_body = world.add_body(name="main_table", pos=[0.0, 0.0, TABLE_TOP_Z])
-    geom(table_body, "table_visual", mujoco.mjtGeom.mjGEOM_BOX, TABLE_HALF_SIZE, (0, 0, -hz), table,
-         objects_lib.GROUP_VISUAL)
-    # The collision surface is a plane at the top (planes collide with boxes in MJX; it is infinite,
-    # so an object pushed past the edge stays at table height).
-    geom(table_body, "table_top", mujoco.mjtGeom.mjGEOM_PLANE, (hx, hy, 0.01), (0, 0, 0), table,
-         objects_lib.GROUP_COLLISION)
-    leg_half_h = (TABLE_TOP_Z - 2 * hz) / 2
-    for sx, sy in itertools.product((-1, 1), (-1, 1)):
-        geom(table_body, f"table_leg_{'n' if sx < 0 else 'p'}{'n' if sy < 0 else 'p'}", mujoco.mjtGeom.mjGEOM_BOX,
-             (0.025, 0.025, leg_half_h), (sx * (hx - 0.05), sy * (hy - 0.05), -2 * hz - leg_half_h), leg,
+    cx, cy = arena.table_center_xy
+    table_body = world.add_body(name="main_table", pos=[cx, cy, arena.table_top_z])
+    if arena.table_half_size is None:
+        # floor arena: the floor itself is the support (and the `main_table` body)
+        geom(table_body, "table_visual", mujoco.mjtGeom.mjGEOM_PLANE, (3.0, 3.0, 0.05), (0, 0, 0), table,
              objects_lib.GROUP_VISUAL)
-    geom(world, "robot_mount", mujoco.mjtGeom.mjGEOM_CYLINDER, (0.12, ROBOT_BASE_POS[2] / 2),
-         (ROBOT_BASE_POS[0], ROBOT_BASE_POS[1], ROBOT_BASE_POS[2] / 2), mount, objects_lib.GROUP_VISUAL)
+        geom(table_body, "table_top", mujoco.mjtGeom.mjGEOM_PLANE, (3.0, 3.0, 0.01), (0, 0, 0), table,
+             objects_lib.GROUP_COLLISION)
+    else:
+        geom(world, "floor", mujoco.mjtGeom.mjGEOM_PLANE, (3.0, 3.0, 0.05), (0, 0, 0), floor,
+             objects_lib.GROUP_VISUAL)
+        hx, hy, hz = arena.table_half_size
+        geom(table_body, "table_visual", mujoco.mjtGeom.mjGEOM_BOX, arena.table_half_size, (0, 0, -hz), table,
+             objects_lib.GROUP_VISUAL)
+        # The collision surface is a plane at the top (planes collide with boxes in MJX; it is
+        # infinite, so an object pushed past the edge stays at table height).
+        geom(table_body, "table_top", mujoco.mjtGeom.mjGEOM_PLANE, (hx, hy, 0.01), (0, 0, 0), table,
+             objects_lib.GROUP_COLLISION)
+        leg_half_h = (arena.table_top_z - 2 * hz) / 2
+        for sx, sy in itertools.product((-1, 1), (-1, 1)):
+            geom(table_body, f"table_leg_{'n' if sx < 0 else 'p'}{'n' if sy < 0 else 'p'}", mujoco.mjtGeom.mjGEOM_BOX,
+                 (0.025, 0.025, leg_half_h), (sx * (hx - 0.05), sy * (hy - 0.05), -2 * hz - leg_half_h), leg,
+                 objects_lib.GROUP_VISUAL)
+    bx, by, bz = arena.robot_base_pos
+    if bz > 0.01:
+        geom(world, "robot_mount", mujoco.mjtGeom.mjGEOM_CYLINDER, (0.12, bz / 2), (bx, by, bz / 2), mount,
+             objects_lib.GROUP_VISUAL)
 
-    world.add_camera(name="agentview", pos=list(AGENTVIEW_POS), quat=list(AGENTVIEW_QUAT), fovy=AGENTVIEW_FOVY_DEG)
+    world.add_camera(name="agentview", pos=list(arena.agentview_pos), quat=list(arena.agentview_quat),
+                     fovy=AGENTVIEW_FOVY_DEG)
 
 
 def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: float = 0.005,
-                fixture_contacts: bool = False) -> tuple[mujoco.MjModel, SceneInfo]:
-    """The Panda, the LIBERO table and `objects` (instance names such as `plate_1`), compiled.
+                fixture_contacts: bool = False, arena: str = "tabletop",
+                layout: Mapping[str, tuple[float, float, float]] | None = None,
+                regions: Sequence[tuple[str, tuple[float, float, float, float]]] = (),
+                view_extent_m: float | None = None) -> tuple[mujoco.MjModel, SceneInfo]:
+    """The Panda, a LIBERO arena (`ARENAS`, default the tabletop) and `objects` (instance names such
+    as `plate_1`), compiled.
 
-    Movable objects start (qpos0) at DEFAULT_LAYOUT or a free spot; the arm's qpos0 is all zeros,
-    so start episodes from keyframe `home` (arm at HOME_QPOS, fingers open) or `SceneInfo.home_qpos`.
-    Drawer, knob and door joints start at 0. `fixture_contacts` adds the contact pairs that
-    articulated fixtures and fixture containers need (see the module docstring); the pick-and-place
-    tasks leave it off. Unknown object types raise ArvlaError.
+    Objects stand on the support surface at `layout[name]` = (x_m, y_m, yaw_rad) (default
+    DEFAULT_LAYOUT on the tabletop), others at a free spot; fixtures keep that pose, movable
+    objects take it as qpos0. The arm's qpos0 is all zeros, so start episodes from keyframe
+    `home` (arm at HOME_QPOS, fingers open) or `SceneInfo.home_qpos`. Drawer, knob and door
+    joints start at 0. `fixture_contacts` adds the contact pairs that articulated fixtures and
+    fixture containers need (see the module docstring). `regions` are table regions (LIBERO's
+    TargetZones) as (site name, world (x_min, y_min, x_max, y_max)). `view_extent_m` pins
+    stat.extent (default: the arena's, else the compiler's). Unknown names raise ArvlaError.
     """
+    arena_spec = lookup(ARENAS, arena, "arena")
     names = tuple(objects)
     if len(set(names)) != len(names):
         raise ArvlaError(f"object instance names must be unique, got {names}")
@@ -198,8 +261,8 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
     # The robot's spec is the root of the scene (attaching it under an empty name prefix would work
     # too, but MuJoCo warns on every compile); its own <option> is overridden below.
     spec = mujoco.MjSpec.from_file(str(ROBOT_XML))
-    spec.modelname = "libero_tabletop"
-    spec.body("link0").pos = list(ROBOT_BASE_POS)
+    spec.modelname = "libero_tabletop" if arena == "tabletop" else f"libero_{arena}"
+    spec.body("link0").pos = list(arena_spec.robot_base_pos)
     spec.compiler.degree = False
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -209,15 +272,22 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
     spec.option.ls_iterations = 10
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 480
+    extent = view_extent_m if view_extent_m is not None else arena_spec.view_extent_m
+    if extent is not None:
+        spec.stat.extent = extent
     spec.add_numeric(name="max_geom_pairs", data=[MJX_MAX_GEOM_PAIRS])
     spec.add_numeric(name="max_contact_points", data=[MJX_MAX_CONTACT_POINTS])
 
-    _add_arena(spec)
+    _add_arena(spec, arena_spec)
+    for region, bounds in regions:
+        objects_lib.add_region_site(spec, region, bounds, arena_spec.table_top_z)
 
     parts = [objects_lib.add_object(spec, spec.worldbody, name) for name in names]
-    for part, (x, y, yaw) in zip(parts, _place(parts, names)):
+    default_layout = DEFAULT_LAYOUT if arena == "tabletop" else {}
+    for part, (x, y, yaw) in zip(parts, _place(parts, names, default_layout if layout is None else layout,
+                                                arena_spec.table_center_xy)):
         body = spec.body(part.body)
-        body.pos = [x, y, TABLE_TOP_Z]
+        body.pos = [x, y, arena_spec.table_top_z]
         body.quat = _yaw_quat(yaw)
 
     movable = [p for p in parts if p.movable]
@@ -245,7 +315,7 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
                 _add_pair(spec, a.base_geom, g, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
 
     model = spec.compile()
-    info = _scene_info(model, names)
+    info = _scene_info(model, names, arena_spec)
 
     home = model.qpos0.copy()
     home[list(info.arm_qpos_adr)] = HOME_QPOS
@@ -259,7 +329,7 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
     return model, info
 
 
-def _scene_info(model: mujoco.MjModel, names: Sequence[str]) -> SceneInfo:
+def _scene_info(model: mujoco.MjModel, names: Sequence[str], arena: Arena) -> SceneInfo:
     arm_joints = [model.joint(f"joint{i}") for i in range(1, 8)]
     fingers = [model.joint(n) for n in ("finger_joint1", "finger_joint2")]
     qpos_adr = []
@@ -278,6 +348,8 @@ def _scene_info(model: mujoco.MjModel, names: Sequence[str]) -> SceneInfo:
         object_names=tuple(names),
         object_body=tuple(model.body(n).id for n in names),
         object_qpos_adr=tuple(qpos_adr),
-        table_top_z=TABLE_TOP_Z,
+        table_top_z=arena.table_top_z,
         home_qpos=HOME_QPOS,
+        robot_base_pos=tuple(arena.robot_base_pos),
+        arena=arena.name,
     )

@@ -1,4 +1,8 @@
-"""Task registry: a task is data (scene objects, placements, goal, instruction, expert plan)."""
+"""Task registry: a task is data (scene, objects, placements, goal, instruction, expert plan).
+
+Names are "<suite>/<index>" in LIBERO's task order (facts C.1): libero_spatial/0..9,
+libero_object/0..9, libero_goal/0..9, libero_10/0..9.
+"""
 
 from __future__ import annotations
 

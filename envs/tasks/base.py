@@ -1,8 +1,9 @@
-"""What a task is: data over a shared scene, plus its stored initial states."""
+"""What a task is: data over its suite's shared scene, plus its stored initial states."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 
 import mujoco
@@ -15,12 +16,38 @@ INIT_STATE_DIR = os.path.join(os.path.dirname(__file__), "init_states")
 
 @dataclasses.dataclass(frozen=True)
 class Placement:
-    """Initial-state distribution of one movable object: uniform xy box (world, m) and yaw (rad)."""
+    """Initial-state distribution of one movable object: uniform xy box and yaw.
+
+    `on` None: the box is in world coordinates on the table (or floor). `on` an object instance
+    (e.g. `cookies_1`): the box is an offset from that object's origin and the object rests on
+    its top. `on` a region site (e.g. `flat_stove_1_cook_region`): an offset from the site's
+    centre, resting on the region's top face, or on its floor with `inside` (a drawer, the
+    basket). Yaw is always about world z. Supports must be placed before what they carry.
+    """
 
     obj: str
     x: tuple[float, float]
     y: tuple[float, float]
     yaw: tuple[float, float] = (0.0, 0.0)
+    on: str | None = None
+    inside: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One primitive of a task's scripted expert plan (turned into arrays by envs.experts).
+
+    kind: "pick_place" (grasp `obj`, bring its origin to `target` + `offset`, release),
+    "open_drawer" / "close_drawer" (`obj` is the drawer's region site), "turn_on" (`obj` is
+    the stove), "push" (slide `obj` on the table until its origin is at `target` + `offset`),
+    "close_door" (`obj` is the microwave).
+    """
+
+    kind: str
+    obj: str
+    target: str = ""
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world, m; z: release height of the origin
+    grasp_yaw: float = math.pi / 2  # preferred world yaw of the fingers' closing axis (home: along y)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,12 +56,12 @@ class TaskSpec:
     suite: str  # LIBERO suite name
     index: int  # position in LIBERO's task order
     instruction: str  # LIBERO's task.language string (what policies are fed)
-    objects: tuple[str, ...]  # scene objects (instance names)
-    placements: tuple[Placement, ...]  # movable objects' initial distributions
-    fixture_poses: tuple[tuple[str, tuple[float, float, float], float], ...]  # (name, xyz, yaw)
-    goal: tuple[tuple[str, ...], ...]  # conjunction of (predicate, object, ...) by instance name
-    pick: str  # expert: the object to pick
-    place: str  # expert: the object to put it on
+    scene: str  # envs.suites scene the task runs in (one compiled model per scene)
+    objects: tuple[str, ...]  # the movable objects the task uses; the scene's others are parked
+    placements: tuple[Placement, ...]  # movable objects' initial distributions, supports first
+    goal: tuple[tuple[str, ...], ...]  # conjunction of (predicate, object/region, ...) by LIBERO name
+    plan: tuple[Step, ...] = ()  # scripted expert, in order
+    articulation: tuple[tuple[str, tuple[float, float]], ...] = ()  # (joint, range) beyond the defaults
     max_steps: int = 220  # LIBERO/OpenVLA protocol for the suite
     n_init_states: int = 50
     seed: int = 0  # seed of the initial-state distribution
@@ -42,6 +69,16 @@ class TaskSpec:
     @property
     def file_stem(self) -> str:
         return self.name.replace("/", "_")
+
+    @property
+    def pick(self) -> str:
+        """The object the first pick-and-place step grasps."""
+        return next(s.obj for s in self.plan if s.kind == "pick_place")
+
+    @property
+    def place(self) -> str:
+        """Where the first pick-and-place step puts it."""
+        return next(s.target for s in self.plan if s.kind == "pick_place")
 
 
 def init_state_path(task: TaskSpec) -> str:
