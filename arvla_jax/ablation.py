@@ -3,9 +3,9 @@
 `run_ablation` trains one policy per (row, seed) with SpinVLA's one-step objective, each row
 with some lambdas at 0, and evaluates every checkpoint in distribution and under visual
 perturbations; `ablation_table` prints mean +- std over seeds in Table 2's layout. Every row
-computes all three terms (zero-weighted where ablated), so every row runs the same compiled
-step (the persistent compilation cache serves it after the first) and the same augmentations:
-only the loss weights differ, as in the paper's ablation.
+computes all three terms (zero-weighted where ablated) with the same augmentations: only the
+loss weights differ, as in the paper's ablation. That makes every run the same program with
+different arguments, so all of them train together as one `vmap`ped step (`train_stacked`).
 
 `run_adaptation` takes a trained policy, collects a few demonstrations under a perturbed look
 and fine-tunes LoRA adapters on them, plainly and with spectral projection of the action-head
@@ -65,46 +65,124 @@ def _cached_eval(path, evaluate, params, stats, condition, seed, name):
     return row
 
 
+def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, instructions, task_name: str,
+                  encoder, progress: bool = True) -> dict:
+    """Train every run of `runs` ([(row key, seed, zeroed lambdas)]) at once: ONE jitted step
+    `vmap`ped over the runs (their params, optimizer states, keys and lambdas), so a GPU trains
+    all ablation rows and seeds in the time of a few. The stacked state checkpoints under
+    `run_dir/stacked/` (interrupt and rerun to resume); at the end every run is saved as an
+    ordinary SpinVLA run directory `run_dir/<row>/seed<k>/` that `arvla eval` opens."""
+    from tqdm import tqdm
+
+    from arvla_jax import spin_train
+    from arvla_jax.train import _spin_setup, make_optimizer, run_config
+
+    all_on = row_config(spin, ())
+    stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in episodes], 0))
+    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames)
+    ds = jax.device_put(ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions))))
+    text_emb, reg, bank = _spin_setup(all_on, episodes, stats, instructions, encoder, run_dir,
+                                      jax.random.PRNGKey(train_cfg.seed))
+    weights = jnp.asarray(np.stack([spin_train.weights_of(row_config(spin, z).reg) for _, _, z in runs]))  # [R, 3]
+    seeds = [seed for _, seed, _ in runs]
+    init_keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s), 3)[1] for s in seeds])  # as train() draws them
+    step_keys = jnp.stack([jax.random.PRNGKey(1000 + 7919 * i + s) for i, s in enumerate(seeds)])
+    optimizer = make_optimizer(train_cfg)
+    params = jax.vmap(lambda k: spin_train.init_params(k, policy_cfg, all_on))(init_keys)
+    opt_state = jax.vmap(optimizer.init)(params)
+    config = {"runs": [[k, s] for k, s, _ in runs], "policy": dataclasses.asdict(policy_cfg),
+              "spinvla": dataclasses.asdict(spin), "task": task_name}
+    ckpt_dir = os.path.join(run_dir, "stacked")
+    start = 0
+    if ckpt_lib.latest_step(ckpt_dir) is not None:
+        start, params, opt_state, _, _ = ckpt_lib.load_checkpoint(
+            ckpt_dir, expected_config=config, params_template=params, opt_state_template=opt_state)
+        print(f"resuming the stacked ablation runs from step {start}")
+    step = spin_train.make_spin_train_step(policy_cfg, all_on, optimizer, train_cfg.batch_size)
+    reg_axes = reg._replace(**{f: None for f in reg._fields if f != "weights"}, weights=0)
+    vstep = jax.jit(jax.vmap(step, in_axes=(0, 0, None, None, reg_axes, 0)))
+    t0 = time.perf_counter()
+    compiled = vstep.lower(params, opt_state, ds, text_emb, reg._replace(weights=weights), step_keys).compile()
+    compile_s = time.perf_counter() - t0
+    vreg = reg._replace(weights=weights)
+    log_path = os.path.join(run_dir, "stacked_train_log.jsonl")
+    bar = tqdm(range(start, train_cfg.steps), desc=f"train {len(runs)} runs", unit="step", disable=not progress,
+               initial=start, total=train_cfg.steps, mininterval=2.0)
+    t0, n_timed, metrics = time.perf_counter(), 0, None
+    with open(log_path, "a") as log:
+        for i in bar:
+            keys = jax.vmap(lambda k: jax.random.fold_in(k, i))(step_keys)
+            params, opt_state, metrics = compiled(params, opt_state, ds, text_emb, vreg, keys)
+            n_timed += 1
+            if (i + 1) % train_cfg.log_every == 0 or i + 1 == train_cfg.steps:
+                m = {k: np.asarray(v).tolist() for k, v in jax.device_get(metrics).items()}
+                if not np.all(np.isfinite(m["loss"])):
+                    raise FloatingPointError(f"training diverged at step {i + 1}: losses {m['loss']}")
+                bar.set_postfix(loss=f"{float(np.mean(m['loss'])):.4f}")
+                log.write(json.dumps({"step": i + 1, **m}) + "\n")
+                log.flush()
+            if (i + 1) % train_cfg.ckpt_every == 0 or i + 1 == train_cfg.steps:
+                ckpt_lib.save_checkpoint(ckpt_dir, i + 1, params=params, opt_state=opt_state, config=config)
+    jax.block_until_ready(params)
+    wall = time.perf_counter() - t0
+    bar.close()
+    extras = {"action_stats": norm_lib.to_dict(stats), "instructions": list(instructions)}
+    for r, (key, seed, zeroed) in enumerate(runs):
+        rdir = os.path.join(run_dir, key, f"seed{seed}")
+        cfg = row_config(spin, zeroed)
+        run_cfg = run_config(policy_cfg, [task_name], encoder.name, cfg)
+        write_json(os.path.join(rdir, "run_config.json"),
+                   {**run_cfg, "train": dataclasses.asdict(dataclasses.replace(train_cfg, seed=seed))})
+        one = jax.tree.map(lambda x: x[r], (params, opt_state))
+        ckpt_lib.save_checkpoint(os.path.join(rdir, "checkpoints"), train_cfg.steps, params=one[0],
+                                 opt_state=one[1], config=run_cfg, extras=extras)
+    return {"runs": len(runs), "runs_order": [[k, s] for k, s, _ in runs], "steps": train_cfg.steps, "compile_s": compile_s, "train_wall_s": wall,
+            "samples_per_s": n_timed * train_cfg.batch_size * len(runs) / wall if n_timed else None,
+            "bank_k_star": int(bank.k_star), "log": log_path}
+
+
 def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, seeds=(0, 1, 2),
                  conditions=("none", "color", "light"), n_episodes: int = 50, encoder, rows=None,
                  eval_seed: int = 0, progress: bool = True) -> dict:
-    """Train and evaluate every (row, seed); returns {"rows": [...], "results": [...], "table": str}."""
-    from arvla_jax.train import train
+    """Train (all runs stacked, `train_stacked`) and evaluate every (row, seed); returns the
+    results, the Table 2 markdown and timings."""
+    from arvla_jax.train import load_policy
 
     rows = ABLATION_ROWS if rows is None else tuple(r for r in ABLATION_ROWS if r[0] in rows)
     if not rows:
         raise ArvlaError(f"no ablation rows selected; valid rows: {', '.join(r[0] for r in ABLATION_ROWS)}")
     instructions = [env.task.instruction]
-    evaluate = make_evaluator(env, policy_cfg, encoder, n_episodes)
-    results = []
     t0 = time.perf_counter()
-    # seed-major order: an interrupted run already holds every row for the first seeds
-    for seed in seeds:
-        for key, label, zeroed in rows:
-            rdir = os.path.join(run_dir, key, f"seed{seed}")
-            cfg = row_config(spin, zeroed)
-            tcfg = dataclasses.replace(train_cfg, seed=seed)
-            if ckpt_lib.latest_step(os.path.join(rdir, "checkpoints")) != tcfg.steps:
-                print(f"-- ablation: training {label}, seed {seed} -> {rdir}")
-                summary = train(rdir, episodes, policy_cfg=policy_cfg, train_cfg=tcfg, instructions=instructions,
-                                task_ids=[0] * len(episodes), task_names=[env.task.name], encoder=encoder,
-                                progress=progress, spin=cfg)
-                write_json(os.path.join(rdir, "train_summary.json"), summary)
-            from arvla_jax.train import load_policy
-
-            params, stats, _, _ = load_policy(rdir, policy_cfg)
-            for condition in conditions:
-                row = _cached_eval(os.path.join(rdir, f"eval_{condition}.json"), evaluate, params, stats,
-                                   condition, eval_seed, key)
-                results.append({"row": key, "label": label, "seed": seed, "condition": condition,
-                                "success_rate": row["success_rate"], "episodes": row["episodes"],
-                                "device": row["device"]})
-                print(f"   {label:<28} seed {seed} {CONDITION_LABELS.get(condition, condition):<16} "
-                      f"{100 * row['success_rate']:5.1f}%")
+    runs = [(key, seed, zeroed) for seed in seeds for key, _, zeroed in rows]
+    todo = [r for r in runs
+            if ckpt_lib.latest_step(os.path.join(run_dir, r[0], f"seed{r[1]}", "checkpoints")) != train_cfg.steps]
+    train_summary = None
+    if todo:
+        print(f"-- ablation: training {len(todo)} runs together ({len(rows)} rows x seeds {list(seeds)})")
+        train_summary = train_stacked(run_dir, episodes, policy_cfg=policy_cfg, train_cfg=train_cfg, spin=spin,
+                                      runs=todo, instructions=instructions, task_name=env.task.name,
+                                      encoder=encoder, progress=progress)
+        write_json(os.path.join(run_dir, "train_summary.json"), train_summary)
+    train_s = time.perf_counter() - t0
+    evaluate = make_evaluator(env, policy_cfg, encoder, n_episodes)
+    labels = {k: label for k, label, _ in ABLATION_ROWS}
+    results = []
+    for key, seed, _ in runs:  # seed-major: an interrupted evaluation already holds every row of the first seeds
+        rdir = os.path.join(run_dir, key, f"seed{seed}")
+        params, stats, _, _ = load_policy(rdir, policy_cfg)
+        for condition in conditions:
+            row = _cached_eval(os.path.join(rdir, f"eval_{condition}.json"), evaluate, params, stats,
+                               condition, eval_seed, key)
+            results.append({"row": key, "label": labels[key], "seed": seed, "condition": condition,
+                            "success_rate": row["success_rate"], "episodes": row["episodes"],
+                            "device": row["device"]})
+            print(f"   {labels[key]:<28} seed {seed} {CONDITION_LABELS.get(condition, condition):<16} "
+                  f"{100 * row['success_rate']:5.1f}%")
     table = ablation_table(results, [r[0] for r in rows], list(conditions), task=env.task.name)
     out = {"task": env.task.name, "seeds": list(seeds), "conditions": list(conditions), "n_episodes": n_episodes,
            "train": dataclasses.asdict(train_cfg), "spinvla": dataclasses.asdict(spin),
            "policy": dataclasses.asdict(policy_cfg), "results": results, "table": table,
+           "train_summary": train_summary, "train_s": train_s, "eval_s": time.perf_counter() - t0 - train_s,
            "device": str(jax.devices()[0].device_kind), "wall_s": time.perf_counter() - t0}
     write_json(os.path.join(run_dir, "ablation.json"), out)
     with open(os.path.join(run_dir, "ablation.md"), "w") as f:

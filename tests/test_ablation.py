@@ -111,8 +111,14 @@ def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
         ("full", "none"), ("full", "color"), ("no_reg", "none"), ("no_reg", "color")}
     assert all(r["episodes"] == 2 and 0.0 <= r["success_rate"] <= 1.0 for r in out["results"])
     assert "| SpinVLA (full) |" in capsys.readouterr().out
-    log = [json.loads(line) for line in open(tmp_path / "full" / "seed0" / "train_log.jsonl")]
+    log = [json.loads(line) for line in open(tmp_path / "stacked_train_log.jsonl")]
     assert {"infonce_loss", "consist_loss", "temporal_loss"} <= set(log[-1])
+    assert len(log[-1]["loss"]) == 2  # both runs in one vmapped step
+    # the no-regularization run's loss is its BC term alone; the full run's is not
+    runs = [k for k, _ in json.load(open(tmp_path / "train_summary.json")).get("runs_order", [])] or ["full", "no_reg"]
+    full, no_reg = runs.index("full"), runs.index("no_reg")
+    assert log[-1]["loss"][no_reg] == pytest.approx(log[-1]["bc_loss"][no_reg], rel=1e-6)
+    assert log[-1]["loss"][full] > log[-1]["bc_loss"][full]
     cli.main(["adapt", "--preset", "tiny", "--run-dir", run, "--n-target-demos", "2", "--adapt-steps", "2",
               "--episodes", "2", "--seeds", "0"])
     res = json.load(open(tmp_path / "adapt_color" / "adaptation.json"))
