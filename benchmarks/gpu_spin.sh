@@ -30,9 +30,9 @@ adapt() {
         --seeds ${SEEDS:-0,1,2} 2>&1 | tee -a "$OUT/adapt.log"
     save
 }
-bench() {  # time-boxed by BENCH_S
+bench() {  # each part time-boxed by BENCH_S
     timeout ${BENCH_S:-150} python3 benchmarks/bench_dtw.py --n 100 --t 300 --d 7 --radius 10 --out "$OUT/bench.jsonl" 2>&1 | tail -8
-    python3 -m arvla_jax.cli bench --what train,spin_train --policy tiny --image-size 64 --out "$OUT/bench.jsonl" | tail -4
-    python3 -m arvla_jax.cli bench --what train,spin_train --policy default --image-size 128 --out "$OUT/bench.jsonl" | tail -4
+    timeout ${BENCH_S:-150} python3 -m arvla_jax.cli bench --what train,spin_train --policy tiny --image-size 64 --out "$OUT/bench.jsonl" | tail -4
+    timeout ${BENCH_S:-150} python3 -m arvla_jax.cli bench --what train,spin_train --policy default --image-size 128 --out "$OUT/bench.jsonl" | tail -4
 }
 for what in "$@"; do $what; done
