@@ -46,6 +46,8 @@ PUSH_PHASES = ("approach", "descend", "push", "backoff", "retreat", "liftoff")
 
 GRIP_CLOSED_RAD = -0.17453  # the servo's lower ctrl limit: presses the jaws together
 GRIP_PUSH_RAD = 0.0  # jaws side by side while pushing
+WRIST_FLEX_SOFT_RAD = 1.6  # above this the jaws' pitch target backs off
+MIN_RADIUS_M, MAX_RADIUS_M = 0.07, 0.29  # TCP targets are clipped to this distance from the pan axis
 
 
 class ExpertState(NamedTuple):
@@ -69,7 +71,7 @@ class ExpertConfig:
     close_steps: int = 9
     release_steps: int = 8
     max_phase_steps: int = 150  # a phase stuck this long restarts the primitive
-    ik: so101.IKConfig = so101.IKConfig()
+    ik: so101.IKConfig = so101.IKConfig(max_step_rad=0.12)  # per IK iteration, two per step: 7 rad/s
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,7 +85,7 @@ class Grasp:
 
 GRASPS = {
     "block": Grasp(sc.BLOCK_HALF_M, sc.BLOCK_HALF_M, 0.8, 4),
-    "cracker": Grasp(sc.CRACKER_HALF_M[0], 0.008, 1.05, 4),
+    "cracker": Grasp(sc.CRACKER_HALF_M[1], 0.010, 0.7, 2, math.pi / 2),  # across the narrow side
     "marker": Grasp(sc.MARKER_HALF_M[1], 0.009, 0.6, 2, math.pi / 2),  # across the long axis
 }
 
@@ -116,7 +118,7 @@ def _grasp_of(name: str) -> Grasp:
 def _pitch_for_height(height_m):
     """Jaw pitch below horizontal for a TCP `height_m` above the table: 90 deg up to 3 cm, then
     tilting 4 rad/m (wrist_flex reaches its limit pointing straight down above ~8 cm)."""
-    return jnp.clip(jnp.pi / 2 - 4.0 * (height_m - 0.03), 1.0, jnp.pi / 2)
+    return jnp.clip(jnp.pi / 2 - 4.0 * (height_m - 0.03), 0.9, jnp.pi / 2)
 
 
 def _roll_error(kin: so101.ArmKinematics, close_dir):
@@ -132,10 +134,17 @@ def _move(cfg: ExpertConfig, info: sc.So101SceneInfo, phys: PhysState, target_w,
     q = phys.ctrl[jnp.asarray(info.robot_actuators[:5])]
     base = jnp.asarray(info.robot_base_pos, jnp.float32)
     kin = so101.forward_kinematics(q)
-    delta = target_w - base - kin.tcp_pos
+    # keep the target inside the arm's horizontal reach, so the IK never chases a point it cannot get to
+    pan = jnp.asarray(sc.PAN_AXIS_XY, jnp.float32)
+    radial = target_w[:2] - base[:2] - pan
+    r = jnp.linalg.norm(radial)
+    r_ok = jnp.clip(r, MIN_RADIUS_M, MAX_RADIUS_M)
+    target_b = jnp.concatenate([pan + radial * (r_ok / jnp.maximum(r, 1e-9)), (target_w[2] - base[2])[None]])
+    delta = target_b - kin.tcp_pos
     dist = jnp.linalg.norm(delta)
     goal = kin.tcp_pos + delta * jnp.minimum(1.0, speed / cfg.control_hz / jnp.maximum(dist, 1e-9))
-    pitch = _pitch_for_height(goal[2])
+    # trade pitch for reach where wrist_flex nears its limit (1.658 rad): the IK does not see limits
+    pitch = _pitch_for_height(goal[2]) - 2.0 * jnp.maximum(q[3] - WRIST_FLEX_SOFT_RAD, 0.0)
     for _ in range(2):
         kin = so101.forward_kinematics(q)
         dpitch = jnp.clip(pitch - so101.tcp_pitch_rad(kin), -0.15, 0.15)
@@ -154,10 +163,16 @@ def _closing_dir(info, phys) -> jax.Array:
     return so101.forward_kinematics(q).tcp_rot[:, 2]
 
 
-def _nearest_dir(candidate_yaws, current) -> jax.Array:
-    """Of the horizontal directions at `candidate_yaws` [n], the one closest to `current` [3]."""
+def _grasp_dir(candidate_yaws, tangential, current) -> jax.Array:
+    """Closing direction for a grasp: of the horizontal directions at `candidate_yaws` [n], the one
+    nearest the tangential direction [3] (either sign), ties going to the one nearest `current`.
+
+    Closing across the arm's radial plane keeps the pads' faces vertical whatever the jaws' pitch,
+    so the pitch can give way near the base and up high without tilting the pinch.
+    """
     dirs = jnp.stack([jnp.cos(candidate_yaws), jnp.sin(candidate_yaws), jnp.zeros_like(candidate_yaws)], -1)
-    return jax.nn.one_hot(jnp.argmax(dirs @ current), dirs.shape[0]) @ dirs
+    score = jnp.abs(dirs @ tangential) + 0.2 * (dirs @ current)
+    return jax.nn.one_hot(jnp.argmax(score), dirs.shape[0]) @ dirs
 
 
 def _advance(phase, timer, done, restart, cfg: ExpertConfig, terminal_phase: int, restart_phase: int):
@@ -179,7 +194,9 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
     table_z = info.table_top_z
 
     yaws = yaw_of_quat(phys.xquat[body]) + grasp.face_yaw_rad + jnp.arange(grasp.n_faces) * (2 * jnp.pi / grasp.n_faces)
-    face = _nearest_dir(yaws, closing_now)
+    radial = obj[:2] - jnp.asarray(info.robot_base_pos[:2], jnp.float32) - jnp.asarray(sc.PAN_AXIS_XY, jnp.float32)
+    radial = radial / jnp.maximum(jnp.linalg.norm(radial), 1e-6)
+    face = _grasp_dir(yaws, jnp.array([-radial[1], radial[0], 0.0]), closing_now)
     grasp_pt = (obj - face * (grasp.half_width_m + cfg.grasp_clearance_m - 0.001)
                 + jnp.array([0.0, 0.0, grasp.height_m]))
     hover = grasp_pt + jnp.array([0.0, 0.0, cfg.hover_m])
@@ -194,12 +211,15 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
 
     aligned_xy = jnp.linalg.norm((grasp_pt - tcp)[:2]) < 0.005
     descend_to = jnp.where(aligned_xy, grasp_pt, grasp_pt.at[2].set(jnp.maximum(tcp[2], grasp_pt[2] + 0.02)))
+    gate_pick = True if prim.gate_pick is None else prim.gate_pick(info, phys, goal)
+    gate_place = True if prim.gate_place is None else prim.gate_place(info, phys, goal)
+    hold_high = jnp.stack([tcp[0], tcp[1], carry_z])
     targets = jnp.stack([
-        hover,  # APPROACH
+        jnp.where(gate_pick, hover, hold_high),  # APPROACH (wait up high until the gate opens)
         descend_to,  # DESCEND
         grasp_pt,  # CLOSE
         jnp.stack([tcp[0], tcp[1], carry_z]),  # LIFT
-        jnp.concatenate([release_tcp[:2], carry_z[None]]),  # CARRY
+        jnp.where(gate_place, jnp.concatenate([release_tcp[:2], carry_z[None]]), hold_high),  # CARRY
         release_tcp,  # LOWER
         tcp,  # RELEASE
         jnp.stack([tcp[0], tcp[1], carry_z]),  # RETREAT
@@ -214,8 +234,6 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
 
     err = jnp.linalg.norm(target - tcp)
     roll_ok = jnp.abs(_roll_error(so101.forward_kinematics(action[:5]), face)) < cfg.roll_tol_rad
-    gate_pick = True if prim.gate_pick is None else prim.gate_pick(info, phys, goal)
-    gate_place = True if prim.gate_place is None else prim.gate_place(info, phys, goal)
     done = jnp.stack([
         (err < cfg.pos_tol_m) & roll_ok & gate_pick,
         aligned_xy & (err < cfg.pos_tol_m),

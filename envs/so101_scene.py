@@ -62,7 +62,7 @@ ROBOT_BASE_POS = (0.0, 0.0, TABLE_TOP_Z)
 # shoulder_pan axis (x = 3.9 cm in the base frame): envs.so101.ik_step converges with the jaws
 # pointing straight down 1.2 cm above the table from 8 to 28 cm; tasks keep a margin inside it.
 PAN_AXIS_XY = (0.0388353, 0.0)
-REACH_M = (0.085, 0.265)
+REACH_M = (0.10, 0.265)
 
 CAMERAS = ("top", "side", "wrist_cam")
 PAPER_RESOLUTION = (640, 480)  # (width, height) of both paper cameras
@@ -110,7 +110,7 @@ BOWL_RADIUS_M = 0.045
 BOWL_HEIGHT_M = 0.045
 BOWL_COLLISION_HALF_M = (0.038, 0.038, 0.0225)  # one box: the bowl is an obstacle, nothing goes in
 MARKER_HALF_M = (0.05, 0.008, 0.008)  # 10 cm marker lying along its x, 1.6 cm thick
-CRACKER_HALF_M = (0.0225, 0.0225, 0.005)  # 4.5 cm square, 1 cm thick
+CRACKER_HALF_M = (0.0275, 0.015, 0.007)  # 5.5 x 3 cm, 1.4 cm thick (a rice cracker)
 MARK_HALF_M = (0.04, 0.04)  # 8 x 8 cm tape square
 MARK_THICKNESS_M = 0.001
 PALM_HALF_M = (0.045, 0.04, 0.01)  # palm box; its top is the hand's support face
@@ -305,10 +305,10 @@ def marker(spec, parent, name: str) -> ObjectParts:
 
 
 def cracker(spec, parent, name: str) -> ObjectParts:
-    """Square cracker, 4.5 cm across and 1 cm thick, 6 g (fragile in the task's wording only)."""
+    """Rectangular rice cracker, 5.5 x 3 cm and 1.4 cm thick, 12 g (fragile in the task's wording only)."""
     mat = _material(spec, "cracker_tan", (0.86, 0.68, 0.38, 1.0))
     hx, hy, hz = CRACKER_HALF_M
-    body = _body(parent, name, 0.006, CRACKER_HALF_M, hz)
+    body = _body(parent, name, 0.012, CRACKER_HALF_M, hz)
     base = _geom(spec, body, f"{name}_base", BOX, CRACKER_HALF_M, (0, 0, hz), group=GROUP_BOTH, material=mat)
     return ObjectParts(name, base, (), True, math.hypot(hx, hy), 2 * hz)
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from arvla_jax.errors import ArvlaError, lookup
 from envs import so101_scene as sc
-from envs.geometry import quat_to_mat
+from envs.geometry import quat_to_mat, yaw_of_quat
 from envs.physics import PhysState
 
 CATEGORIES = ("Conditional Manipulation", "Spatial Arrangement", "Non-Grasp Manipulation", "Exclusion Tasks",
@@ -82,6 +82,7 @@ LINE_X_SPREAD_M = 0.02  # blocks_in_line: spread of the blocks' x
 LINE_MIN_GAP_M = 0.02  # ... and distinct positions along y
 RIGHT_OF_DY_M = (0.03, 0.12)  # block_right_of_marker: marker.y - block.y in this range ...
 RIGHT_OF_DX_M = 0.05  # ... and |x offset| below this
+TOUCH_GAP_M = 0.003  # push_block_to_box: "touches" the box up to this gap (no contact without pressure)
 STACK_XY_M = 0.015  # stack_blocks: xy offset of the top block's origin from the bottom one's
 BIN_INNER_HALF_M = (sc.BIN_HALF_M[0] - sc.BIN_WALL_M, sc.BIN_HALF_M[1] - sc.BIN_WALL_M)
 CUP_INNER_HALF_M = (sc.CUP_HALF_M - sc.CUP_WALL_M,) * 2
@@ -285,8 +286,19 @@ def _push_to_region(info, phys, goal):
     return inside & resting_on_table(info, phys, "block_green")
 
 
+def box_gap(info, phys, name: str) -> jax.Array:
+    """Horizontal gap (m) between a block's and the box's footprints (negative: overlapping)."""
+    d = _in_frame(info, phys, name, "box")
+    rel_yaw = yaw_of_quat(phys.xquat[info.body(name)]) - yaw_of_quat(phys.xquat[info.body("box")])
+    extent = sc.BLOCK_HALF_M * (jnp.abs(jnp.cos(rel_yaw)) + jnp.abs(jnp.sin(rel_yaw)))
+    gaps = jnp.abs(d[:2]) - jnp.asarray(sc.BOX_HALF_M[:2], jnp.float32) - extent
+    return jnp.where(jnp.all(gaps > 0), jnp.linalg.norm(gaps), jnp.max(gaps))
+
+
 def _push_to_box(info, phys, goal):
-    touching = phys.body_contact[info.body("block_yellow"), info.body("box")]
+    """Touching: in contact, or resting against it (a gap below TOUCH_GAP_M once the push stops)."""
+    touching = phys.body_contact[info.body("block_yellow"), info.body("box")] | (
+        box_gap(info, phys, "block_yellow") < TOUCH_GAP_M)
     return touching & resting_on_table(info, phys, "block_yellow")
 
 
@@ -416,7 +428,7 @@ P = Placement
 _WORK_X = (0.16, 0.27)
 _WORK_Y = (-0.13, 0.13)
 _ANY_YAW = (-math.pi / 4, math.pi / 4)  # cubes and crackers: a quarter turn covers every pose
-_ACROSS = (math.pi / 2 - 0.5, math.pi / 2 + 0.5)  # the marker lying roughly along y
+_ALONG = (-0.5, 0.5)  # the marker lying roughly along x (pointing away from the robot)
 _HAND = P(sc.HAND, x=(0.21, 0.25), y=(-0.08, 0.08), z=(0.06, 0.08))
 
 TASKS: tuple[HeteroTask, ...] = (
@@ -445,10 +457,10 @@ TASKS: tuple[HeteroTask, ...] = (
         name="cond_bowl", category="Conditional Manipulation",
         instruction="If the object is behind the bowl, pull it forward; else push it behind the bowl",
         objects=("bowl", "block_blue"),
-        placements=((P("bowl", x=(0.205, 0.215), y=(-0.05, 0.05)),
-                     P("block_blue", x=(0.072, 0.08), y=(-0.03, 0.03), yaw=_ANY_YAW, relative_to="bowl")),
-                    (P("bowl", x=(0.205, 0.215), y=(-0.05, 0.05)),
-                     P("block_blue", x=(-0.08, -0.072), y=(-0.03, 0.03), yaw=_ANY_YAW, relative_to="bowl"))),
+        placements=((P("bowl", x=(0.215, 0.222), y=(-0.05, 0.05)),
+                     P("block_blue", x=(0.071, 0.077), y=(-0.03, 0.03), yaw=_ANY_YAW, relative_to="bowl")),
+                    (P("bowl", x=(0.215, 0.222), y=(-0.05, 0.05)),
+                     P("block_blue", x=(-0.077, -0.071), y=(-0.03, 0.03), yaw=_ANY_YAW, relative_to="bowl"))),
         success=_cond_bowl, goal_branch=_branch_bowl, max_steps=300),
     # ---- Spatial Arrangement
     HeteroTask(
@@ -457,10 +469,10 @@ TASKS: tuple[HeteroTask, ...] = (
         objects=("block_red", "block_blue", "marker"),
         placements=((P("block_red", x=(0.19, 0.23), y=(0.08, 0.11), yaw=_ANY_YAW),
                      P("block_blue", x=(0.19, 0.23), y=(-0.11, -0.08), yaw=_ANY_YAW),
-                     P("marker", x=(0.14, 0.15), y=(-0.03, 0.03), yaw=_ACROSS)),
+                     P("marker", x=(0.14, 0.15), y=(-0.03, 0.03), yaw=_ALONG)),
                     (P("block_red", x=(0.17, 0.21), y=(0.08, 0.11), yaw=_ANY_YAW),
                      P("block_blue", x=(0.17, 0.21), y=(-0.11, -0.08), yaw=_ANY_YAW),
-                     P("marker", x=(0.265, 0.28), y=(-0.03, 0.03), yaw=_ACROSS))),
+                     P("marker", x=(0.265, 0.28), y=(-0.03, 0.03), yaw=_ALONG))),
         success=_marker_between, max_steps=300),
     HeteroTask(
         name="blocks_in_line", category="Spatial Arrangement",
@@ -520,7 +532,7 @@ TASKS: tuple[HeteroTask, ...] = (
         objects=("bin", "block_yellow", "marker", "cracker"),
         placements=tuple(
             (P("bin", x=(0.21, 0.24), y=ys, yaw=(-0.2, 0.2)),
-             P("marker", x=_WORK_X, y=yb, yaw=_ACROSS),
+             P("marker", x=_WORK_X, y=yb, yaw=_ALONG),
              P("cracker", x=_WORK_X, y=yb, yaw=_ANY_YAW),
              P("block_yellow", x=_WORK_X, y=yb, yaw=_ANY_YAW))
             for ys, yb in (((0.11, 0.13), (-0.13, 0.03)), ((-0.13, -0.11), (-0.03, 0.13)))),
@@ -531,7 +543,7 @@ TASKS: tuple[HeteroTask, ...] = (
         objects=("bin", "block_blue", "block_red", "marker"),
         placements=tuple(
             (P("bin", x=(0.21, 0.24), y=ys, yaw=(-0.2, 0.2)),
-             P("marker", x=_WORK_X, y=yb, yaw=_ACROSS),
+             P("marker", x=_WORK_X, y=yb, yaw=_ALONG),
              P("block_red", x=_WORK_X, y=yb, yaw=_ANY_YAW),
              P("block_blue", x=_WORK_X, y=yb, yaw=_ANY_YAW))
             for ys, yb in (((0.11, 0.13), (-0.13, 0.03)), ((-0.13, -0.11), (-0.03, 0.13)))),
