@@ -46,7 +46,9 @@ PUSH_PHASES = ("approach", "descend", "push", "backoff", "retreat", "liftoff")
 
 GRIP_CLOSED_RAD = -0.17453  # the servo's lower ctrl limit: presses the jaws together
 GRIP_PUSH_RAD = 0.0  # jaws side by side while pushing
-WRIST_FLEX_SOFT_RAD = 1.6  # above this the jaws' pitch target backs off
+READY_TCP_M = (0.15, 0.0, 0.10)  # where the TCP waits for a gate (base frame): out of the hand's way
+PITCH_WEIGHT = 0.5  # pitch row of the expert's IK relative to envs.so101.ik_step's: position first
+LIMIT_MARGIN_RAD = 0.01  # the expert's joint targets stay this far inside the joint ranges
 MIN_RADIUS_M, MAX_RADIUS_M = 0.07, 0.29  # TCP targets are clipped to this distance from the pan axis
 
 
@@ -128,6 +130,35 @@ def _roll_error(kin: so101.ArmKinematics, close_dir):
     return jnp.arctan2(approach @ jnp.cross(closing, want), closing @ want)
 
 
+def _ik_step(cfg: ExpertConfig, q, dpos, dpitch, droll):
+    """One clamped, weighted damped-least-squares step for the arm joints q [5] (base frame).
+
+    The same five task rows as envs.so101.ik_step (TCP position, pitch, roll), with the pitch row
+    weighted down (PITCH_WEIGHT) so that, where the target pose is out of reach, position wins;
+    a joint at its range end that the step would push further is taken out of the solve (its
+    column zeroed, re-solved once), so the arm slides along its limits instead of sticking there.
+    """
+    kin = so101.forward_kinematics(q)
+    jac_pos, jac_rot = so101.tcp_jacobian(kin)
+    approach = kin.tcp_rot[:, 0]
+    w = cfg.ik.rot_weight_m
+    jac = jnp.concatenate([jac_pos, PITCH_WEIGHT * w * (kin.joint_axis[1] @ jac_rot)[None, :],
+                           w * (approach @ jac_rot)[None, :]])  # (5 rows, 5 joints)
+    err = jnp.concatenate([dpos, jnp.reshape(PITCH_WEIGHT * w * dpitch, (1,)), jnp.reshape(w * droll, (1,))])
+    lo = jnp.asarray(so101.JOINT_RANGES_RAD[:5, 0], q.dtype) + LIMIT_MARGIN_RAD
+    hi = jnp.asarray(so101.JOINT_RANGES_RAD[:5, 1], q.dtype) - LIMIT_MARGIN_RAD
+
+    def solve(mask):
+        jm = jac * mask[None, :]
+        return jm.T @ jnp.linalg.solve(jm @ jm.T + cfg.ik.damping_m**2 * jnp.eye(5, dtype=q.dtype), err)
+
+    dq = solve(jnp.ones(5, q.dtype))
+    blocked = ((q <= lo) & (dq < 0)) | ((q >= hi) & (dq > 0))
+    dq = solve(jnp.where(blocked, 0.0, 1.0).astype(q.dtype))
+    dq = dq / jnp.maximum(1.0, jnp.max(jnp.abs(dq)) / cfg.ik.max_step_rad)
+    return jnp.clip(q + dq, lo, hi)
+
+
 def _move(cfg: ExpertConfig, info: sc.So101SceneInfo, phys: PhysState, target_w, close_dir, grip, speed):
     """Joint targets [6] one step toward TCP position `target_w` (world) with the closing direction
     turned toward `close_dir` (world, or None to keep it) and the gripper at `grip` (rad)."""
@@ -143,13 +174,12 @@ def _move(cfg: ExpertConfig, info: sc.So101SceneInfo, phys: PhysState, target_w,
     delta = target_b - kin.tcp_pos
     dist = jnp.linalg.norm(delta)
     goal = kin.tcp_pos + delta * jnp.minimum(1.0, speed / cfg.control_hz / jnp.maximum(dist, 1e-9))
-    # trade pitch for reach where wrist_flex nears its limit (1.658 rad): the IK does not see limits
-    pitch = _pitch_for_height(goal[2]) - 2.0 * jnp.maximum(q[3] - WRIST_FLEX_SOFT_RAD, 0.0)
+    pitch = _pitch_for_height(goal[2])
     for _ in range(2):
         kin = so101.forward_kinematics(q)
         dpitch = jnp.clip(pitch - so101.tcp_pitch_rad(kin), -0.15, 0.15)
         droll = 0.0 if close_dir is None else jnp.clip(_roll_error(kin, close_dir), -0.2, 0.2)
-        q = so101.ik_step(cfg.ik, q, goal - kin.tcp_pos, dpitch, droll)
+        q = _ik_step(cfg, q, goal - kin.tcp_pos, dpitch, droll)
     return jnp.concatenate([q, jnp.reshape(jnp.asarray(grip, jnp.float32), (1,))])
 
 
@@ -163,15 +193,18 @@ def _closing_dir(info, phys) -> jax.Array:
     return so101.forward_kinematics(q).tcp_rot[:, 2]
 
 
-def _grasp_dir(candidate_yaws, tangential, current) -> jax.Array:
-    """Closing direction for a grasp: of the horizontal directions at `candidate_yaws` [n], the one
-    nearest the tangential direction [3] (either sign), ties going to the one nearest `current`.
+def _grasp_dir(candidate_yaws, radial, current) -> jax.Array:
+    """Closing direction for a grasp, of the horizontal directions at `candidate_yaws` [n].
 
-    Closing across the arm's radial plane keeps the pads' faces vertical whatever the jaws' pitch,
-    so the pitch can give way near the base and up high without tilting the pinch.
+    Closing across the arm's radial plane (wrist roll +-90 deg) keeps the pads' faces vertical
+    whatever the jaws' pitch, so the pitch can give way near the base and up high without tilting
+    the pinch; among such directions the smaller wrist roll wins (roll 0 closes along `radial`,
+    the outward horizontal direction [3]), then the one nearest the `current` closing direction.
     """
     dirs = jnp.stack([jnp.cos(candidate_yaws), jnp.sin(candidate_yaws), jnp.zeros_like(candidate_yaws)], -1)
-    score = jnp.abs(dirs @ tangential) + 0.2 * (dirs @ current)
+    tangential = jnp.array([-radial[1], radial[0], 0.0])
+    roll = jnp.arctan2(dirs @ tangential, dirs @ radial)  # wrist roll that closes along each
+    score = jnp.abs(jnp.sin(roll)) - 0.3 * jnp.abs(roll) + 0.1 * (dirs @ current)
     return jax.nn.one_hot(jnp.argmax(score), dirs.shape[0]) @ dirs
 
 
@@ -196,7 +229,7 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
     yaws = yaw_of_quat(phys.xquat[body]) + grasp.face_yaw_rad + jnp.arange(grasp.n_faces) * (2 * jnp.pi / grasp.n_faces)
     radial = obj[:2] - jnp.asarray(info.robot_base_pos[:2], jnp.float32) - jnp.asarray(sc.PAN_AXIS_XY, jnp.float32)
     radial = radial / jnp.maximum(jnp.linalg.norm(radial), 1e-6)
-    face = _grasp_dir(yaws, jnp.array([-radial[1], radial[0], 0.0]), closing_now)
+    face = _grasp_dir(yaws, jnp.concatenate([radial, jnp.zeros(1)]), closing_now)
     grasp_pt = (obj - face * (grasp.half_width_m + cfg.grasp_clearance_m - 0.001)
                 + jnp.array([0.0, 0.0, grasp.height_m]))
     hover = grasp_pt + jnp.array([0.0, 0.0, cfg.hover_m])
@@ -214,8 +247,9 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
     gate_pick = True if prim.gate_pick is None else prim.gate_pick(info, phys, goal)
     gate_place = True if prim.gate_place is None else prim.gate_place(info, phys, goal)
     hold_high = jnp.stack([tcp[0], tcp[1], carry_z])
+    ready = jnp.asarray(info.robot_base_pos, jnp.float32) + jnp.asarray(READY_TCP_M, jnp.float32)
     targets = jnp.stack([
-        jnp.where(gate_pick, hover, hold_high),  # APPROACH (wait up high until the gate opens)
+        jnp.where(gate_pick, hover, ready),  # APPROACH (wait near the base until the gate opens)
         descend_to,  # DESCEND
         grasp_pt,  # CLOSE
         jnp.stack([tcp[0], tcp[1], carry_z]),  # LIFT

@@ -418,6 +418,16 @@ def _clear_bin_or_box(p: dict) -> bool:
     return abs(d_bin - d_box) > 0.03 and d_box > sc.BOX_HALF_M[0] * math.sqrt(2) + BOX_NEAR_M + 0.01
 
 
+def _push_start_reachable(obj: str, target: str) -> Callable[[dict], bool]:
+    """The pusher's start, 4 cm behind the object as seen from the target, lies inside the reach."""
+    def accept(p: dict) -> bool:
+        away = p[obj][:2] - p[target][:2]
+        start = p[obj][:2] + 0.04 * away / np.linalg.norm(away)
+        r = float(np.hypot(start[0] - sc.PAN_AXIS_XY[0], start[1] - sc.PAN_AXIS_XY[1]))
+        return sc.REACH_M[0] <= r <= sc.REACH_M[1] - 0.01
+    return accept
+
+
 def _branch_bowl(p: dict) -> tuple[float, float]:
     return float(p["block_blue"][0] > p["bowl"][0]), 0.0  # 1: behind, pull it forward
 
@@ -506,7 +516,7 @@ TASKS: tuple[HeteroTask, ...] = (
         placements=((P(sc.MARK, x=(0.18, 0.24), y=(-0.09, 0.09), yaw=(-0.5, 0.5)),
                      P("block_green", x=(0.085, 0.10), y=(-math.pi, math.pi), yaw=_ANY_YAW, relative_to=sc.MARK,
                        polar=True)),),
-        success=_push_to_region, max_steps=300),
+        success=_push_to_region, accept=_push_start_reachable("block_green", sc.MARK), max_steps=300),
     HeteroTask(
         name="push_block_to_box", category="Non-Grasp Manipulation",
         instruction="Push the block until it touches the box",
@@ -514,7 +524,7 @@ TASKS: tuple[HeteroTask, ...] = (
         placements=((P("box", x=(0.19, 0.24), y=(-0.08, 0.08), yaw=(-0.4, 0.4)),
                      P("block_yellow", x=(0.09, 0.11), y=(-math.pi, math.pi), yaw=_ANY_YAW, relative_to="box",
                        polar=True)),),
-        success=_push_to_box, max_steps=300),
+        success=_push_to_box, accept=_push_start_reachable("block_yellow", "box"), max_steps=300),
     # ---- Exclusion Tasks
     HeteroTask(
         name="bin_all_but_red", category="Exclusion Tasks",
