@@ -47,6 +47,7 @@ PUSH_PHASES = ("approach", "descend", "push", "backoff", "retreat", "liftoff")
 GRIP_CLOSED_RAD = -0.17453  # the servo's lower ctrl limit: presses the jaws together
 GRIP_PUSH_RAD = 0.0  # jaws side by side while pushing
 READY_TCP_M = (0.15, 0.0, 0.10)  # where the TCP waits for a gate (base frame): out of the hand's way
+ROLL_SAFE_RAD = 2.6  # wrist_roll range is +-2.744 rad
 PITCH_WEIGHT = 0.5  # pitch row of the expert's IK relative to envs.so101.ik_step's: position first
 LIMIT_MARGIN_RAD = 0.01  # the expert's joint targets stay this far inside the joint ranges
 MIN_RADIUS_M, MAX_RADIUS_M = 0.07, 0.29  # TCP targets are clipped to this distance from the pan axis
@@ -101,6 +102,7 @@ class PickPlace:
     place_dir: Fn | None = None  # closing direction [3] wanted at release (None: keep the grasp's)
     gate_pick: Fn | None = None  # descend only once this holds
     gate_place: Fn | None = None  # lower only once this holds
+    place_tol_m: float | None = None  # release-point tolerance (default ExpertConfig.pos_tol_m)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,13 +150,18 @@ def _ik_step(cfg: ExpertConfig, q, dpos, dpitch, droll):
     lo = jnp.asarray(so101.JOINT_RANGES_RAD[:5, 0], q.dtype) + LIMIT_MARGIN_RAD
     hi = jnp.asarray(so101.JOINT_RANGES_RAD[:5, 1], q.dtype) - LIMIT_MARGIN_RAD
 
-    def solve(mask):
+    def solve(mask, err):
         jm = jac * mask[None, :]
         return jm.T @ jnp.linalg.solve(jm @ jm.T + cfg.ik.damping_m**2 * jnp.eye(5, dtype=q.dtype), err)
 
-    dq = solve(jnp.ones(5, q.dtype))
+    dq = solve(jnp.ones(5, q.dtype), err)
     blocked = ((q <= lo) & (dq < 0)) | ((q >= hi) & (dq > 0))
-    dq = solve(jnp.where(blocked, 0.0, 1.0).astype(q.dtype))
+    # wrist_roll stays in the solve while the roll target leads it away from its range end
+    roll_out = ((q[4] <= lo[4]) & (droll > 0)) | ((q[4] >= hi[4]) & (droll < 0))  # droll > 0 lowers q[4]
+    blocked = blocked.at[4].set(blocked[4] & roll_out)
+    # with wrist_roll at its end the roll row is dropped too: shoulder_pan must not turn for it
+    err = err.at[4].multiply(jnp.where(blocked[4], 0.0, 1.0))
+    dq = solve(jnp.where(blocked, 0.0, 1.0).astype(q.dtype), err)
     dq = dq / jnp.maximum(1.0, jnp.max(jnp.abs(dq)) / cfg.ik.max_step_rad)
     return jnp.clip(q + dq, lo, hi)
 
@@ -178,9 +185,23 @@ def _move(cfg: ExpertConfig, info: sc.So101SceneInfo, phys: PhysState, target_w,
     for _ in range(2):
         kin = so101.forward_kinematics(q)
         dpitch = jnp.clip(pitch - so101.tcp_pitch_rad(kin), -0.15, 0.15)
-        droll = 0.0 if close_dir is None else jnp.clip(_roll_error(kin, close_dir), -0.2, 0.2)
+        if close_dir is None:
+            droll = 0.0
+        else:  # the short way round, unless it runs wrist_roll past its range: then the long way
+            short = _roll_error(kin, close_dir)
+            long = short - 2 * jnp.pi * jnp.sign(short)
+            # (+ about the approach axis = - wrist_roll: its axis points back along the forearm)
+            droll = jnp.clip(jnp.where(jnp.abs(q[4] - short) <= ROLL_SAFE_RAD, short, long), -0.2, 0.2)
         q = _ik_step(cfg, q, goal - kin.tcp_pos, dpitch, droll)
     return jnp.concatenate([q, jnp.reshape(jnp.asarray(grip, jnp.float32), (1,))])
+
+
+def _roll_joint_after(roll_now, closing, target) -> jax.Array:
+    """wrist_roll once the closing direction has turned from `closing` onto `target` [3] by the
+    short way about the vertical (jaws pointing down: the joint turns with +z, its axis runs up
+    the forearm)."""
+    turn = jnp.arctan2(closing[0] * target[1] - closing[1] * target[0], closing[:2] @ target[:2])
+    return roll_now + turn
 
 
 def _tcp(info, phys) -> jax.Array:
@@ -193,18 +214,19 @@ def _closing_dir(info, phys) -> jax.Array:
     return so101.forward_kinematics(q).tcp_rot[:, 2]
 
 
-def _grasp_dir(candidate_yaws, radial, current) -> jax.Array:
+def _grasp_dir(candidate_yaws, radial, roll_now) -> jax.Array:
     """Closing direction for a grasp, of the horizontal directions at `candidate_yaws` [n].
 
     Closing across the arm's radial plane (wrist roll +-90 deg) keeps the pads' faces vertical
     whatever the jaws' pitch, so the pitch can give way near the base and up high without tilting
-    the pinch; among such directions the smaller wrist roll wins (roll 0 closes along `radial`,
-    the outward horizontal direction [3]), then the one nearest the `current` closing direction.
+    the pinch; among such directions the smaller wrist roll wins (with the jaws pointing down,
+    roll 0 closes along `radial`, the outward horizontal direction [3]), then the one nearest the
+    commanded roll `roll_now` (rad), so that the choice does not flip between steps.
     """
     dirs = jnp.stack([jnp.cos(candidate_yaws), jnp.sin(candidate_yaws), jnp.zeros_like(candidate_yaws)], -1)
     tangential = jnp.array([-radial[1], radial[0], 0.0])
     roll = jnp.arctan2(dirs @ tangential, dirs @ radial)  # wrist roll that closes along each
-    score = jnp.abs(jnp.sin(roll)) - 0.3 * jnp.abs(roll) + 0.1 * (dirs @ current)
+    score = jnp.abs(jnp.sin(roll)) - 0.3 * jnp.abs(roll) - 0.1 * jnp.abs(roll - roll_now)
     return jax.nn.one_hot(jnp.argmax(score), dirs.shape[0]) @ dirs
 
 
@@ -229,7 +251,7 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
     yaws = yaw_of_quat(phys.xquat[body]) + grasp.face_yaw_rad + jnp.arange(grasp.n_faces) * (2 * jnp.pi / grasp.n_faces)
     radial = obj[:2] - jnp.asarray(info.robot_base_pos[:2], jnp.float32) - jnp.asarray(sc.PAN_AXIS_XY, jnp.float32)
     radial = radial / jnp.maximum(jnp.linalg.norm(radial), 1e-6)
-    face = _grasp_dir(yaws, jnp.concatenate([radial, jnp.zeros(1)]), closing_now)
+    face = _grasp_dir(yaws, jnp.concatenate([radial, jnp.zeros(1)]), phys.ctrl[info.robot_actuators[4]])
     grasp_pt = (obj - face * (grasp.half_width_m + cfg.grasp_clearance_m - 0.001)
                 + jnp.array([0.0, 0.0, grasp.height_m]))
     hover = grasp_pt + jnp.array([0.0, 0.0, cfg.hover_m])
@@ -239,8 +261,13 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
     release_tcp = place + offset
     carry_z = jnp.maximum(table_z + cfg.carry_height_m, place[2] + grasp.height_m + 0.03)
     place_dir = None if prim.place_dir is None else prim.place_dir(info, phys, goal)
-    if place_dir is not None:  # either sign: the nearer one
-        place_dir = jnp.where(place_dir @ closing_now < 0, -place_dir, place_dir)
+    roll_now = phys.ctrl[info.robot_actuators[4]]
+    if place_dir is not None:  # either sign: the one that leaves wrist_roll nearer the middle of its range
+        flip = jnp.abs(_roll_joint_after(roll_now, closing_now, -place_dir)) < jnp.abs(
+            _roll_joint_after(roll_now, closing_now, place_dir))
+        place_dir = jnp.where(flip, -place_dir, place_dir)
+    tcp_cmd = jnp.asarray(info.robot_base_pos, jnp.float32) + so101.forward_kinematics(
+        phys.ctrl[jnp.asarray(info.robot_actuators[:5])]).tcp_pos
 
     aligned_xy = jnp.linalg.norm((grasp_pt - tcp)[:2]) < 0.005
     descend_to = jnp.where(aligned_xy, grasp_pt, grasp_pt.at[2].set(jnp.maximum(tcp[2], grasp_pt[2] + 0.02)))
@@ -251,30 +278,32 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
     targets = jnp.stack([
         jnp.where(gate_pick, hover, ready),  # APPROACH (wait near the base until the gate opens)
         descend_to,  # DESCEND
-        grasp_pt,  # CLOSE
+        tcp_cmd,  # CLOSE (hold still: the grasp point moves as the jaw pushes the object)
         jnp.stack([tcp[0], tcp[1], carry_z]),  # LIFT
         jnp.where(gate_place, jnp.concatenate([release_tcp[:2], carry_z[None]]), hold_high),  # CARRY
         release_tcp,  # LOWER
-        tcp,  # RELEASE
+        tcp_cmd,  # RELEASE
         jnp.stack([tcp[0], tcp[1], carry_z]),  # RETREAT
     ])
     target = targets[phase]
     grip = jnp.where((phase >= CLOSE) & (phase <= LOWER), GRIP_CLOSED_RAD, grasp.open_rad)
     if place_dir is None:
-        close_dir = jnp.where(phase <= CLOSE, face, closing_now)
+        close_dir = jnp.where(phase <= DESCEND, face, closing_now)
     else:
-        close_dir = jnp.where(phase <= CLOSE, face, jnp.where(phase <= LOWER, place_dir, closing_now))
+        close_dir = jnp.where(phase <= DESCEND, face, jnp.where((phase >= CARRY) & (phase <= LOWER), place_dir,
+                                                                 closing_now))
     action = _move(cfg, info, phys, target, close_dir, grip, cfg.speed_m_s)
 
     err = jnp.linalg.norm(target - tcp)
+    place_tol = cfg.pos_tol_m if prim.place_tol_m is None else prim.place_tol_m
     roll_ok = jnp.abs(_roll_error(so101.forward_kinematics(action[:5]), face)) < cfg.roll_tol_rad
     done = jnp.stack([
         (err < cfg.pos_tol_m) & roll_ok & gate_pick,
         aligned_xy & (err < cfg.pos_tol_m),
         timer >= cfg.close_steps,
         tcp[2] > carry_z - 0.012,
-        (jnp.linalg.norm((target - tcp)[:2]) < cfg.pos_tol_m) & gate_place,
-        err < cfg.pos_tol_m,
+        (jnp.linalg.norm((target - tcp)[:2]) < place_tol) & gate_place,
+        err < place_tol,
         timer >= cfg.release_steps,
         tcp[2] > carry_z - 0.012,
     ])[phase]
@@ -480,7 +509,7 @@ PLANS: dict[str, tuple] = {
     "take_block_from_human": (PickPlace("block_blue", _in_bin(), gate_pick=_hand_arrived),),
     "give_cracker_to_human": (PickPlace("cracker", _on_palm, gate_place=_hand_arrived),),
     "pick_place_cup": (PickPlace("block_red", _in_cup("cup_blue")),),
-    "stack_blocks": (PickPlace("block_red", _stack_on_blue),),
+    "stack_blocks": (PickPlace("block_red", _stack_on_blue, place_tol_m=0.003),),
     "sort_blocks": (PickPlace("block_red", _in_cup("cup_red")), PickPlace("block_blue", _in_cup("cup_blue"))),
 }
 
