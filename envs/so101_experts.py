@@ -31,8 +31,9 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from arvla_jax.errors import lookup
+from arvla_jax.errors import ArvlaError, lookup
 from envs import so101
 from envs import so101_scene as sc
 from envs.geometry import quat_to_mat, yaw_of_quat
@@ -542,7 +543,8 @@ def make_expert_rollout(env, n_steps: int | None = None, cfg: ExpertConfig | Non
     cfg = cfg or ExpertConfig(control_hz=env.cfg.control_hz)
     n_steps = env.task.max_steps if n_steps is None else n_steps
     if env.cfg.action_mode != "joint":
-        raise lookup({}, env.cfg.action_mode, "action mode for the expert (it needs 'joint')")
+        raise ArvlaError(f"the expert emits joint targets: make the env with action_mode='joint', "
+                         f"not {env.cfg.action_mode!r}")
 
     def episode(init_index):
         state = env.reset_to(init_index)
@@ -559,3 +561,71 @@ def make_expert_rollout(env, n_steps: int | None = None, cfg: ExpertConfig | Non
         return ExpertEpisodes(first < n_steps, first, state.info["success"], state.info["score"], est.step, est.phase)
 
     return jax.jit(jax.vmap(episode))
+
+
+# ------------------------------------------------------------------------------------ measurement
+
+
+def measure(task_names=None, n_episodes: int = hm.N_INIT_STATES) -> list[dict]:
+    """Each expert's success over its task's first `n_episodes` initial states (MuJoCo C, no
+    rendering). Host-side loop over tasks; each task is one jitted, vmapped rollout."""
+    from envs.so101_env import So101Env, So101EnvConfig
+
+    rows = []
+    for name in task_names or tuple(PLANS):
+        env = So101Env(So101EnvConfig(task=name, render=False))
+        out = make_expert_rollout(env)(jnp.arange(n_episodes))
+        success = np.asarray(out.success)
+        first = np.asarray(out.first_success)
+        rows.append(dict(task=name, category=env.task.category, instruction=env.task.instruction,
+                         successes=int(success.sum()), episodes=n_episodes,
+                         final_successes=int(np.asarray(out.final_success).sum()),
+                         mean_score=float(np.asarray(out.score).mean()),
+                         mean_steps=float(first[success].mean()) if success.any() else float("nan"),
+                         max_steps=env.task.max_steps))
+    return rows
+
+
+def write_table(rows: list[dict], path: str) -> None:
+    lines = [
+        "# HeteroMotion scripted experts on the SO-101 (measured)",
+        "",
+        "`python -m envs.so101_experts` regenerates this file: every task's expert from each of its 50",
+        "initial states (envs/tasks/heteromotion.py), MuJoCo C physics at 300 Hz, 30 Hz control, no",
+        "rendering. An episode succeeds when the task's success predicate holds at some step within",
+        "its step budget (the env's `done`); *steps* is the mean number of control steps to that first",
+        "success over the successful episodes (30 steps = 1 s). *at end* counts episodes whose goal",
+        "still holds at the last step of the budget; *score* is the mean of the env's score (the",
+        "paper's partial credit for the three downstream tasks, success otherwise).",
+        "",
+        "| task | category | instruction | successes / episodes | steps | at end | score | budget |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['task']} | {r['category']} | {r['instruction']} | {r['successes']} / {r['episodes']} "
+                     f"| {r['mean_steps']:.1f} | {r['final_successes']} | {r['mean_score']:.3f} | {r['max_steps']} |")
+    total = sum(r["successes"] for r in rows), sum(r["episodes"] for r in rows)
+    below = [r["task"] for r in rows if r["successes"] < 0.9 * r["episodes"]]
+    lines += ["", f"All tasks: {total[0]} / {total[1]} episodes."
+              f" Below 90 %: {', '.join(below) if below else 'none'}.", ""]
+    with open(path, "w") as f:
+        f.write("\n".join(lines))
+
+
+def main(argv=None) -> None:
+    import argparse
+    import os
+
+    parser = argparse.ArgumentParser(description="measure the SO-101 HeteroMotion experts and write the table")
+    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all 18)")
+    parser.add_argument("--episodes", type=int, default=hm.N_INIT_STATES)
+    parser.add_argument("--out", default=os.path.join(os.path.dirname(hm.__file__), "heteromotion_experts.md"))
+    args = parser.parse_args(argv)
+    rows = measure(args.tasks, args.episodes)
+    for r in rows:
+        print(f"{r['task']:24s} {r['successes']:3d} / {r['episodes']}  steps {r['mean_steps']:.1f}", flush=True)
+    write_table(rows, args.out)
+
+
+if __name__ == "__main__":
+    main()
