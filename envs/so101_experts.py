@@ -13,9 +13,11 @@ state a policy visits and runs in the same jitted program as physics.
 
 Actions are LeRobot-style absolute joint targets [6] (rad). Motion is planned in joint space from
 the previous command (`phys.ctrl`): each step moves the commanded TCP at most `speed` toward the
-phase's target and solves two envs.so101.ik_step iterations for it, with the jaws' pitch set by
-height (straight down near the table, tilting up to 33 deg off vertical higher up, where the
-wrist_flex range ends) and the closing direction turned onto the object's faces.
+phase's target (clipped to the arm's reach) and takes two clamped damped-least-squares steps for it
+(`_ik_step`: envs.so101's five task rows, joints at their range ends taken out of the solve), with
+the jaws' pitch set by height (straight down near the table, up to 38 deg off vertical higher up,
+where the wrist_flex range ends) and the closing direction turned onto the object's faces, across
+the arm's radial plane where the object allows it.
 
 Grasp geometry of the SO-101 (envs/so101.py, so101.xml): the TCP's z axis is the closing
 direction; the fixed jaw's inner face is 1 mm on the -z side of the TCP, the moving jaw opens on
@@ -67,7 +69,6 @@ class ExpertConfig:
     control_hz: float = 30.0
     hover_m: float = 0.05  # above the grasp / push point before descending
     carry_height_m: float = 0.09  # TCP above the table while carrying (clears 6 cm objects)
-    release_clearance_m: float = 0.01  # object bottom above its support when released
     grasp_clearance_m: float = 0.004  # fixed jaw to object face before closing
     push_height_m: float = 0.012  # TCP above the table while pushing (jaw tips 5 mm up)
     pos_tol_m: float = 0.006
@@ -280,11 +281,11 @@ def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal,
         jnp.where(gate_pick, hover, ready),  # APPROACH (wait near the base until the gate opens)
         descend_to,  # DESCEND
         tcp_cmd,  # CLOSE (hold still: the grasp point moves as the jaw pushes the object)
-        jnp.stack([tcp[0], tcp[1], carry_z]),  # LIFT
+        hold_high,  # LIFT
         jnp.where(gate_place, jnp.concatenate([release_tcp[:2], carry_z[None]]), hold_high),  # CARRY
         release_tcp,  # LOWER
         tcp_cmd,  # RELEASE
-        jnp.stack([tcp[0], tcp[1], carry_z]),  # RETREAT
+        hold_high,  # RETREAT
     ])
     target = targets[phase]
     grip = jnp.where((phase >= CLOSE) & (phase <= LOWER), GRIP_CLOSED_RAD, grasp.open_rad)
@@ -578,6 +579,7 @@ def measure(task_names=None, n_episodes: int = hm.N_INIT_STATES) -> list[dict]:
         success = np.asarray(out.success)
         first = np.asarray(out.first_success)
         rows.append(dict(task=name, category=env.task.category, instruction=env.task.instruction,
+                         prompt=env.task.prompt,
                          successes=int(success.sum()), episodes=n_episodes,
                          final_successes=int(np.asarray(out.final_success).sum()),
                          mean_score=float(np.asarray(out.score).mean()),
@@ -602,7 +604,8 @@ def write_table(rows: list[dict], path: str) -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['task']} | {r['category']} | {r['instruction']} | {r['successes']} / {r['episodes']} "
+        said = r["instruction"] + (f" (prompt: \"{r['prompt']}\")" if r.get("prompt") else "")
+        lines.append(f"| {r['task']} | {r['category']} | {said} | {r['successes']} / {r['episodes']} "
                      f"| {r['mean_steps']:.1f} | {r['final_successes']} | {r['mean_score']:.3f} | {r['max_steps']} |")
     total = sum(r["successes"] for r in rows), sum(r["episodes"] for r in rows)
     below = [r["task"] for r in rows if r["successes"] < 0.9 * r["episodes"]]
