@@ -63,6 +63,7 @@ class ARVLATConfig:
     lambda_rot: float = 1.0  # loss weight on rotation squared error
     lambda_grip: float = 0.5  # loss weight on gripper squared error
     head: str = "tanh"  # action head, key into ACTION_HEADS: "tanh" | "flow"
+    action_dim: int = ACTION_DIM  # 7: LIBERO's (pos 3, rot 3, gripper 1), weighted loss; else one head (e.g. SO-101's 6 joints)
     action_horizon: int = 1  # H, actions per predicted chunk (the tanh heads predict one)
     # flow head only (flat fields, so the config survives its asdict / JSON round trip):
     flow_hidden: int = 256  # width of the velocity MLP's hidden layers
@@ -74,6 +75,8 @@ class ARVLATConfig:
     def __post_init__(self):
         lookup(VISION_BACKBONES, self.vision_backbone, "vision backbone")
         lookup(ACTION_HEADS, self.head, "action head")
+        if not isinstance(self.action_dim, (int, np.integer)) or self.action_dim < 1:
+            raise ArvlaError(f"action_dim must be an int >= 1, got {self.action_dim!r}")
         if not isinstance(self.action_horizon, (int, np.integer)) or self.action_horizon < 1:
             raise ArvlaError(f"action_horizon must be an int >= 1, got {self.action_horizon!r}")
         if self.head == "tanh" and self.action_horizon != 1:
@@ -109,7 +112,7 @@ class ARVLATConfig:
         """The flow head's config (meaningful with head="flow"), 7-D actions over `action_horizon`."""
         return flow.FlowHeadConfig(
             horizon=self.action_horizon,
-            action_dim=ACTION_DIM,
+            action_dim=self.action_dim,
             hidden=self.flow_hidden,
             n_layers=self.flow_layers,
             time_dim=self.flow_time_dim,
@@ -214,6 +217,9 @@ def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
         params["head_flow"] = flow.init(k_pos, cfg.flow_head(), d)  # reads h, like the tanh heads
         return params
     # small heads: actions start near 0 (the normalised mean), off tanh's flat tails
+    if cfg.action_dim != ACTION_DIM:
+        params["head_act"] = nn.linear_init(k_pos, d, cfg.action_dim, scale=_HEAD_INIT_SCALE)
+        return params
     params["head_pos"] = nn.linear_init(k_pos, d, 3, scale=_HEAD_INIT_SCALE)
     params["head_rot"] = nn.linear_init(k_rot, d, 3, scale=_HEAD_INIT_SCALE)
     params["head_grip"] = nn.linear_init(k_grip, d, 1, scale=_HEAD_INIT_SCALE)
@@ -246,21 +252,22 @@ def check_inputs(cfg: ARVLATConfig, images, proprio, lang_emb, target_actions=No
         raise ArvlaError(f"lang_emb must be float32 [B={batch}, Dl={cfg.lang_dim}]; got {_shape_str(lang_emb)}")
     if target_actions is not None and cfg.head == "flow":
         _check_flow_targets(cfg, batch, target_actions)
-    elif target_actions is not None and tuple(np.shape(target_actions)) != (batch, ACTION_DIM):
+    elif target_actions is not None and tuple(np.shape(target_actions)) != (batch, cfg.action_dim):
         raise ArvlaError(
-            f"target_actions must be float32 [B={batch}, {ACTION_DIM}]; got {_shape_str(target_actions)}"
+            f"target_actions must be float32 [B={batch}, {cfg.action_dim}]; got {_shape_str(target_actions)}"
         )
     return batch
 
 
 def _check_flow_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
     horizon, shape = cfg.action_horizon, tuple(np.shape(target_actions))
-    if shape == (batch, horizon, ACTION_DIM) or (horizon == 1 and shape == (batch, ACTION_DIM)):
+    dim = cfg.action_dim
+    if shape == (batch, horizon, dim) or (horizon == 1 and shape == (batch, dim)):
         return
     if horizon == 1:
-        expected = f"[B={batch}, {ACTION_DIM}] or [B={batch}, 1, {ACTION_DIM}]"
+        expected = f"[B={batch}, {dim}] or [B={batch}, 1, {dim}]"
     else:
-        expected = f"[B={batch}, H={horizon}, {ACTION_DIM}]"
+        expected = f"[B={batch}, H={horizon}, {dim}]"
     raise ArvlaError(
         f"target_actions must be float32 {expected} (head='flow', action_horizon={horizon}); "
         f"got {_shape_str(target_actions)}"
@@ -285,6 +292,8 @@ def _encoder_pass(params, cfg, x, key=None, dropout_rate=0.0):
 
 
 def _heads(params: dict, h: jax.Array) -> jax.Array:
+    if "head_act" in params:  # action_dim != 7: one head over every action dimension
+        return jnp.tanh(nn.linear(params["head_act"], h))  # [B, A]
     pos = jnp.tanh(nn.linear(params["head_pos"], h))  # [B, 3]
     rot = jnp.tanh(nn.linear(params["head_rot"], h))  # [B, 3]
     grip = jnp.tanh(nn.linear(params["head_grip"], h))  # [B, 1]
@@ -481,13 +490,8 @@ def loss_fn(
         trunk_key, flow_key = jax.random.split(key)
         h = _last_step_feature(params, cfg, images, proprio, lang_emb, cfg.n_rec, True, trunk_key)  # [B, d]
         return flow_loss(params, cfg, h, target_actions, flow_key)
-    pred = apply(params, cfg, images, proprio, lang_emb, train=True, key=key)  # [B, 7]
-    sq_err = jnp.square(pred - target_actions.astype(jnp.float32))  # [B, 7]
-    pos = jnp.mean(jnp.sum(sq_err[:, POS], axis=-1))
-    rot = jnp.mean(jnp.sum(sq_err[:, ROT], axis=-1))
-    grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))
-    loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
-    return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}
+    pred = apply(params, cfg, images, proprio, lang_emb, train=True, key=key)  # [B, A]
+    return bc_loss(cfg, pred, target_actions)
 
 
 def flow_loss(
@@ -503,17 +507,21 @@ def flow_loss(
         raise ArvlaError(f"flow_loss needs cfg.head='flow', got head={cfg.head!r}")
     batch = np.shape(features)[0]
     _check_flow_targets(cfg, batch, target_actions)
-    chunk = jnp.reshape(target_actions, (batch, cfg.action_horizon, ACTION_DIM))  # [B, H, 7]
+    chunk = jnp.reshape(target_actions, (batch, cfg.action_horizon, cfg.action_dim))  # [B, H, A]
     return flow.loss(params["head_flow"], cfg.flow_head(), features, chunk, key)
 
 
 def bc_loss(cfg: ARVLATConfig, pred_actions: jax.Array, target_actions: jax.Array) -> tuple[jax.Array, dict]:
     """The behaviour-cloning loss of `loss_fn` on given predictions: `(loss [], metrics)`.
 
-    pred_actions, target_actions: normalised float32 `[B, 7]`. Shared by training loops that
-    need the prediction (or the feature behind it) for more than this loss.
+    pred_actions, target_actions: normalised float32 `[B, A]`. Shared by training loops that
+    need the prediction (or the feature behind it) for more than this loss. With
+    `cfg.action_dim != 7` the loss is the plain squared error summed over the dimensions.
     """
-    sq_err = jnp.square(pred_actions - target_actions.astype(jnp.float32))  # [B, 7]
+    sq_err = jnp.square(pred_actions - target_actions.astype(jnp.float32))  # [B, A]
+    if cfg.action_dim != ACTION_DIM:
+        loss = jnp.mean(jnp.sum(sq_err, axis=-1))
+        return loss, {"loss": loss, "sq_err": loss}
     pos = jnp.mean(jnp.sum(sq_err[:, POS], axis=-1))
     rot = jnp.mean(jnp.sum(sq_err[:, ROT], axis=-1))
     grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))

@@ -193,3 +193,25 @@ def test_dropout_needs_key_and_spatial_softmax_pool(batch):
     assert train_out.shape == eval_out.shape == (B, 7)
     assert float(jnp.max(jnp.abs(train_out - eval_out))) > 0  # dropout was active in training only
     np.testing.assert_array_equal(eval_out, f(p, cfg, images, proprio, lang))
+
+
+def test_other_action_sizes_use_one_head_and_plain_squared_error():
+    """E.g. the SO-101's six joint targets: one tanh head, loss = batch mean of the summed squares."""
+    cfg = dataclasses.replace(policy.ARVLATConfig.tiny(), image_size=16, conv_channels=(8,), vision_dim=8, d_model=16,
+                              n_heads=2, n_layers=1, n_frames=2, action_dim=6, proprio_dim=6)
+    params = policy.init(jax.random.PRNGKey(0), cfg)
+    assert "head_act" in params and "head_pos" not in params
+    rng = np.random.default_rng(0)
+    images = jnp.asarray(rng.integers(0, 255, (3, 2, 2, 16, 16, 3), dtype=np.uint8))
+    proprio = jnp.asarray(rng.normal(size=(3, 2, 6)), jnp.float32)
+    lang = jnp.zeros((3, cfg.lang_dim))
+    target = jnp.asarray(rng.uniform(-1, 1, (3, 6)), jnp.float32)
+    pred = policy.apply(params, cfg, images, proprio, lang)
+    assert pred.shape == (3, 6) and bool(jnp.all(jnp.abs(pred) < 1))
+    loss, metrics = policy.loss_fn(params, cfg, images, proprio, lang, target)
+    want = np.mean(np.sum((np.asarray(pred, np.float64) - np.asarray(target, np.float64)) ** 2, axis=1))
+    np.testing.assert_allclose(float(loss), want, rtol=1e-5)
+    with pytest.raises(ArvlaError, match=r"\[B=3, 6\]"):
+        policy.loss_fn(params, cfg, images, proprio, lang, jnp.zeros((3, 7)))
+    with pytest.raises(ArvlaError, match="action_dim"):
+        dataclasses.replace(cfg, action_dim=0)
