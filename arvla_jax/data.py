@@ -5,7 +5,7 @@ On disk, one shard file holds the demos of one task::
     data/                      attrs: problem_info (JSON), env_args (JSON), total, instruction,
                                       arvla_format_version
       demo_0/                  attrs: num_samples, success
-        actions                float32 [T, 7]
+        actions                float32 [T, A]   A = 7 for LIBERO's Franka (other robots: their own width)
         rewards                float32 [T]
         dones                  uint8   [T]
         obs/agentview_rgb      uint8   [T, H, W, 3]   gzip, one chunk per frame
@@ -13,7 +13,7 @@ On disk, one shard file holds the demos of one task::
         obs/ee_pos             float32 [T, 3]
         obs/ee_ori             float32 [T, 4]         quaternion (x, y, z, w)
         obs/gripper_states     float32 [T, 2]
-        obs/joint_states       float32 [T, 7]
+        obs/joint_states       float32 [T, J]   J = 7 for the Franka
       demo_1/ ...
 
 LIBERO's own files store `obs/ee_ori` as axis-angle [T, 3] and their low-dim arrays as float64;
@@ -47,7 +47,7 @@ IMAGE_GZIP_LEVEL = 4
 
 # key in a demo group -> (trailing shape, None = image of any H, W; dtype kind check)
 _DEMO_KEYS = {
-    "actions": (7,),
+    "actions": (-1,),  # 7 for LIBERO's Franka; any width for other robots (e.g. 6 SO-101 joint targets)
     "rewards": (),
     "dones": (),
     "obs/agentview_rgb": None,
@@ -55,7 +55,7 @@ _DEMO_KEYS = {
     "obs/ee_pos": (3,),
     "obs/ee_ori": (4,),
     "obs/gripper_states": (2,),
-    "obs/joint_states": (7,),
+    "obs/joint_states": (-1,),  # the robot's joint count
 }
 _EXPECTED = ", ".join(_DEMO_KEYS)
 
@@ -100,7 +100,7 @@ def _check_array(arr, key: str, where: str, length: int | None) -> np.ndarray:
     """`arr` as float32 / uint8 with the shape `_DEMO_KEYS[key]` prescribes, else ArvlaError."""
     arr = np.asarray(arr)
     trailing = _DEMO_KEYS[key]
-    want = "[T, H, W, 3]" if trailing is None else "[T" + "".join(f", {n}" for n in trailing) + "]"
+    want = "[T, H, W, 3]" if trailing is None else "[T" + "".join(f", {'D' if n == -1 else n}" for n in trailing) + "]"
     if trailing is None:  # image
         if arr.dtype != np.uint8:
             raise ArvlaError(f"{where}: '{key}' has dtype {arr.dtype}; expected uint8 {want}")
@@ -109,7 +109,8 @@ def _check_array(arr, key: str, where: str, length: int | None) -> np.ndarray:
     else:
         if arr.dtype.kind not in "fiub":
             raise ArvlaError(f"{where}: '{key}' has dtype {arr.dtype}; expected a numeric array {want}")
-        if arr.ndim != 1 + len(trailing) or arr.shape[1:] != trailing:
+        if arr.ndim != 1 + len(trailing) or any(n != t and not (t == -1 and n > 0)
+                                                  for n, t in zip(arr.shape[1:], trailing)):
             raise ArvlaError(f"{where}: '{key}' has shape {arr.shape}; expected {want}")
         arr = arr.astype(np.uint8 if key == "dones" else np.float32, copy=False)
     if length is not None and arr.shape[0] != length:
@@ -305,6 +306,12 @@ def _read_file(f: h5py.File, path: Path) -> DemoFile:
     if version is not None and int(version) > FORMAT_VERSION:
         raise ArvlaError(f"{where_file}: format version {int(version)} is newer than this reader ({FORMAT_VERSION})")
     episodes = [_read_demo(data[n], f"{where_file}, data/{n}") for n in names]
+    for name, ep in zip(names, episodes):  # one robot per file: the first demo sets the widths
+        for key, first, this in (("actions", episodes[0].actions, ep.actions),
+                                 ("obs/joint_states", episodes[0].joint_states, ep.joint_states)):
+            if this.shape[1:] != first.shape[1:]:
+                raise ArvlaError(f"{where_file}, data/{name}: '{key}' has shape {this.shape}; the file's first demo "
+                                 f"data/{names[0]} has [T, {first.shape[1]}] (one robot per file)")
     return DemoFile(
         path=path,
         episodes=episodes,
@@ -342,15 +349,19 @@ class WindowedDataset(NamedTuple):
     task_id: jax.Array  # int32 [N_frames]
 
 
+PROPRIO = ("ee", "joints")  # what `make_windowed_dataset` feeds the policy as proprioception
+
+
 def make_windowed_dataset(
-    episodes: Sequence[Episode], n_frames: int = 4, task_ids: Sequence[int] | None = None
+    episodes: Sequence[Episode], n_frames: int = 4, task_ids: Sequence[int] | None = None, proprio: str = "ee"
 ) -> WindowedDataset:
     """Flatten `episodes` into a WindowedDataset of NumPy arrays (one window per frame).
 
     Window of frame t in an episode starting at frame s: [max(s, t-K+1), ..., t], so near an
     episode start the earliest slots repeat the episode's first frame and a window never crosses
     an episode boundary. `task_ids[i]` is episode i's index into the instruction list (default 0).
-    Move it to the device once (`jax.device_put(ds)`) and pass it as an argument to the jitted
+    `proprio`: "ee" (LIBERO's 8-D `proprio_from_obs`) or "joints" (the joint positions, e.g.
+    LeRobot's `observation.state` for the SO-101). Move it to the device once (`jax.device_put(ds)`) and pass it as an argument to the jitted
     step; closing over it would bake the arrays into the program as constants.
     """
     if not episodes:
@@ -362,7 +373,13 @@ def make_windowed_dataset(
     if len(task_ids) != len(episodes):
         raise ArvlaError(f"make_windowed_dataset: {len(task_ids)} task_ids for {len(episodes)} episodes; need one per episode")
     image_shape = episodes[0].agentview_rgb.shape[1:]
-    images, proprio, actions, windows, tasks = [], [], [], [], []
+    if proprio not in PROPRIO:
+        raise ArvlaError(f"make_windowed_dataset: unknown proprio {proprio!r}; valid: {', '.join(PROPRIO)}")
+    widths = {(e.actions.shape[-1], e.joint_states.shape[-1]) for e in episodes}
+    if len(widths) != 1:
+        raise ArvlaError(f"make_windowed_dataset: episodes mix (action, joint) widths {sorted(widths)}; "
+                         "one robot per dataset")
+    images, proprio_parts, actions, windows, tasks = [], [], [], [], []
     start = 0
     for i, (ep, task) in enumerate(zip(episodes, task_ids)):
         n = ep.num_steps
@@ -374,7 +391,10 @@ def make_windowed_dataset(
                     f"like episode 0's agentview_rgb, with one frame per action"
                 )
         images.append(np.stack([ep.agentview_rgb, ep.eye_in_hand_rgb], axis=1))  # [T, 2, H, W, 3]
-        proprio.append(proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states))
+        if proprio == "ee":
+            proprio_parts.append(proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states))
+        else:
+            proprio_parts.append(np.asarray(ep.joint_states, np.float32))
         actions.append(np.asarray(ep.actions, np.float32))
         t = np.arange(n)[:, None] + np.arange(-n_frames + 1, 1)[None, :]  # [T, K]
         windows.append(start + np.maximum(t, 0))
@@ -382,7 +402,7 @@ def make_windowed_dataset(
         start += n
     return WindowedDataset(
         images=np.concatenate(images).astype(np.uint8, copy=False),
-        proprio=np.concatenate(proprio).astype(np.float32, copy=False),
+        proprio=np.concatenate(proprio_parts).astype(np.float32, copy=False),
         actions=np.concatenate(actions),
         window_idx=np.concatenate(windows).astype(np.int32),
         task_id=np.concatenate(tasks),

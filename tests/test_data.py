@@ -183,7 +183,13 @@ def test_wrong_shape(shard):
     with h5py.File(shard, "a") as f:
         del f["data/demo_0/actions"]
         f["data/demo_0/actions"] = np.zeros((5, 6), np.float32)
-    with pytest.raises(ArvlaError, match=r"data/demo_0: 'actions' has shape \(5, 6\); expected \[T, 7\]"):
+    with pytest.raises(ArvlaError, match=r"data/demo_0: 'actions' has shape \(5, 6\); expected \[T, 7\]|"
+                                         r"data/demo_1: 'actions' has shape \(\d+, 7\); the file's first demo"):
+        data.read_demos(shard)
+    with h5py.File(shard, "a") as f:
+        del f["data/demo_0/actions"]
+        f["data/demo_0/actions"] = np.zeros((5, 7, 1), np.float32)
+    with pytest.raises(ArvlaError, match=r"data/demo_0: 'actions' has shape \(5, 7, 1\); expected \[T, D\]"):
         data.read_demos(shard)
 
 
@@ -274,3 +280,26 @@ def test_sample_batch_shapes_and_targets(episodes):
     other = sample(ds, jax.random.key(1), 64)
     np.testing.assert_array_equal(np.asarray(again["actions"]), np.asarray(batch["actions"]))
     assert not np.array_equal(np.asarray(other["actions"]), np.asarray(batch["actions"]))
+
+
+def test_six_joint_robot_round_trip_and_joint_proprio(tmp_path):
+    """SO-101-style demos (6 joint targets, 6 joints) keep their widths; proprio can be the joints."""
+    import dataclasses
+
+    rng = np.random.default_rng(3)
+    eps = []
+    for n in (5, 7):
+        ep = make_episode(rng, n)
+        eps.append(dataclasses.replace(ep, actions=rng.normal(size=(n, 6)).astype(np.float32),
+                                       joint_states=rng.normal(size=(n, 6)).astype(np.float32)))
+    path = tmp_path / "so101.hdf5"
+    data.write_demos(path, eps, instruction="stack the blocks", env_args={"robot": "so101"}, problem_name="x")
+    back = data.read_demos(path).episodes
+    np.testing.assert_array_equal(back[1].actions, eps[1].actions)
+    ds = data.make_windowed_dataset(back, n_frames=2, proprio="joints")
+    assert ds.actions.shape == (12, 6) and ds.proprio.shape == (12, 6)
+    np.testing.assert_array_equal(ds.proprio[5:], eps[1].joint_states)
+    with pytest.raises(ArvlaError, match="unknown proprio 'ee_vel'"):
+        data.make_windowed_dataset(back, proprio="ee_vel")
+    with pytest.raises(ArvlaError, match="one robot per dataset"):
+        data.make_windowed_dataset([eps[0], make_episode(rng, 4)])
