@@ -75,10 +75,11 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     from tqdm import tqdm
 
     from arvla_jax import spin_train
-    from arvla_jax.train import _spin_setup, make_optimizer, run_config
+    from arvla_jax.train import _spin_setup, action_passthrough, make_optimizer, run_config
 
     all_on = row_config(spin, ())
-    stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in episodes], 0))
+    stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in episodes], 0),
+                                      passthrough=action_passthrough(policy_cfg))
     ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames)
     ds = jax.device_put(ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions))))
     text_emb, reg, bank = _spin_setup(all_on, episodes, stats, instructions, encoder, run_dir,

@@ -42,6 +42,11 @@ class TrainConfig:
         return cls(steps=600, batch_size=32, warmup_steps=50, log_every=50, ckpt_every=300)
 
 
+def action_passthrough(policy_cfg) -> tuple[int, ...]:
+    """Action dims left unnormalised: LIBERO's +-1 gripper command for 7-D actions, none otherwise."""
+    return norm_lib.LIBERO_PASSTHROUGH if policy_cfg.action_dim == policy_lib.ACTION_DIM else ()
+
+
 def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
     schedule = optim.warmup_cosine_decay_schedule(
         init_value=0.0, peak_value=cfg.learning_rate, warmup_steps=cfg.warmup_steps,
@@ -95,10 +100,11 @@ def _spin_setup(spin, episodes, stats, instructions, encoder, run_dir, key):
 
 
 def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instructions: list[str],
-          task_ids, task_names, encoder, progress: bool = True, spin=None) -> dict:
+          task_ids, task_names, encoder, progress: bool = True, spin=None, proprio: str = "ee") -> dict:
     """Trains on `episodes` (list of data.Episode), resuming from `run_dir`'s latest checkpoint.
 
     `spin` (a `spin_train.SpinTrainConfig`) adds SpinVLA's regularizers to the same jitted step.
+    `proprio` ("ee" or "joints", see `data.make_windowed_dataset`) must match `policy_cfg.proprio_dim`.
     Returns a summary with the final loss and samples/s. The loss log is `run_dir/train_log.jsonl`.
     """
     from tqdm import tqdm
@@ -108,8 +114,8 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     config = run_config(policy_cfg, task_names, encoder.name, spin)
     write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
     all_actions = np.concatenate([e.actions for e in episodes], 0)
-    stats = norm_lib.fit_action_stats(all_actions)
-    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids)
+    stats = norm_lib.fit_action_stats(all_actions, passthrough=action_passthrough(policy_cfg))
+    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio=proprio)
     ds = ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions)))
     ds = jax.device_put(ds)
     lang_table = jnp.asarray(encoder.encode(instructions), jnp.float32)

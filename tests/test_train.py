@@ -54,3 +54,19 @@ def test_resuming_with_another_policy_config_is_refused(tmp_path):
     _train(tmp_path, 10)
     with pytest.raises(ArvlaError, match="d_model"):
         _train(tmp_path, 20, dataclasses.replace(CFG, d_model=64))
+
+
+def test_six_joint_policy_trains_on_joint_proprio(tmp_path):
+    """An SO-101-shaped run: 6-D absolute joint targets, joint proprio, no passthrough dimension."""
+    eps = _episodes()
+    rng = np.random.default_rng(1)
+    for e in eps:
+        e.actions = rng.uniform(-1.5, 1.5, (e.num_steps, 6)).astype(np.float32)
+        e.joint_states = rng.uniform(-1.5, 1.5, (e.num_steps, 6)).astype(np.float32)
+    cfg = dataclasses.replace(CFG, action_dim=6, proprio_dim=6)
+    tcfg = TrainConfig(steps=4, batch_size=8, warmup_steps=2, log_every=2, ckpt_every=4)
+    summary = train(str(tmp_path), eps, policy_cfg=cfg, train_cfg=tcfg, instructions=["stack"], task_ids=[0, 0, 0],
+                    task_names=["so101/stack"], encoder=get_encoder("hash"), progress=False, proprio="joints")
+    assert np.isfinite(summary["final"]["loss"])
+    params, stats, _, _ = load_policy(str(tmp_path), cfg)
+    assert params["head_act"]["w"].shape[-1] == 6 and not bool(np.any(np.asarray(stats.passthrough)))
