@@ -421,7 +421,7 @@ def _in_cup(cup):
 
 
 def _on_palm(info, phys, goal):
-    return phys.xpos[info.hand_body] + jnp.array([0.0, 0.0, sc.PALM_HALF_M[2] + 0.01])
+    return phys.xpos[info.hand_body] + jnp.array([0.0, 0.0, sc.PALM_HALF_M[2] + 0.02])
 
 
 def _hand_arrived(info, phys, goal):
