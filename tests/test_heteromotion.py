@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from arvla_jax.errors import ArvlaError
 from envs import physics as phys_lib
@@ -68,6 +69,7 @@ def test_scene_compiles_with_the_paper_cameras(scene):
     assert paired("block_red_base", "cup_blue_wall_px") and paired("marker_base", "bin_base")
     assert paired("fixed_jaw_pad", "table_top") and paired("bin_base", "floor")
     assert not paired("marker_base", "cup_red_base")  # only blocks go into cups
+    mjx.put_model(m)  # every collision pair has an MJX collision function
 
 
 def test_parked_objects_are_out_of_the_workspace_and_collision(scene):
@@ -165,6 +167,8 @@ def test_init_states_are_deterministic_and_inside_their_regions(scene):
                 assert np.linalg.norm(settled[:2] - states.placed[i, k, :2]) < 0.003, (task.name, p.obj)
                 if p.relative_to != sc.HAND:
                     assert abs(settled[2] - TABLE_Z) < 0.002, (task.name, p.obj)
+                    r = np.hypot(settled[0] - sc.PAN_AXIS_XY[0], settled[1] - sc.PAN_AXIS_XY[1])
+                    assert sc.REACH_M[0] - 0.003 < r < sc.REACH_M[1] + 0.003, (task.name, p.obj)  # in reach
             for n in sc.OBJECTS:
                 if n not in task.objects:
                     a = info.qpos_adr(n)
