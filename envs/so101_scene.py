@@ -50,7 +50,6 @@ from envs.objects import GROUP_BOTH, GROUP_COLLISION, GROUP_VISUAL, REGION_SITE_
 
 BOX = mujoco.mjtGeom.mjGEOM_BOX
 CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
-CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
 PLANE = mujoco.mjtGeom.mjGEOM_PLANE
 
 TABLE_TOP_Z = 0.75
@@ -437,8 +436,9 @@ def build_so101_scene(timestep: float = 0.005) -> tuple[mujoco.MjModel, So101Sce
 
     qpos0: every object parked (resting on the floor under the table), the hand parked, the arm at
     q = 0; keyframe `home` (`So101SceneInfo.home_qpos`) has the arm at envs.so101.HOME_QPOS_RAD.
-    (qpos0 stays the joints' reference: MuJoCo measures hinge angles from it.) Tasks move the objects they use onto the table
-    (envs/tasks/heteromotion.py). timestep: physics step in s (the menagerie's 5 ms by default).
+    (qpos0 stays the joints' reference: MuJoCo measures hinge angles from it.) Tasks move the
+    objects they use onto the table (envs/tasks/heteromotion.py). timestep: physics step in s
+    (the menagerie's 5 ms by default).
     """
     if not 0.0 < timestep <= 0.005:
         raise ArvlaError(f"timestep must be in (0, 0.005] s (contacts use a 10 ms time constant), got {timestep}")

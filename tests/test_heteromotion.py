@@ -117,7 +117,8 @@ def test_registry_has_the_papers_tasks():
     by_name = {t.name: t for t in hm.TASKS}
     assert by_name["cond_sides"].instruction == (
         "If the block is near the sides, move it inward; else move it toward the sides.")
-    assert by_name["cond_bowl"].instruction == "If the object is behind the bowl, pull it forward; else push it behind the bowl"
+    assert by_name["cond_bowl"].instruction == (
+        "If the object is behind the bowl, pull it forward; else push it behind the bowl")
     assert by_name["push_block_to_box"].instruction == "Push the block until it touches the box"
     assert by_name["bin_non_blue"].instruction == "Move every non blue object to the bin"
     assert by_name["take_block_from_human"].instruction == "Take the block from the human hand and put it into the bin"
@@ -352,7 +353,8 @@ def test_pick_place_scorer(scene, base_phys):
     cases = [
         ({**cup, "block_red": (0.25, 0.05, 0)}, (("block_red", "table"),), 0.0),  # failure
         ({**cup, "block_red": (0.25, 0.05, 0.05)}, _held("block_red"), 0.5),  # grasped, not placed
-        ({**cup, "block_red": (0.25, 0.05, 0.0)}, _held("block_red") + (("block_red", "table"),), 0.0),  # pinched on the table
+        ({**cup, "block_red": (0.25, 0.05, 0.0)}, _held("block_red") + (("block_red", "table"),),
+         0.0),  # pinched, still on the table
         ({**cup, "block_red": (0.2, 0.0, sc.CUP_FLOOR_M)}, (), 1.0),  # in the cup
         ({**cup, "block_red": (0.2, 0.0, sc.CUP_FLOOR_M)}, _held("block_red"), 0.5),  # in the cup, still held
     ]
