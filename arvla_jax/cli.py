@@ -409,6 +409,31 @@ def cmd_joint_variance(args) -> dict:
     return result
 
 
+def cmd_so101_collect(args) -> list:
+    """SO-101 HeteroMotion expert demos, one LIBERO-layout file per task (DIR/<task>.hdf5), resumable."""
+    from arvla_jax import so101_data
+
+    tasks = so101_data.resolve_tasks(args.tasks)
+    return so101_data.collect_tasks(tasks, args.out, args.n_demos, render=not args.no_render, width=args.width,
+                                    height=args.height, batch_size=args.batch, noise_std_rad=args.noise,
+                                    seed=args.seed)
+
+
+def cmd_pretrain_scale(args) -> dict:
+    """Pretrain on fractions of the HeteroMotion demos, fine-tune per downstream task, Table 1 with 95 % CIs."""
+    from arvla_jax import pretrain_scale as ps
+
+    base = ps.PretrainScaleConfig.tiny() if args.preset == "tiny" else ps.PretrainScaleConfig()
+    over = {"fractions": tuple(float(f) for f in args.fractions.split(",")) if args.fractions else None,
+            "pretrain_steps": args.pretrain_steps, "finetune_steps": args.finetune_steps,
+            "eval_episodes": args.episodes, "batch_size": args.batch_size, "seed": args.seed,
+            "downstream_tasks": tuple(args.downstream.split(",")) if args.downstream else None}
+    cfg = dataclasses.replace(base, **{k: v for k, v in over.items() if v is not None})
+    out = ps.run(args.demos, args.out, cfg)
+    print(out["markdown"])
+    return out
+
+
 def cmd_init_states(args) -> None:
     from envs.suites import suite_tasks
     from envs.tasks import get_task
@@ -508,6 +533,31 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--bins", type=int, default=100, help="points of normalised time")
     sp.add_argument("--out", default="runs/joint_variance")
     sp.set_defaults(fn=cmd_joint_variance)
+
+    sp = sub.add_parser("so101-collect", help="SO-101 HeteroMotion expert demos, one HDF5 per task")
+    sp.add_argument("--tasks", default="all", help="all, table2, downstream or a comma list of task names")
+    sp.add_argument("--n-demos", type=int, default=50)
+    sp.add_argument("--out", default="data/so101", help="directory; files are OUT/<task>.hdf5")
+    sp.add_argument("--width", type=int, default=128)
+    sp.add_argument("--height", type=int, default=96)
+    sp.add_argument("--no-render", action="store_true", help="skip the cameras (blank 1x1 frames; joint analysis only)")
+    sp.add_argument("--batch", type=int, default=25, help="worlds per sweep")
+    sp.add_argument("--noise", type=float, default=0.02, help="joint noise (rad) on repeat passes over the states")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.set_defaults(fn=cmd_so101_collect)
+
+    sp = sub.add_parser("pretrain-scale", help="HeteroMotion Table 1: pretraining fraction vs downstream score")
+    sp.add_argument("--demos", default="data/so101", help="directory of so101-collect files")
+    sp.add_argument("--out", default="runs/pretrain_scale")
+    sp.add_argument("--preset", default="default", help="default or tiny")
+    sp.add_argument("--fractions", default=None, help="comma list, e.g. 0,0.1,0.25,0.5,1")
+    sp.add_argument("--downstream", default=None, help="comma list of downstream tasks")
+    sp.add_argument("--pretrain-steps", type=int, default=None, help="steps at 100 %% (scaled by the fraction)")
+    sp.add_argument("--finetune-steps", type=int, default=None)
+    sp.add_argument("--batch-size", type=int, default=None)
+    sp.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task")
+    sp.add_argument("--seed", type=int, default=None)
+    sp.set_defaults(fn=cmd_pretrain_scale)
 
     sp = sub.add_parser("init-states", help="regenerate a task's (or a whole suite's) stored initial states")
     sp.add_argument("--task", default="libero_spatial/0")
