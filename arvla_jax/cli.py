@@ -125,7 +125,7 @@ def cmd_expert(args) -> dict:
     return row
 
 
-def _suite_report(args, *, expert: bool, policy=None) -> dict:
+def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = None) -> dict:
     """`arvla expert|eval --suite S`: per-task and per-suite table, JSON, and (eval) an MP4 per task."""
     import numpy as np
 
@@ -144,6 +144,7 @@ def _suite_report(args, *, expert: bool, policy=None) -> dict:
     for name in suites:
         if expert:
             out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), expert=True, policy_name="expert",
+                                 max_steps=max_steps,
                                  progress=lambda r: print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes']} "
                                                           f"mean length {r['mean_length']:.1f}", flush=True))
         else:
@@ -151,7 +152,7 @@ def _suite_report(args, *, expert: bool, policy=None) -> dict:
             n_vid = min(1 if args.video is None else args.video, n)
             out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), image_size=policy_cfg.image_size,
                                  policy_cfg=policy_cfg, params=params, stats=stats, encoder=encoder,
-                                 video_episodes=n_vid)
+                                 video_episodes=n_vid, max_steps=max_steps)
             for task_name, (agent, wrist, succ, length) in out["videos"].items():
                 tiles = [tile_cameras(agent[b, :int(length[b]) + 1], wrist[b, :int(length[b]) + 1])
                          for b in range(agent.shape[0])]
@@ -427,6 +428,7 @@ def cmd_pretrain_scale(args) -> dict:
     over = {"fractions": tuple(float(f) for f in args.fractions.split(",")) if args.fractions else None,
             "pretrain_steps": args.pretrain_steps, "finetune_steps": args.finetune_steps,
             "eval_episodes": args.episodes, "batch_size": args.batch_size, "seed": args.seed,
+            "backend": args.backend,
             "downstream_tasks": tuple(args.downstream.split(",")) if args.downstream else None}
     cfg = dataclasses.replace(base, **{k: v for k, v in over.items() if v is not None})
     out = ps.run(args.demos, args.out, cfg)
@@ -557,6 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--batch-size", type=int, default=None)
     sp.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task")
     sp.add_argument("--seed", type=int, default=None)
+    sp.add_argument("--backend", default=None, help="evaluation physics: c (CPU) or mjx (GPU)")
     sp.set_defaults(fn=cmd_pretrain_scale)
 
     sp = sub.add_parser("init-states", help="regenerate a task's (or a whole suite's) stored initial states")

@@ -27,7 +27,8 @@ step, a finished evaluation by its JSON (`<out>/eval/<variant>__<task>.json`), a
 Full run (GPU; demos from `arvla so101-collect --tasks all --n-demos 50 --out data/so101`):
 
     arvla pretrain-scale --demos data/so101 --out runs/pretrain_scale --preset default \\
-        --fractions 0,0.1,0.25,0.5,1 --pretrain-steps 20000 --finetune-steps 20000 --episodes 50
+        --fractions 0,0.1,0.25,0.5,1 --pretrain-steps 20000 --finetune-steps 20000 --episodes 50 \\
+        --backend mjx
 
 Outputs: `<out>/pretrain_scale.json` and `<out>/pretrain_scale.md` (Table 1 layout).
 """
@@ -68,6 +69,7 @@ class PretrainScaleConfig:
     eval_episodes: int = 50  # initial states 0..n-1 of the task's table
     policy: str = "default"  # "default" or "tiny" ARVLATConfig
     encoder: str = "hash"  # instruction encoder
+    backend: str = "c"  # So101Env physics for evaluation: "c" (CPU) or "mjx" (GPU)
     seed: int = 0
 
     @classmethod
@@ -265,12 +267,13 @@ def make_policy_rollout(env, policy_cfg, max_steps: int):
     return rollout
 
 
-def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: int, height: int):
+def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: int, height: int,
+                   backend: str = "c"):
     """`evaluate(params, stats) -> row` over initial states 0..n-1; the rollout is compiled once
     (on the first call, whose row carries `compile_s`) and serves every checkpoint."""
     from arvla_jax.so101_data import make_env
 
-    env = make_env(task, render=True, width=width, height=height)
+    env = make_env(task, render=True, width=width, height=height, backend=backend)
     n = min(n_episodes, int(env.init_qpos.shape[0]))
     lang = jnp.asarray(encoder.encode([env.task.language])[0], jnp.float32)
     rollout = jax.jit(make_policy_rollout(env, policy_cfg, env.task.max_steps))
@@ -350,7 +353,7 @@ def run(demo_dir: str, out_dir: str, cfg: PretrainScaleConfig = PretrainScaleCon
                          "steps": cfg.finetune_steps, "skipped": out["skipped"], "final_loss": out.get("final_loss")})
             if task not in evaluators:
                 evaluators[task] = make_evaluator(task, policy_cfg, encoder, cfg.eval_episodes, width=width,
-                                                  height=height)
+                                                  height=height, backend=cfg.backend)
             row = evaluators[task](out["params"], out["stats"])
             row.update(variant=v, fraction=fraction)
             write_json(eval_path, row)

@@ -55,11 +55,12 @@ def resolve_tasks(spec: str) -> tuple[str, ...]:
     return names
 
 
-def make_env(task: str, *, render: bool = True, width: int = 128, height: int = 96):
+def make_env(task: str, *, render: bool = True, width: int = 128, height: int = 96, backend: str = "c"):
+    """So101Env in "joint" mode with the top and side cameras; backend "c" (CPU) or "mjx" (GPU)."""
     from envs.so101_env import So101Env, So101EnvConfig
 
-    return So101Env(So101EnvConfig(task=task, action_mode="joint", cameras=("top", "side"), image_width=width,
-                                   image_height=height, render=render))
+    return So101Env(So101EnvConfig(task=task, backend=backend, action_mode="joint", cameras=("top", "side"),
+                                   image_width=width, image_height=height, render=render))
 
 
 def make_collect_fn(env, n_steps: int):
