@@ -197,19 +197,22 @@ SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO
 
 def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", image_size: int = 128,
                    policy_cfg=None, params=None, stats=None, encoder=None, expert: bool = False,
-                   video_episodes: int = 0, policy_name: str = "arvlat", progress=None) -> dict:
+                   video_episodes: int = 0, policy_name: str = "arvlat", progress=None,
+                   max_steps: int | None = None) -> dict:
     """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
 
     Each scene of the suite (envs.suites) is one compiled rollout over all (task, episode) pairs
     of its tasks: world k runs task k // n_episodes from initial state k % n_episodes. With
     `video_episodes` > 0, a second, recording rollout runs the first episodes of every task and
-    their frames come back per task. Returns {"rows": [per-task row], "suite": summary row,
+    their frames come back per task. `max_steps` overrides the suite's step budget (LIBERO's
+    protocol: leave it None). Returns {"rows": [per-task row], "suite": summary row,
     "videos": {task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])}}.
     """
     from envs.libero_env import EnvConfig, LiberoEnv
     from envs.suites import get_suite, suite_tasks
 
     spec = get_suite(suite)
+    steps = spec.max_steps if max_steps is None else max_steps
     if not expert and (policy_cfg is None or encoder is None):
         raise ArvlaError("evaluate_suite needs policy_cfg, params, stats and encoder (or expert=True)")
     rows, videos, scene_walls = [], {}, []
@@ -221,7 +224,7 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
         lang = None if expert else jnp.asarray(encoder.encode([t.instruction for t in tasks]), jnp.float32)
         task_ids = jnp.repeat(jnp.arange(len(tasks), dtype=jnp.int32), n)
         init_idx = jnp.tile(jnp.arange(n, dtype=jnp.int32), len(tasks))
-        rollout = jax.jit(make_suite_rollout(env, policy_cfg, spec.max_steps, expert=expert))
+        rollout = jax.jit(make_suite_rollout(env, policy_cfg, steps, expert=expert))
         t0 = time.perf_counter()
         compiled = rollout.lower(params, stats, lang, task_ids, init_idx).compile()
         compile_s = time.perf_counter() - t0
@@ -239,7 +242,7 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                 progress(row)
         n_vid = min(video_episodes, n)
         if n_vid:
-            rec = jax.jit(make_suite_rollout(env, policy_cfg, spec.max_steps, record=True, expert=expert))
+            rec = jax.jit(make_suite_rollout(env, policy_cfg, steps, record=True, expert=expert))
             vid_tasks = jnp.repeat(jnp.arange(len(tasks), dtype=jnp.int32), n_vid)
             vid_idx = jnp.tile(jnp.arange(n_vid, dtype=jnp.int32), len(tasks))
             frames = jax.device_get(rec(params, stats, lang, vid_tasks, vid_idx))

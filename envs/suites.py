@@ -29,9 +29,9 @@ and any movable object may rest on the plane anywhere. A parked object therefore
 support plane far from the workspace: its own slot of a grid that starts 2.5 m behind the
 agentview camera (agentview looks toward -x, so everything behind its image plane is out of
 view), slots 0.45 m apart so parked objects never touch each other. The wrist camera points
-down at the table; a parked object is at least 2.5 m away and within a few degrees of the
-horizon from it, so it could only be seen with the hand tilted more than about 40 degrees from
-vertical (tests/test_suites.py checks both cameras). Active objects would have to be pushed more
+down at the table; a parked object is at least 2 m away and within a few degrees of the horizon
+from it, so it could only be seen with the hand tilted more than about 45 degrees from vertical
+(measured over the workspace; tests/test_suites.py checks both cameras, the wrist up to 30 degrees). Active objects would have to be pushed more
 than 2 m to reach a parked one. The scene's stat.extent is pinned to the arena's value so the
 renderer's clip planes do not grow with the parking grid.
 """
@@ -117,9 +117,11 @@ OBJECT = SceneSpec(
 
 GOAL = SceneSpec(
     name="libero_goal", arena="tabletop",
-    fixtures=(Fixture("wooden_cabinet_1", -0.04, -0.33, 2.6925), Fixture("flat_stove_1", 0.10, 0.21, 0.0),
-              # the rack must stand unrotated for LIBERO's tilted top_region (envs.objects.wine_rack_axes)
-              Fixture("wine_rack_1", -0.30, 0.36, 0.0)),
+    # The stove behind LIBERO's stove-front region; the cabinet's drawers face the robot (-x), so
+    # they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
+    # (envs.objects.wine_rack_axes).
+    fixtures=(Fixture("wooden_cabinet_1", -0.02, -0.32, -math.pi / 2), Fixture("flat_stove_1", 0.10, 0.21, 0.0),
+              Fixture("wine_rack_1", -0.08, 0.50, 0.0)),
     objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
     # LIBERO's region (facts C.2), in front of (robot side of) the stove
     regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),

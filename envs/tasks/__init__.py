@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from arvla_jax.errors import lookup
 from envs.tasks.base import TaskSpec
-from envs.tasks import libero_spatial
+from envs.tasks import libero_10, libero_goal, libero_object, libero_spatial
 
-TASKS: dict[str, TaskSpec] = {t.name: t for t in libero_spatial.TASKS}
+TASKS: dict[str, TaskSpec] = {t.name: t for t in
+                              libero_spatial.TASKS + libero_object.TASKS + libero_goal.TASKS + libero_10.TASKS}
 
 
 def get_task(name: str) -> TaskSpec:

@@ -31,6 +31,7 @@ class Placement:
     yaw: tuple[float, float] = (0.0, 0.0)
     on: str | None = None
     inside: bool = False
+    radius: float | None = None  # clearance radius, m (default: round every geom; a pan's long handle may overhang)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +49,8 @@ class Step:
     target: str = ""
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world, m; z: release height of the origin
     grasp_yaw: float = math.pi / 2  # preferred world yaw of the fingers' closing axis (home: along y)
+    entry: tuple[float, float, float] = (0.0, 0.0, 0.0)  # pick_place: lower at target + entry, slide in
+    clearance: float = 0.03  # pick_place: carried with its bottom this far above the target's top, m
 
 
 @dataclasses.dataclass(frozen=True)

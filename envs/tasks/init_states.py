@@ -8,8 +8,10 @@ A state is drawn as follows (host loop, once per state):
    close / turn-off range (facts C.5), drawn strictly inside the predicate's threshold (a drawer
    at q = 0 is not Close: it needs q > 0); a task's `articulation` overrides joints (e.g. the top
    drawer open);
-2. placements, in order: table placements are rejection-sampled so footprints stay apart; an
-   object placed `on` another object or a region starts on its top face (or its floor);
+2. placements, in order: table placements are rejection-sampled so footprints stay apart (a
+   circle round each movable object, a rectangle round each fixture with its drawers and door
+   as they stand); an object placed `on` another object or a region starts on its top face (or
+   its floor);
 3. the scene's other movable objects stay parked (envs.suites);
 4. 0.5 s of physics with the arm holding LIBERO's home posture;
 5. the state is kept only if every object still satisfies its placement (on the table inside its
@@ -63,6 +65,44 @@ def footprint_radius(m: mujoco.MjModel, body: int) -> float:
         extent = np.linalg.norm(m.geom_size[g, :2]) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX else m.geom_size[g, 0]
         r = max(r, float(np.linalg.norm(m.geom_pos[g, :2]) + extent))
     return r
+
+
+@dataclasses.dataclass(frozen=True)
+class FixtureFootprint:
+    """A fixture's xy footprint: a rectangle in its own (yawed) frame, drawers as they stand."""
+
+    origin: np.ndarray        # [2] world xy of the fixture's origin
+    yaw: float
+    lo: np.ndarray            # [2] rectangle corners in the fixture frame
+    hi: np.ndarray
+
+    def distance(self, xy: np.ndarray) -> float:
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        dx, dy = xy - self.origin
+        local = np.array([c * dx + s * dy, -s * dx + c * dy])
+        return float(np.linalg.norm(local - np.clip(local, self.lo, self.hi)))
+
+
+def fixture_footprint(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> FixtureFootprint:
+    """Rectangle around every geom of fixture `root` (after mj_forward), in the fixture's frame."""
+    origin = d.xpos[root, :2].copy()
+    rot = d.xmat[root].reshape(3, 3)
+    yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for g in range(m.ngeom):
+        if int(m.body_rootid[m.geom_bodyid[g]]) != root:
+            continue
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
+        else:
+            half = np.full(3, m.geom_size[g, 0])
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                dx, dy = d.geom_xpos[g, :2] + np.array([sx * half[0], sy * half[1]]) - origin
+                local = np.array([c * dx + s * dy, -s * dx + c * dy])
+                lo, hi = np.minimum(lo, local), np.maximum(hi, local)
+    return FixtureFootprint(origin, yaw, lo, hi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +194,7 @@ def _set_free(qpos: np.ndarray, adr: int, xyz, yaw: float) -> None:
     qpos[adr:adr + 7] = [xyz[0], xyz[1], xyz[2], np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
 
 
-def placement_holds(scene: _Scene, d: mujoco.MjData, phys: PhysState, p: Placement, centre_xy: np.ndarray) -> bool:
+def placement_holds(scene: _Scene, d: mujoco.MjData, phys: PhysState, p: Placement) -> bool:
     """Whether a settled object still satisfies its placement (host side)."""
     m, b = scene.model, scene.body[p.obj]
     if d.xmat[b].reshape(3, 3)[2, 2] < MAX_TILT_COS:
@@ -184,7 +224,6 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
     if unknown:
         raise ArvlaError(f"task {task.name!r}: unknown articulated joints {sorted(unknown)}; "
                          f"valid: {', '.join(j for j, _, _ in joints)}")
-    fixture_disks = [(d_xy, footprint_radius(m, b)) for b in fixtures.values() for d_xy in [m.body_pos[b, :2].copy()]]
     goal = predicates.resolve_goal(m, task.goal)
     parked_bodies = [scene.body[o] for o in scene.parked]
     out = np.zeros((n, m.nq))
@@ -196,24 +235,26 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
             for name, adr, default in joints:
                 lo, hi = overrides.get(name, default)
                 qpos[adr] = art_rng.uniform(lo, hi)
-            placed = list(fixture_disks)
-            centres = {}
+            d.qpos[:] = qpos
+            mujoco.mj_forward(m, d)
+            footprints = [fixture_footprint(m, d, b) for b in fixtures.values()]
+            placed = []
             ok = True
             for p in task.placements:
                 d.qpos[:] = qpos
                 mujoco.mj_forward(m, d)
                 centre, surface_z, kind = _support_pose(scene, d, p)
-                r = footprint_radius(m, scene.body[p.obj])
+                r = footprint_radius(m, scene.body[p.obj]) if p.radius is None else p.radius
                 for _ in range(200):
                     xy = centre + np.array([rng.uniform(*p.x), rng.uniform(*p.y)])
-                    if kind != "table" or all(np.linalg.norm(xy - c) > r + rc + MIN_GAP_M for c, rc in placed):
+                    if kind != "table" or (all(np.linalg.norm(xy - c) > r + rc + MIN_GAP_M for c, rc in placed)
+                                           and all(f.distance(xy) > r + MIN_GAP_M for f in footprints)):
                         break
                 else:
                     ok = False
                     break
                 if kind == "table":
                     placed.append((xy, r))
-                centres[p.obj] = centre
                 yaw = rng.uniform(*p.yaw)
                 _set_free(qpos, scene.qpos_adr[p.obj], (xy[0], xy[1], surface_z + DROP_M), yaw)
             if not ok:
@@ -225,7 +266,7 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
             for _ in range(int(SETTLE_S / m.opt.timestep)):
                 mujoco.mj_step(m, d)
             mujoco.mj_forward(m, d)
-            if not task.placements or _accept(scene, d, task, centres, goal, parked_bodies):
+            if not task.placements or _accept(scene, d, task, goal, parked_bodies):
                 break
         else:
             raise ArvlaError(f"could not draw a valid initial state for task {task.name!r} in {MAX_ATTEMPTS} attempts")
@@ -233,9 +274,9 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
     return out
 
 
-def _accept(scene: _Scene, d: mujoco.MjData, task: TaskSpec, centres: dict, goal, parked_bodies) -> bool:
+def _accept(scene: _Scene, d: mujoco.MjData, task: TaskSpec, goal, parked_bodies) -> bool:
     phys = phys_from_data(scene.model, d)
-    if not all(placement_holds(scene, d, phys, p, centres[p.obj]) for p in task.placements):
+    if not all(placement_holds(scene, d, phys, p) for p in task.placements):
         return False
     contact = np.asarray(phys.body_contact)
     active = [scene.body[o] for o in task.objects]

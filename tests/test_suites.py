@@ -1,0 +1,276 @@
+"""Suite scenes (envs.suites): every model builds, runs in MuJoCo C and passes mjx.put_model (no
+jit); the arenas of facts C.3; parked objects out of both cameras' view and out of contact; the
+suite rollout (one compiled program per scene, a task per world) with the scripted experts on two
+initial states of a few tasks per suite; the CLI's suite commands.
+
+MuJoCo C only (MJX compiles far too slowly on a CPU for a unit test).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from arvla_jax import cli
+from arvla_jax.evaluate import format_suite_table, make_suite_rollout
+from envs import scene as scene_lib
+from envs.libero_env import EnvConfig, LiberoEnv
+from envs.suites import SCENES, SUITES, build_suite_scene, get_scene, parking_slot, suite_tasks
+from envs.tasks import TASKS, get_task
+from envs.tasks.base import load_init_states
+
+SCENE_NAMES = sorted(SCENES)
+
+
+def _suite_of(scene_name):
+    return next(s for s in SUITES.values() if any(sc.name == scene_name for sc in s.scenes))
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {name: build_suite_scene(_suite_of(name).name, name) for name in SCENE_NAMES}
+
+
+def test_model_counts_per_suite():
+    assert {name: len(s.scenes) for name, s in SUITES.items()} == {
+        "libero_spatial": 1, "libero_object": 1, "libero_goal": 1, "libero_10": 3}
+    assert {s.name: s.max_steps for s in SUITES.values()} == {
+        "libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
+    for task in TASKS.values():
+        spec = get_scene(task.scene)
+        assert set(task.objects) <= set(spec.objects), task.name
+
+
+@pytest.mark.parametrize("name", SCENE_NAMES)
+def test_scene_builds_steps_and_puts_to_mjx(models, name):
+    m, info = models[name]
+    spec = get_scene(name)
+    assert info.object_names == spec.instance_names
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    for _ in range(40):
+        mujoco.mj_step(m, d)
+    assert np.all(np.isfinite(d.qpos))
+    assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)   # explicit pairs only
+    mjx.put_model(m)
+
+
+ARENA_FACTS = {   # facts C.3: robot base (x, y) and agentview pose
+    "tabletop": ((-0.66, 0.0), (0.6586, 0.0, 1.6104), (0.638, 0.305, 0.305, 0.638), 0.90),
+    "floor": ((-0.6, 0.0), (0.8966, 0.0, 0.65), (0.618, 0.343, 0.343, 0.618), 0.0),
+    "kitchen_table": ((-0.66, 0.0), (0.6586, 0.0, 1.6104), (0.638, 0.305, 0.305, 0.638), 0.90),
+    "living_room_table": ((-0.51, 0.0), (0.6066, 0.0, 0.96), (0.618, 0.343, 0.343, 0.618), 0.41),
+    "study_table": ((-0.75, 0.0), (0.4586, 0.0, 1.6104), (0.638, 0.305, 0.305, 0.638), 0.867),
+}
+
+
+@pytest.mark.parametrize("name", SCENE_NAMES)
+def test_arena_matches_libero(models, name):
+    m, info = models[name]
+    base_xy, cam_pos, cam_quat, top_z = ARENA_FACTS[get_scene(name).arena]
+    np.testing.assert_allclose(m.body("link0").pos[:2], base_xy)
+    cam = m.camera("agentview")
+    np.testing.assert_allclose(m.cam_pos[cam.id], cam_pos)
+    np.testing.assert_allclose(m.cam_quat[cam.id], np.asarray(cam_quat) / np.linalg.norm(cam_quat), atol=1e-6)
+    assert m.cam_fovy[cam.id] == pytest.approx(45.0)
+    assert info.table_top_z == pytest.approx(top_z)
+    assert m.body("main_table").id > 0    # the support, whatever the arena (envs.perturb colours it)
+
+
+# ------------------------------------------------------------------------------------------------
+# parking
+
+WRIST_FOVY_DEG = 75.0
+MAX_WRIST_TILT_DEG = 30.0     # hand within 30 deg of pointing down
+
+
+def _sphere_visible(cam_pos, cam_rot, fovy_deg, centre, radius, znear=0.01):
+    """Whether a sphere can intersect a square-image pinhole camera's view frustum (conservative)."""
+    p = cam_rot.T @ (centre - cam_pos)           # camera frame: looks along -z
+    if p[2] > -znear + radius:                    # behind the near plane
+        return False
+    t = math.tan(math.radians(fovy_deg) / 2)
+    n = math.sqrt(1 + t * t)
+    for axis in (0, 1):
+        for sign in (1, -1):
+            if (sign * p[axis] + p[2] * t) / n > radius:   # outside this side plane
+                return False
+    return True
+
+
+def _parked_spheres(m, d, bodies):
+    out = []
+    for g in range(m.ngeom):
+        if int(m.body_rootid[m.geom_bodyid[g]]) in bodies and m.geom_group[g] <= 2:
+            out.append((d.geom_xpos[g].copy(), float(m.geom_rbound[g])))
+    return out
+
+
+def _tilted_down_frames(max_tilt_deg, n=12):
+    """Camera frames looking down, tilted by max_tilt_deg toward n azimuths (and straight down)."""
+    frames = [np.diag([1.0, -1.0, -1.0])]
+    for k in range(n):
+        az = 2 * math.pi * k / n
+        axis = np.array([-math.sin(az), math.cos(az), 0.0])
+        a = math.radians(max_tilt_deg)
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+        frames.append(R @ frames[0])
+    return frames
+
+
+PARKING_TASKS = ["libero_object/0", "libero_object/7", "libero_10/0", "libero_10/4", "libero_10/2", "libero_10/9"]
+
+
+@pytest.mark.parametrize("name", PARKING_TASKS)
+def test_parked_objects_are_out_of_view_and_out_of_contact(models, name):
+    task = get_task(name)
+    m, info = models[task.scene]
+    spec = get_scene(task.scene)
+    parked = [o for o in spec.objects if o not in task.objects]
+    assert parked, name
+    body = dict(zip(info.object_names, info.object_body))
+    d = mujoco.MjData(m)
+    d.qpos[:] = load_init_states(task, m)[0]
+    d.ctrl[list(info.arm_actuators)] = info.home_qpos
+    mujoco.mj_forward(m, d)
+    spheres = _parked_spheres(m, d, {body[o] for o in parked})
+    # agentview: fixed, looks toward -x; parking starts 2.5 m behind it
+    cam = m.camera("agentview").id
+    for c, r in spheres:
+        assert not _sphere_visible(d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3), m.cam_fovy[cam], c, r)
+    # wrist camera: anywhere over the workspace, hand within 30 deg of pointing down
+    top = info.table_top_z
+    bx = info.robot_base_pos[0]
+    for x in np.linspace(bx + 0.2, bx + 0.95, 4):
+        for y in np.linspace(-0.5, 0.5, 5):
+            for z in (top + 0.05, top + 0.3, top + 0.55):
+                for R in _tilted_down_frames(MAX_WRIST_TILT_DEG):
+                    for c, r in spheres:
+                        assert not _sphere_visible(np.array([x, y, z]), R, WRIST_FOVY_DEG, c, r), (name, x, y, z)
+    # physics: 1 s of rest, parked objects touch nothing but the support plane, and stay put
+    start = {o: d.xpos[body[o]].copy() for o in parked}
+    active = [body[o] for o in task.objects] + [b for n, b, a in zip(info.object_names, info.object_body,
+                                                                      info.object_qpos_adr) if a < 0]
+    for _ in range(200):
+        mujoco.mj_step(m, d)
+    table = m.body("main_table").id
+    for i in range(d.ncon):
+        b1, b2 = m.geom_bodyid[d.contact.geom1[i]], m.geom_bodyid[d.contact.geom2[i]]
+        for o in parked:
+            if body[o] in (b1, b2):
+                other = b2 if b1 == body[o] else b1
+                assert other == table, (name, o, m.body(other).name)
+                assert other not in active
+    for o in parked:
+        np.testing.assert_allclose(d.xpos[body[o]], start[o], atol=2e-3)
+        x, y, _ = parking_slot(spec, o)
+        assert x > m.cam_pos[cam][0] + 2.0
+
+
+def test_parking_slots_are_apart():
+    for spec in SCENES.values():
+        slots = np.array([parking_slot(spec, o)[:2] for o in spec.objects])
+        gaps = np.linalg.norm(slots[:, None] - slots[None], axis=-1) + np.eye(len(slots))
+        assert gaps.min() > 0.4, spec.name
+
+
+def test_view_extent_is_pinned_against_parking(models):
+    """The renderer's clip planes scale with stat.extent: parking 3 m away must not grow it."""
+    for name, (m, _) in models.items():
+        arena = scene_lib.ARENAS[get_scene(name).arena]
+        if arena.view_extent_m is not None:
+            assert m.stat.extent == pytest.approx(arena.view_extent_m), name
+        assert m.stat.extent < 2.5, name
+
+
+# ------------------------------------------------------------------------------------------------
+# suite rollout with the experts: one program per scene, a task per world
+
+EXPERT_TASKS = {
+    "libero_spatial": (0, 4, 7, 9),
+    "libero_object": (2, 7),
+    "libero_goal": (0, 5, 7, 8),
+}
+
+
+@pytest.mark.parametrize("suite", sorted(EXPERT_TASKS))
+def test_experts_succeed_in_one_suite_program(suite):
+    indices = EXPERT_TASKS[suite]
+    tasks = [get_task(f"{suite}/{i}") for i in indices]
+    env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend="c", render=False))
+    n = 2
+    rollout = jax.jit(make_suite_rollout(env, None, SUITES[suite].max_steps, expert=True))
+    task_ids = jnp.repeat(jnp.arange(len(tasks)), n)
+    init = jnp.tile(jnp.arange(n), len(tasks))
+    result = jax.device_get(rollout(None, None, None, task_ids, init))
+    np.testing.assert_array_equal(result["task_index"], np.asarray(task_ids))
+    assert np.all(result["success"]), {t.name: result["success"][k * n:(k + 1) * n].tolist()
+                                       for k, t in enumerate(tasks)}
+    assert np.all(result["length"] < SUITES[suite].max_steps)
+
+
+def test_goal_is_per_world_not_per_program():
+    """Same initial state, two goals: the open-drawer world succeeds, the turn-on world does not
+    count the drawer."""
+    env = LiberoEnv(EnvConfig(tasks=("libero_goal/0", "libero_goal/7"), backend="c", render=False))
+    state = jax.jit(env.reset_to)(0)
+    phys = state.pipeline_state
+    adr = int(env.mj_model.jnt_qposadr[env.mj_model.joint("wooden_cabinet_1_middle_level").id])
+    opened = phys.replace(qpos=phys.qpos.at[adr].set(-0.15))
+    assert bool(env.goal_holds(opened, 0)) and not bool(env.goal_holds(opened, 1))
+    assert not bool(env.goal_holds(phys, 0))
+
+
+def test_format_suite_table_has_table1_columns():
+    rows = [{"task": "libero_spatial/0", "success_rate": 0.5, "episodes": 2, "mean_length": 70.0,
+             "instruction": "x"}]
+    summaries = [{"suite": "libero_spatial", "policy": "expert", "success_rate": 0.5}]
+    text = format_suite_table(rows, summaries)
+    assert "LIBERO-Spatial" in text and "LIBERO-Long" in text and "50.0" in text
+
+
+def test_cli_suite_expert_and_unknown_suite(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["expert", "--suite", "libero_90", "--run-dir", str(tmp_path)])
+    assert exit_info.value.code == 2 and "libero_spatial" in capsys.readouterr().err
+    cli.main(["expert", "--suite", "libero_object", "--episodes", "1", "--backend", "c", "--run-dir", str(tmp_path)])
+    text = capsys.readouterr().out
+    assert "libero_object/9" in text and "LIBERO-Object" in text
+    assert (tmp_path / "expert_libero_object.json").exists()
+
+
+def test_suite_tasks_per_scene_cover_the_suite():
+    for suite in SUITES.values():
+        names = [t.name for sc in suite.scenes for t in suite_tasks(suite.name, sc.name)]
+        assert sorted(names) == sorted(t.name for t in suite_tasks(suite.name))
+
+
+def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path, capsys):
+    """`arvla eval --suite` after loading a run: an untrained tiny policy, 3 steps, 1 episode."""
+    import dataclasses
+    import types
+
+    from arvla_jax import normalize as norm_lib
+    from arvla_jax import policy as policy_lib
+    from arvla_jax.language import get_encoder
+
+    cfg = dataclasses.replace(policy_lib.ARVLATConfig.tiny(), image_size=32, vision_pool="spatial_softmax")
+    params = policy_lib.init(jax.random.PRNGKey(0), cfg)
+    stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
+                                 passthrough=np.zeros(7, bool))
+    args = types.SimpleNamespace(suite="libero_goal", preset="tiny", episodes=1, backend="c", video=1,
+                                 run_dir=str(tmp_path))
+    out = cli._suite_report(args, expert=False, policy=(params, stats, cfg, get_encoder("hash")), max_steps=3)
+    assert len(out["rows"]) == 10 and out["suites"][0]["compiled_programs"] == 1
+    assert all(r["episodes"] == 1 and r["mean_length"] == 3 for r in out["rows"])
+    for r in out["rows"]:
+        assert (tmp_path / f"eval_{r['task'].replace('/', '_')}.mp4").stat().st_size > 0
+    assert (tmp_path / "eval_libero_goal.json").exists()
+    assert "LIBERO-Goal" in capsys.readouterr().out
