@@ -250,6 +250,8 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                 sl = slice(k * n_vid, (k + 1) * n_vid)
                 videos[task.name] = (frames["agentview_rgb"][sl], frames["eye_in_hand_rgb"][sl],
                                      frames["success"][sl], frames["length"][sl])
+    order = {t.name: i for i, t in enumerate(suite_tasks(suite))}
+    rows.sort(key=lambda r: order[r["task"]])     # LIBERO's order, whatever the scene split
     successes = sum(r["successes"] for r in rows)
     episodes = sum(r["episodes"] for r in rows)
     summary = {"suite": suite, "policy": policy_name, "tasks": len(rows), "episodes": episodes,

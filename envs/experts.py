@@ -14,13 +14,20 @@ Primitives (`KINDS`), each a small closed-loop phase machine:
   across a box's narrow side), lift its origin to the carry height, carry it over the target
   point (a body origin or a region site's centre, plus an offset), lower, release, retreat. A
   lost grasp sends it back to the approach, a stuck phase likewise.
-* open_drawer / close_drawer: hook the closed fingers behind the drawer handle and pull it out
-  along the drawer's axis until the joint passes its goal, or push the drawer front in.
-* turn_on: pinch the stove knob's grip bar and turn the wrist about the knob's axis.
+  An `entry` offset lowers the object in front of an opening and slides it in (the microwave).
+* open_drawer / close_drawer: pinch the drawer's handle bar and pull the drawer out along its
+  axis until the slide passes LIBERO's threshold, or push the handle in with closed fingers. The
+  top drawer is pinched from above; lower ones horizontally (the hand's collision box would hit
+  the drawer above), and the hand turns down again as it backs away.
+* turn_on: pinch the stove knob's grip bar from above and turn the wrist about the knob's axis.
 * push: fingers closed and low behind the object, slide it on the table to the target point.
-* close_door: push the microwave door's free edge round its hinge.
+* close_door: push the microwave door round its hinge, the push point following the door's arc.
 
-A finished plan holds still with the gripper open.
+Wherever the fingers' closing axis may point either way (the fingers are symmetric), the sign
+that keeps joint 7 nearest mid-range is taken (`_closing_axis`): after a drawer or the knob the
+wrist may sit far from home, and the nearer-looking sign can run it into its limit. A finished
+plan holds still with the gripper open. `expert_for_task` keeps the single pick-and-place form
+(one task's config, index and step function) on top of the plan expert.
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ from envs.physics import PhysState
 
 KINDS = ("none", "pick_place", "open_drawer", "close_drawer", "turn_on", "push", "close_door")
 NONE, PICK_PLACE, OPEN_DRAWER, CLOSE_DRAWER, TURN_ON, PUSH, CLOSE_DOOR = range(len(KINDS))
-MAX_STEPS = 3          # plan rows per task (LIBERO-10's two-object tasks need 2, plus a fixture step)
+MAX_STEPS = 3          # plan rows per task (LIBERO-10 needs at most two; one spare)
 MAX_GRASP_DIRS = 8
 # Horizontal distance from the robot base within which the Panda reaches down to the table with
 # the hand pointing down (measured with IK over the tabletop; closer in, the elbow runs out).

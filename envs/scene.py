@@ -238,7 +238,8 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
                 fixture_contacts: bool = False, arena: str = "tabletop",
                 layout: Mapping[str, tuple[float, float, float]] | None = None,
                 regions: Sequence[tuple[str, tuple[float, float, float, float]]] = (),
-                view_extent_m: float | None = None) -> tuple[mujoco.MjModel, SceneInfo]:
+                view_extent_m: float | None = None,
+                mjx_max_contact_points: int = MJX_MAX_CONTACT_POINTS) -> tuple[mujoco.MjModel, SceneInfo]:
     """The Panda, a LIBERO arena (`ARENAS`, default the tabletop) and `objects` (instance names such
     as `plate_1`), compiled.
 
@@ -249,7 +250,9 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
     joints start at 0. `fixture_contacts` adds the contact pairs that articulated fixtures and
     fixture containers need (see the module docstring). `regions` are table regions (LIBERO's
     TargetZones) as (site name, world (x_min, y_min, x_max, y_max)). `view_extent_m` pins
-    stat.extent (default: the arena's, else the compiler's). Unknown names raise ArvlaError.
+    stat.extent (default: the arena's, else the compiler's). `mjx_max_contact_points` is MJX's
+    per-step contact budget (scenes with many resting objects need more). Unknown names raise
+    ArvlaError.
     """
     arena_spec = lookup(ARENAS, arena, "arena")
     names = tuple(objects)
@@ -276,7 +279,7 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
     if extent is not None:
         spec.stat.extent = extent
     spec.add_numeric(name="max_geom_pairs", data=[MJX_MAX_GEOM_PAIRS])
-    spec.add_numeric(name="max_contact_points", data=[MJX_MAX_CONTACT_POINTS])
+    spec.add_numeric(name="max_contact_points", data=[mjx_max_contact_points])
 
     _add_arena(spec, arena_spec)
     for region, bounds in regions:

@@ -221,10 +221,13 @@ def _build(scene_name: str, timestep: float) -> tuple[mujoco.MjModel, scene_lib.
     layout = scene_layout(scene)
     for name in scene.objects:
         layout.setdefault(name, _table_spot(scene, name))
+    # MJX's contact budget: every movable object resting on something (4 box contacts each, the
+    # parked ones included) plus a pinch grasp, and never below the tabletop default
+    contacts = max(scene_lib.MJX_MAX_CONTACT_POINTS, 4 * len(scene.objects) + 16)
     model, info = scene_lib.build_scene(
         scene.instance_names, timestep=timestep, fixture_contacts=scene.fixture_contacts, arena=scene.arena,
         layout=layout, regions=tuple((r.name, r.bounds) for r in scene.regions),
-        view_extent_m=arena.view_extent_m)
+        view_extent_m=arena.view_extent_m, mjx_max_contact_points=contacts)
     return model, info
 
 

@@ -193,17 +193,19 @@ def test_view_extent_is_pinned_against_parking(models):
 # ------------------------------------------------------------------------------------------------
 # suite rollout with the experts: one program per scene, a task per world
 
-EXPERT_TASKS = {
+EXPERT_TASKS = {   # per scene (one program each): tasks whose experts work (envs/tasks/EXPERTS.md)
     "libero_spatial": (0, 4, 7, 9),
     "libero_object": (2, 7),
-    "libero_goal": (0, 5, 7, 8),
+    "libero_goal": (0, 3, 7, 8),
+    "libero_10/kitchen": (2, 9),
+    "libero_10/living_room": (1,),
 }
 
 
-@pytest.mark.parametrize("suite", sorted(EXPERT_TASKS))
-def test_experts_succeed_in_one_suite_program(suite):
-    indices = EXPERT_TASKS[suite]
-    tasks = [get_task(f"{suite}/{i}") for i in indices]
+@pytest.mark.parametrize("scene", sorted(EXPERT_TASKS))
+def test_experts_succeed_in_one_suite_program(scene):
+    suite = scene.split("/")[0]
+    tasks = [get_task(f"{suite}/{i}") for i in EXPERT_TASKS[scene]]
     env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend="c", render=False))
     n = 2
     rollout = jax.jit(make_suite_rollout(env, None, SUITES[suite].max_steps, expert=True))
