@@ -166,7 +166,8 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
         write_json(json_path, {"suite": out["suite"], "tasks": out["rows"]})
         out["suite"]["json"] = json_path
         print(f"{name}: {100 * out['suite']['success_rate']:.1f}% over {out['suite']['episodes']} episodes "
-              f"({out['suite']['compiled_programs']} compiled program(s), {out['suite']['wall_s']:.0f} s) -> {json_path}")
+              f"({out['suite']['compiled_programs']} compiled program(s), {out['suite']['wall_s']:.0f} s) "
+              f"-> {json_path}")
     print()
     print(format_suite_table(rows, summaries))
     return {"rows": rows, "suites": summaries, "mean_success": float(np.mean([s["success_rate"] for s in summaries]))}

@@ -622,7 +622,8 @@ def plan_for_task(task, mj_model: mujoco.MjModel, info, init_qpos: np.ndarray,
             if target_root != 0 and mj_model.body_jntnum[target_root] > 0 and mj_model.body_weldid[target_root] != 0:
                 d.qpos[:] = init_qpos[0]
                 mujoco.mj_forward(mj_model, d)
-                target0 = (d.xpos[p["target_body"][s]] if p["target_body"][s] >= 0 else d.site_xpos[p["target_site"][s]])[2]
+                target0 = (d.xpos[p["target_body"][s]] if p["target_body"][s] >= 0
+                           else d.site_xpos[p["target_site"][s]])[2]
                 rim0 = _body_top_z(mj_model, d, target_root)
                 p["offset"][s, 2] = max(p["offset"][s, 2], rim0 + HAND_BOX_CLEARANCE_M - HAND_BOX_BELOW_M
                                         - height_grasp - target0)

@@ -31,8 +31,8 @@ agentview camera (agentview looks toward -x, so everything behind its image plan
 view), slots 0.45 m apart so parked objects never touch each other. The wrist camera points
 down at the table; a parked object is at least 2 m away and within a few degrees of the horizon
 from it, so it could only be seen with the hand tilted more than about 45 degrees from vertical
-(measured over the workspace; tests/test_suites.py checks both cameras, the wrist up to 30 degrees). Active objects would have to be pushed more
-than 2 m to reach a parked one. The scene's stat.extent is pinned to the arena's value so the
+(measured over the workspace; tests/test_suites.py checks both cameras, the wrist up to 30
+degrees). Active objects would have to be pushed more than 2 m to reach a parked one. The scene's stat.extent is pinned to the arena's value so the
 renderer's clip planes do not grow with the parking grid.
 """
 
