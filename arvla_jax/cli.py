@@ -125,6 +125,19 @@ def cmd_expert(args) -> dict:
     return row
 
 
+def _suite_timing(summaries: list[dict]) -> dict:
+    """Wall time of the evaluated suites, split into compile and run, with the device named."""
+    compile_s = float(sum(s["compile_s"] for s in summaries))
+    run_s = float(sum(s["wall_s"] for s in summaries))
+    return {"suites": [s["suite"] for s in summaries], "policy": summaries[0]["policy"],
+            "episodes": int(sum(s["episodes"] for s in summaries)),
+            "compiled_programs": int(sum(s["compiled_programs"] for s in summaries)),
+            "compile_s": compile_s, "run_s": run_s, "total_s": compile_s + run_s,
+            "episodes_per_min_run": 60.0 * sum(s["episodes"] for s in summaries) / max(run_s, 1e-9),
+            "device": summaries[0]["device"], "backend": summaries[0]["backend"],
+            "render": all(s["render"] for s in summaries), "image_size": summaries[0]["image_size"]}
+
+
 def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = None) -> dict:
     """`arvla expert|eval --suite S`: per-task and per-suite table, JSON, and (eval) an MP4 per task."""
     import numpy as np
@@ -144,7 +157,8 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
     for name in suites:
         if expert:
             out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), expert=True, policy_name="expert",
-                                 max_steps=max_steps,
+                                 max_steps=max_steps, render=True if getattr(args, "render", False) else None,
+                                 image_size=args.image_size or 128,
                                  progress=lambda r: print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes']} "
                                                           f"mean length {r['mean_length']:.1f}", flush=True))
         else:
@@ -170,7 +184,13 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
               f"-> {json_path}")
     print()
     print(format_suite_table(rows, summaries))
-    return {"rows": rows, "suites": summaries, "mean_success": float(np.mean([s["success_rate"] for s in summaries]))}
+    timing = _suite_timing(summaries)
+    timing_path = os.path.join(args.run_dir, f"{kind}_timing.json")
+    write_json(timing_path, timing)
+    print(f"\n{timing['episodes']} episodes on {timing['device']} ({timing['backend']}, rendering "
+          f"{'on' if timing['render'] else 'off'}): compile {timing['compile_s']:.1f} s + run {timing['run_s']:.1f} s "
+          f"= {timing['total_s']:.1f} s -> {timing_path}")
+    return {"rows": rows, "timing": timing, "suites": summaries, "mean_success": float(np.mean([s["success_rate"] for s in summaries]))}
 
 
 def cmd_train(args) -> dict:
@@ -479,6 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma list of suites to run instead of --task: libero_spatial, libero_object, libero_goal, "
                          "libero_10 (one compiled program per scene)")
     sp.add_argument("--episodes", type=int, default=None, help="initial states per task (default: the preset's 50)")
+    sp.add_argument("--render", action="store_true",
+                    help="render both cameras every step while the experts run (--suite; for timing a full evaluation)")
     sp.set_defaults(fn=cmd_expert)
 
     sp = sub.add_parser("train", help="train ARVLAT on demonstrations")

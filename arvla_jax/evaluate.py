@@ -176,6 +176,7 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
             t0 = time.perf_counter()
             compiled["fn"] = rollout.lower(*args).compile()
             compile_s = time.perf_counter() - t0
+        scene_compiles.append(compile_s)
         result, wall = timed(compiled["fn"], *args)
         row = summarize(env.task.name, {k: result[k] for k in ("success", "length", "nan_action")}, wall,
                         policy_name=policy_name)
@@ -198,14 +199,16 @@ SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO
 def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", image_size: int = 128,
                    policy_cfg=None, params=None, stats=None, encoder=None, expert: bool = False,
                    video_episodes: int = 0, policy_name: str = "arvlat", progress=None,
-                   max_steps: int | None = None) -> dict:
+                   max_steps: int | None = None, render: bool | None = None) -> dict:
     """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
 
     Each scene of the suite (envs.suites) is one compiled rollout over all (task, episode) pairs
     of its tasks: world k runs task k // n_episodes from initial state k % n_episodes. With
     `video_episodes` > 0, a second, recording rollout runs the first episodes of every task and
     their frames come back per task. `max_steps` overrides the suite's step budget (LIBERO's
-    protocol: leave it None). Returns {"rows": [per-task row], "suite": summary row,
+    protocol: leave it None). `render` forces the cameras on or off (default: on for a policy, off
+    for the expert unless videos are asked for; the expert ignores the frames, so turning them on
+    only times the rendering). Returns {"rows": [per-task row], "suite": summary row,
     "videos": {task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])}}.
     """
     from envs.libero_env import EnvConfig, LiberoEnv
@@ -215,11 +218,11 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     steps = spec.max_steps if max_steps is None else max_steps
     if not expert and (policy_cfg is None or encoder is None):
         raise ArvlaError("evaluate_suite needs policy_cfg, params, stats and encoder (or expert=True)")
-    rows, videos, scene_walls = [], {}, []
+    rows, videos, scene_walls, scene_compiles = [], {}, [], []
     for scene in spec.scenes:
         tasks = suite_tasks(suite, scene.name)
         env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend=backend, image_size=image_size,
-                                  render=not expert or video_episodes > 0))
+                                  render=(not expert or video_episodes > 0) if render is None else render))
         n = min(n_episodes, int(env.task_init_qpos.shape[1]))
         lang = None if expert else jnp.asarray(encoder.encode([t.instruction for t in tasks]), jnp.float32)
         task_ids = jnp.repeat(jnp.arange(len(tasks), dtype=jnp.int32), n)
@@ -228,6 +231,7 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
         t0 = time.perf_counter()
         compiled = rollout.lower(params, stats, lang, task_ids, init_idx).compile()
         compile_s = time.perf_counter() - t0
+        scene_compiles.append(compile_s)
         result, wall = timed(compiled, params, stats, lang, task_ids, init_idx)
         scene_walls.append(wall)
         result = jax.device_get(result)
@@ -258,7 +262,9 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                "successes": successes, "success_rate": successes / max(episodes, 1),
                "mean_task_success_rate": float(np.mean([r["success_rate"] for r in rows])),
                "mean_length": float(np.mean([r["mean_length"] for r in rows])),
-               "wall_s": float(sum(scene_walls)),
+               "wall_s": float(sum(scene_walls)), "compile_s": float(sum(scene_compiles)),
+               "render": bool(env.cfg.render), "backend": backend, "image_size": image_size,
+               "device": str(jax.devices()[0].device_kind),
                "compiled_programs": len(spec.scenes)}
     return {"rows": rows, "suite": summary, "videos": videos}
 
