@@ -176,7 +176,6 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
             t0 = time.perf_counter()
             compiled["fn"] = rollout.lower(*args).compile()
             compile_s = time.perf_counter() - t0
-        scene_compiles.append(compile_s)
         result, wall = timed(compiled["fn"], *args)
         row = summarize(env.task.name, {k: result[k] for k in ("success", "length", "nan_action")}, wall,
                         policy_name=policy_name)
