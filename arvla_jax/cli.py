@@ -93,13 +93,36 @@ def _env(task: str, backend: str, image_size: int, render: bool = True):
 
 
 def cmd_collect(args) -> dict:
-    from arvla_jax.collect import collect_demos
+    """Expert demos of one task into one HDF5 (`--task`, the default libero_spatial/0), or of every
+    task of whole suites into a directory, one HDF5 per task plus manifest.json (`--suite`; a rerun
+    skips the tasks already collected). Naming both is an error."""
+    from arvla_jax.collect import SUITE_BATCH_WORLDS, collect_demos, collect_suite
 
     preset = lookup(PRESETS, args.preset, "preset")
-    env = _env(args.task, args.backend, args.image_size or preset.image_size)
+    suite, task = getattr(args, "suite", None), getattr(args, "task", None)
+    n_demos = args.n_demos or preset.n_demos
+    image_size = args.image_size or preset.image_size
+    if suite:
+        if task:
+            raise ArvlaError(f"give either --suite ({suite!r}: every task of the suite, one file each) or "
+                             f"--task ({task!r}: one task, one file), not both")
+        out = args.out or os.path.join(args.run_dir, "demos")
+        summary = collect_suite(suite, out, n_demos, backend=_backend(args.backend), image_size=image_size,
+                                batch_worlds=args.batch_worlds or SUITE_BATCH_WORLDS, noise_std=args.expert_noise,
+                                seed=args.seed)
+        if summary["collected"]:
+            print(f"collected {summary['demos_collected']} demos of {len(summary['collected'])} task(s) "
+                  f"({len(summary['skipped'])} already complete, skipped) in {summary['wall_s']:.1f} s "
+                  f"(compile {summary['compile_s']:.1f} s) on {summary['device']} ({summary['backend']}); "
+                  f"expert success {100 * summary['expert_success_rate']:.1f}% over {summary['expert_attempts']} "
+                  f"episodes -> {out} ({summary['manifest']})")
+        else:
+            print(f"nothing to collect: all {len(summary['skipped'])} task(s) already complete in {out}")
+        return summary
+    env = _env(task or "libero_spatial/0", args.backend, image_size)
     out = args.out or os.path.join(args.run_dir, "demos.hdf5")
-    summary = collect_demos(env, out, args.n_demos or preset.n_demos, batch_size=preset.collect_batch,
-                            noise_std=args.expert_noise)
+    summary = collect_demos(env, out, n_demos, batch_size=getattr(args, "batch_worlds", None) or preset.collect_batch,
+                            noise_std=args.expert_noise, seed=getattr(args, "seed", 0))
     print(f"collected {summary['n_demos']} demos (expert success {100 * summary['expert_success_rate']:.1f}% "
           f"over {summary['expert_attempts']} episodes) -> {out}")
     return summary
@@ -151,22 +174,26 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
         get_suite(name)
     preset = lookup(PRESETS, args.preset, "preset")
     n = getattr(args, "episodes", None) or preset.eval_episodes
-    rows, summaries = [], []
+    rows, summaries, per_suite = [], [], []
     kind = "expert" if expert else "eval"
     os.makedirs(args.run_dir, exist_ok=True)
     for name in suites:
         if expert:
             out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), expert=True, policy_name="expert",
                                  max_steps=max_steps, render=True if getattr(args, "render", False) else None,
+                                 batch_worlds=getattr(args, "batch_worlds", None),
                                  image_size=args.image_size or 128,
                                  progress=lambda r: print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes']} "
                                                           f"mean length {r['mean_length']:.1f}", flush=True))
         else:
             params, stats, policy_cfg, encoder = policy
             n_vid = min(1 if args.video is None else args.video, n)
+            conditions = tuple(c.strip() for c in (getattr(args, "perturb", None) or "none").split(",") if c.strip())
             out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), image_size=policy_cfg.image_size,
                                  policy_cfg=policy_cfg, params=params, stats=stats, encoder=encoder,
-                                 video_episodes=n_vid, max_steps=max_steps)
+                                 video_episodes=n_vid, max_steps=max_steps, conditions=conditions,
+                                 perturb_seed=getattr(args, "perturb_seed", 0) or 0,
+                                 batch_worlds=getattr(args, "batch_worlds", None))
             for task_name, (agent, wrist, succ, length) in out["videos"].items():
                 tiles = [tile_cameras(agent[b, :int(length[b]) + 1], wrist[b, :int(length[b]) + 1])
                          for b in range(agent.shape[0])]
@@ -175,16 +202,19 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
                 write_mp4(path, grid(tiles, captions=captions), fps=20, scale=2 if policy_cfg.image_size < 128 else 1)
                 next(r for r in out["rows"] if r["task"] == task_name)["video"] = path
         rows += out["rows"]
-        summaries.append(out["suite"])
+        conds = out.get("conditions", {"none": out["suite"]})
+        summaries += list(conds.values())
+        per_suite.append(dict(out["suite"], episodes=sum(c["episodes"] for c in conds.values())))
         json_path = os.path.join(args.run_dir, f"{kind}_{name}.json")
-        write_json(json_path, {"suite": out["suite"], "tasks": out["rows"]})
-        out["suite"]["json"] = json_path
-        print(f"{name}: {100 * out['suite']['success_rate']:.1f}% over {out['suite']['episodes']} episodes "
-              f"({out['suite']['compiled_programs']} compiled program(s), {out['suite']['wall_s']:.0f} s) "
-              f"-> {json_path}")
+        write_json(json_path, {"suite": out["suite"], "conditions": conds, "tasks": out["rows"]})
+        for c, summ in conds.items():
+            summ["json"] = json_path
+            label = "" if c == "none" else f" [{c}]"
+            print(f"{name}{label}: {100 * summ['success_rate']:.1f}% over {summ['episodes']} episodes "
+                  f"({summ['compiled_programs']} compiled program(s), {summ['wall_s']:.0f} s) -> {json_path}")
     print()
     print(format_suite_table(rows, summaries))
-    timing = _suite_timing(summaries)
+    timing = _suite_timing(per_suite)
     timing_path = os.path.join(args.run_dir, f"{kind}_timing.json")
     write_json(timing_path, timing)
     print(f"\n{timing['episodes']} episodes on {timing['device']} ({timing['backend']}, rendering "
@@ -194,23 +224,73 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
 
 
 def cmd_train(args) -> dict:
-    from arvla_jax.data import read_demos
+    """Train on one demo file (one task), or on a directory / comma list of them: one task per
+    file, named by its problem info (see `_load_demo_files`), one multi-task policy."""
     from arvla_jax.language import get_encoder
     from arvla_jax.train import train
 
     preset = lookup(PRESETS, args.preset, "preset")
-    demos = read_demos(args.demos or os.path.join(args.run_dir, "demos.hdf5"))
-    image_size = demos.episodes[0].agentview_rgb.shape[1]
+    spec = args.demos or os.path.join(args.run_dir, "demos.hdf5")
+    if "," not in spec and not os.path.isdir(spec):
+        from arvla_jax.data import read_demos
+
+        demos = read_demos(spec)
+        episodes, instructions, task_ids = demos.episodes, [demos.instruction], [0] * len(demos.episodes)
+        task_names = [demos.problem_info.get("problem_name", args.task) if demos.problem_info else args.task]
+    else:
+        episodes, instructions, task_ids, task_names = _load_demo_files(spec)
+    image_size = episodes[0].agentview_rgb.shape[1]
     policy_cfg = _policy_cfg(preset, image_size)
     train_cfg = _train_cfg(preset, args)
     encoder = get_encoder(args.encoder)
-    task_name = demos.problem_info.get("problem_name", args.task) if demos.problem_info else args.task
-    summary = train(args.run_dir, demos.episodes, policy_cfg=policy_cfg, train_cfg=train_cfg,
-                    instructions=[demos.instruction], task_ids=[0] * len(demos.episodes),
-                    task_names=[task_name], encoder=encoder)
+    summary = train(args.run_dir, episodes, policy_cfg=policy_cfg, train_cfg=train_cfg,
+                    instructions=instructions, task_ids=task_ids, task_names=task_names, encoder=encoder)
+    summary["tasks"] = list(task_names)
     print(f"trained {summary['steps']} steps: final loss {summary['final'].get('loss', float('nan')):.4f}, "
           f"{summary['samples_per_s']:.0f} samples/s -> {summary['checkpoint_dir']}")
     return summary
+
+
+def _load_demo_files(spec: str) -> tuple[list, list[str], list[int], list[str]]:
+    """(episodes, instructions, task_ids, task_names) of the demo files `spec` names (a directory,
+    a comma list; `data.resolve_demo_paths`). A file's task is its env_args "task" (what `arvla
+    collect` writes), else its problem_name when that is a registered task, else its file stem
+    (LIBERO's own files all share one problem_name per scene); files of the same task share its id.
+    All files must hold images of one size."""
+    from pathlib import Path
+
+    from arvla_jax.data import read_demo_info, read_demos, resolve_demo_paths
+    from envs.tasks import TASKS
+
+    paths = resolve_demo_paths(spec)
+    infos = [read_demo_info(p) for p in paths]  # cheap checks before loading every frame
+    for info in infos[1:]:
+        if info.image_shape != infos[0].image_shape:
+            raise ArvlaError(f"demo file {str(info.path)!r} has {info.image_shape[0]}x{info.image_shape[1]} images but "
+                             f"{str(infos[0].path)!r} has {infos[0].image_shape[0]}x{infos[0].image_shape[1]}; "
+                             "one policy trains on one image size")
+    episodes, instructions, task_ids, task_names, first_file = [], [], [], [], []
+    for path, info in zip(paths, infos):
+        name = info.env_args.get("task")
+        if not name:
+            name = info.problem_info.get("problem_name")
+            name = name if name in TASKS else Path(path).stem
+        demos = read_demos(path)
+        if name in task_names:
+            k = task_names.index(name)
+            if instructions[k] != demos.instruction:
+                raise ArvlaError(f"demo files {str(first_file[k])!r} and {str(path)!r} are both task {name!r} but "
+                                 f"their instructions differ ({instructions[k]!r} vs {demos.instruction!r})")
+        else:
+            k = len(task_names)
+            task_names.append(name)
+            instructions.append(demos.instruction)
+            first_file.append(path)
+        episodes += demos.episodes
+        task_ids += [k] * len(demos.episodes)
+    print(f"training on {len(episodes)} demos of {len(task_names)} task(s) from {len(paths)} file(s): "
+          f"{', '.join(task_names)}")
+    return episodes, instructions, task_ids, task_names
 
 
 def _load_run(run_dir: str):
@@ -244,8 +324,6 @@ def cmd_eval(args) -> list[dict]:
         get_perturbation(c)
     params, stats, extras, policy_cfg, run_cfg = _load_run(args.run_dir)
     if getattr(args, "suite", None):
-        if conditions != ["none"]:
-            raise ArvlaError("--perturb is supported with --task only, not with --suite")
         encoder = get_encoder(run_cfg.get("encoder", "hash"))
         return [_suite_report(args, expert=False, policy=(params, stats, policy_cfg, encoder))]
     env = _env(args.task, args.backend, policy_cfg.image_size)
@@ -489,9 +567,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("collect", help="collect expert demonstrations as LIBERO HDF5")
     common(sp)
-    sp.add_argument("--n-demos", type=int, default=None)
-    sp.add_argument("--out", default=None, help="HDF5 path (default RUN_DIR/demos.hdf5)")
-    sp.set_defaults(fn=cmd_collect)
+    sp.add_argument("--suite", default=None,
+                    help="comma list of suites to collect instead of --task (libero_spatial, libero_object, "
+                         "libero_goal, libero_10): one HDF5 per task in --out plus manifest.json, one compiled "
+                         "program per scene; rerunning skips the tasks already complete")
+    sp.add_argument("--n-demos", type=int, default=None, help="successful demos per task (default: the preset's 50)")
+    sp.add_argument("--out", default=None,
+                    help="HDF5 path (default RUN_DIR/demos.hdf5); with --suite a directory (default RUN_DIR/demos)")
+    sp.add_argument("--batch-worlds", type=int, default=None,
+                    help="worlds per collection sweep (default: the preset's for --task, 100 for --suite); each "
+                         "world holds both cameras' frames of every step on the device")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the expert noise and the first initial state")
+    sp.set_defaults(fn=cmd_collect, task=None)
 
     sp = sub.add_parser("expert", help="expert success rate over the task's fixed initial states")
     common(sp)
@@ -501,11 +588,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=int, default=None, help="initial states per task (default: the preset's 50)")
     sp.add_argument("--render", action="store_true",
                     help="render both cameras every step while the experts run (--suite; for timing a full evaluation)")
+    sp.add_argument("--batch-worlds", type=int, default=None,
+                    help="with --suite: run the worlds in calls of this many (bounds device memory)")
     sp.set_defaults(fn=cmd_expert)
 
     sp = sub.add_parser("train", help="train ARVLAT on demonstrations")
     common(sp)
-    sp.add_argument("--demos", default=None, help="HDF5 path (default RUN_DIR/demos.hdf5)")
+    sp.add_argument("--demos", default=None,
+                    help="HDF5 path (default RUN_DIR/demos.hdf5), a directory of them (one task per file, e.g. "
+                         "`arvla collect --suite` output) or a comma list of files")
     sp.add_argument("--steps", type=int, default=None)
     sp.add_argument("--batch-size", type=int, default=None)
     sp.set_defaults(fn=cmd_train)
@@ -515,7 +606,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=int, default=None)
     sp.add_argument("--video", type=int, default=None, help="episodes to write to the MP4")
     sp.add_argument("--perturb", default="none",
-                    help="comma list of perturbations to evaluate under: none, light, color, camera, paraphrase")
+                    help="comma list of perturbations to evaluate under: none, light, color, camera, distractor, "
+                         "paraphrase (with --suite: all in one compiled program per scene)")
+    sp.add_argument("--batch-worlds", type=int, default=None,
+                    help="with --suite: run the worlds in calls of this many (bounds device memory)")
     sp.add_argument("--perturb-seed", type=int, default=0, help="seed of the per-episode perturbation draws")
     sp.add_argument("--suite", default=None,
                     help="comma list of suites to evaluate instead of --task (per-task and per-suite table, JSON, "

@@ -124,10 +124,13 @@ class LiberoEnv(Env):
         index = jax.random.randint(rng_index, (), 0, self.task_init_qpos.shape[1])
         return self.reset_to(index, task_index=task_index)
 
-    def reset_to(self, init_index: jax.Array, render_params=None, task_index: jax.Array | int = 0) -> State:
-        """Initial state number `init_index` of task `task_index`'s fixed table, settled."""
+    def reset_to(self, init_index: jax.Array, render_params=None, task_index: jax.Array | int = 0,
+                 qpos: jax.Array | None = None) -> State:
+        """Initial state number `init_index` of task `task_index`'s fixed table, settled. `qpos`
+        [nq], when given, replaces the stored state (e.g. `envs.perturb.init_qpos_for`'s clutter)."""
         task_index = jnp.asarray(task_index, jnp.int32)
-        qpos = self.task_init_qpos[task_index, init_index]
+        if qpos is None:
+            qpos = self.task_init_qpos[task_index, init_index]
         # Hold the stored posture exactly, gripper open.
         ctrl0 = jnp.zeros(self.mj_model.nu, jnp.float32)
         ctrl0 = ctrl0.at[jnp.asarray(self.arm.arm_actuators)].set(qpos[jnp.asarray(self.arm.arm_qpos_adr)])

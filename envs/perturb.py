@@ -11,10 +11,12 @@ perturbation swaps the instruction for one of its paraphrases (`envs.tasks.parap
 | light       | light direction tilted 15-40 deg from the default, diffuse x0.5-1.5, ambient x0.6-1.4 |
 | color       | table top and legs get a new colour; every object's geoms shift by one random RGB offset (+-0.3) |
 | camera      | agentview moved about 2 cm (uniform direction) and turned 3 deg about a random axis |
+| distractor  | up to 3 objects the task does not use are put on free spots of the table (`envs.distractors`) |
 | paraphrase  | the instruction fed to the policy is a paraphrase (the task's goal is unchanged)   |
 
-(Extra distractor objects need spare objects in the compiled scene; they come with the suite
-scenes that hold them.)
+A "state" perturbation changes the initial state instead of the look: `init_qpos_for` gives
+the per-episode initial qpos every rollout takes (the stored states, or the cluttered ones), so
+one compiled rollout serves all conditions.
 """
 
 from __future__ import annotations
@@ -112,7 +114,7 @@ def _camera(key, params: RenderParams, groups: LookGroups) -> RenderParams:
 @dataclasses.dataclass(frozen=True)
 class Perturbation:
     name: str
-    kind: str  # "render" (RenderParams) or "language" (instruction)
+    kind: str  # "render" (RenderParams), "state" (initial qpos) or "language" (instruction)
     apply: Callable  # render: (key, RenderParams, LookGroups) -> RenderParams
 
 
@@ -121,6 +123,7 @@ PERTURBATIONS = {p.name: p for p in (
     Perturbation("light", "render", _light),
     Perturbation("color", "render", _color),
     Perturbation("camera", "render", _camera),
+    Perturbation("distractor", "state", _identity),
     Perturbation("paraphrase", "language", _identity),
 )}
 
@@ -154,3 +157,16 @@ def instruction_for(instruction: str, name: str, seed: int = 0) -> str:
 
     options = paraphrases_of(instruction)
     return options[np.random.default_rng(seed).integers(len(options))]
+
+
+def init_qpos_for(env, name: str, task_ids, init_indices, seed: int = 0) -> jax.Array:
+    """[B, nq] initial qpos of worlds (task_ids[b], init_indices[b]) under perturbation `name`:
+    the stored states, or for "distractor" the same states with clutter (`envs.distractors`)."""
+    pert = get_perturbation(name)
+    task_ids = np.asarray(task_ids, np.int64).reshape(-1)
+    init_indices = np.asarray(init_indices, np.int64).reshape(-1)
+    if pert.kind == "state":
+        from envs.distractors import distractor_qpos
+
+        return jnp.asarray(distractor_qpos(env, task_ids, init_indices, seed), jnp.float32)
+    return jnp.asarray(np.asarray(env.task_init_qpos)[task_ids, init_indices], jnp.float32)

@@ -34,6 +34,12 @@ from it, so it could only be seen with the hand tilted more than about 45 degree
 (measured over the workspace; tests/test_suites.py checks both cameras, the wrist up to 30
 degrees). Active objects would have to be pushed more than 2 m to reach a parked one. The scene's stat.extent is pinned to the arena's value so the
 renderer's clip planes do not grow with the parking grid.
+
+Distractors. A scene may also hold a few spare objects that no task uses (`SceneSpec.distractors`,
+parked like the rest). The "distractor" perturbation (`envs.distractors`) moves some of a task's
+parked objects and spares onto free spots of the table at reset, so a policy can be tested
+against extra clutter without another compiled model. The stored initial states predate the
+spares: `envs.tasks.base.load_init_states` fills the spares' columns with their parking poses.
 """
 
 from __future__ import annotations
@@ -50,6 +56,9 @@ from envs.objects import GROCERIES
 
 PARK_BEHIND_CAMERA_M = 2.5     # first parking row: this far behind the agentview camera (+x)
 PARK_SPACING_M = 0.45          # between parking slots (bigger than any object)
+# the tabletop suites' stat.extent as compiled with nothing parked far away (the renderer's clip
+# planes scale with it; parked spares must not change the pictures)
+TABLETOP_VIEW_EXTENT_M = 2.339
 PARK_COLUMNS = 4               # slots per row along y
 
 
@@ -79,11 +88,19 @@ class SceneSpec:
     objects: tuple[str, ...]           # movable objects: union over the scene's tasks
     regions: tuple[Region, ...] = ()
     fixture_contacts: bool = True      # drawers, knob and door can be worked
+    # spare movable objects no task uses: always parked, brought onto the table only by the
+    # "distractor" perturbation (envs.distractors), together with the task's own parked objects
+    distractors: tuple[str, ...] = ()
+
+    @property
+    def movable(self) -> tuple[str, ...]:
+        """Every movable object of the compiled model: the tasks' union, then the spares."""
+        return self.objects + self.distractors
 
     @property
     def instance_names(self) -> tuple[str, ...]:
         """The order of SceneInfo.object_names (movable objects first, then fixtures)."""
-        return self.objects + tuple(f.name for f in self.fixtures)
+        return self.movable + tuple(f.name for f in self.fixtures)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +125,7 @@ SPATIAL = SceneSpec(
     # for the hand to reach down onto its top and into its open top drawer.
     fixtures=(Fixture("wooden_cabinet_1", -0.08, -0.40, 2.6925), Fixture("flat_stove_1", -0.41, -0.14, 0.0)),
     objects=scene_lib.LIBERO_SPATIAL_OBJECTS[:5],
+    distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
 
 OBJECT = SceneSpec(
@@ -125,6 +143,7 @@ GOAL = SceneSpec(
     objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
     # LIBERO's region (facts C.2), in front of (robot side of) the stove
     regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),
+    distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
 
 KITCHEN = SceneSpec(
@@ -136,6 +155,7 @@ KITCHEN = SceneSpec(
               Fixture("wine_rack_1", 0.30, 0.0, 0.0)),
     objects=("chefmate_8_frypan_1", "moka_pot_1", "moka_pot_2", "akita_black_bowl_1", "wine_bottle_1",
              "porcelain_mug_1", "white_yellow_mug_1"),
+    distractors=("ketchup_1", "alphabet_soup_1"),
 )
 
 LIVING_ROOM = SceneSpec(
@@ -151,6 +171,7 @@ LIVING_ROOM = SceneSpec(
 STUDY = SceneSpec(
     name="libero_10/study", arena="study_table", fixtures=(Fixture("desk_caddy_1", -0.15, 0.15, 0.0),),
     objects=("black_book_1", "white_yellow_mug_1"),
+    distractors=("red_coffee_mug_1", "alphabet_soup_1", "butter_1"),
 )
 
 SUITES: dict[str, SuiteSpec] = {s.name: s for s in (
@@ -184,10 +205,10 @@ def suite_tasks(suite: str, scene: str | None = None) -> tuple:
 
 def parking_slot(scene: SceneSpec, obj: str) -> tuple[float, float, float]:
     """(x, y, yaw) where movable `obj` rests while a task of `scene` does not use it."""
-    if obj not in scene.objects:
+    if obj not in scene.movable:
         raise ArvlaError(f"{obj!r} is not a movable object of scene {scene.name!r}; "
-                         f"its movable objects: {', '.join(scene.objects)}")
-    k = scene.objects.index(obj)
+                         f"its movable objects: {', '.join(scene.movable)}")
+    k = scene.movable.index(obj)
     arena = scene_lib.ARENAS[scene.arena]
     row, col = divmod(k, PARK_COLUMNS)
     x = arena.agentview_pos[0] + PARK_BEHIND_CAMERA_M + PARK_SPACING_M * row
@@ -202,7 +223,7 @@ def scene_layout(scene: SceneSpec) -> dict[str, tuple[float, float, float]]:
     always = set(scene.objects)
     for task in _tasks_of_scene(scene):
         always &= set(task.objects)
-    for obj in scene.objects:
+    for obj in scene.movable:
         if obj not in always:
             layout[obj] = parking_slot(scene, obj)
     return layout
@@ -223,11 +244,12 @@ def _build(scene_name: str, timestep: float) -> tuple[mujoco.MjModel, scene_lib.
         layout.setdefault(name, _table_spot(scene, name))
     # MJX's contact budget: every movable object resting on something (4 box contacts each, the
     # parked ones included) plus a pinch grasp, and never below the tabletop default
-    contacts = max(scene_lib.MJX_MAX_CONTACT_POINTS, 4 * len(scene.objects) + 16)
+    contacts = max(scene_lib.MJX_MAX_CONTACT_POINTS, 4 * len(scene.movable) + 16)
     model, info = scene_lib.build_scene(
         scene.instance_names, timestep=timestep, fixture_contacts=scene.fixture_contacts, arena=scene.arena,
         layout=layout, regions=tuple((r.name, r.bounds) for r in scene.regions),
-        view_extent_m=arena.view_extent_m, mjx_max_contact_points=contacts)
+        view_extent_m=arena.view_extent_m if arena.view_extent_m is not None else TABLETOP_VIEW_EXTENT_M,
+        mjx_max_contact_points=contacts)
     return model, info
 
 

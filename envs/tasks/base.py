@@ -96,7 +96,31 @@ def load_init_states(task: TaskSpec, mj_model: mujoco.MjModel) -> np.ndarray:
                          f"run `arvla init-states --task {task.name}` to generate them")
     with np.load(path) as f:
         qpos = f["qpos"]
+    if qpos.ndim == 2 and qpos.shape[1] != mj_model.nq:
+        qpos = _with_spares(task, mj_model, qpos)
     if qpos.ndim != 2 or qpos.shape[1] != mj_model.nq:
         raise ArvlaError(f"initial states in {path} have shape {qpos.shape}; the scene needs "
                          f"[{task.n_init_states}, {mj_model.nq}] (regenerate with `arvla init-states`)")
     return qpos
+
+
+def _with_spares(task: TaskSpec, mj_model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """Stored states without the scene's spare distractors' columns -> full width, spares at qpos0
+    (parked). Returned unchanged when the widths do not match that layout either."""
+    from envs.suites import get_scene
+
+    spares = get_scene(task.scene).distractors
+    spare_cols = set()
+    for name in spares:
+        body = mj_model.body(name).id
+        for j in range(mj_model.njnt):
+            if int(mj_model.jnt_bodyid[j]) == body:
+                adr = int(mj_model.jnt_qposadr[j])
+                width = 7 if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else 1
+                spare_cols.update(range(adr, adr + width))
+    keep = [c for c in range(mj_model.nq) if c not in spare_cols]
+    if not spare_cols or qpos.shape[1] != len(keep):
+        return qpos
+    full = np.repeat(np.asarray(mj_model.qpos0, qpos.dtype)[None], qpos.shape[0], 0)
+    full[:, keep] = qpos
+    return full

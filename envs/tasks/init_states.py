@@ -124,7 +124,7 @@ def _scene(task: TaskSpec) -> _Scene:
     unknown = [o for o in task.objects if o not in spec.objects]
     if unknown:
         raise ArvlaError(f"task {task.name!r} uses {unknown}, which scene {spec.name!r} does not hold")
-    parked = tuple(o for o in spec.objects if o not in task.objects)
+    parked = tuple(o for o in spec.movable if o not in task.objects)
     return _Scene(m, info, body, qadr, parked)
 
 
