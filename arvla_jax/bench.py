@@ -105,6 +105,41 @@ def bench_rollout(task: str, backend: str, n_worlds: int, image_size: int, polic
             "episodes_per_min_220_steps": 60 * n_worlds / (wall * 230 / (n_steps + 10))}
 
 
+def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, policy: str, n_episodes: int = 50,
+                     batch_worlds: int | None = None, params=None, stats=None, encoder=None) -> dict:
+    """Wall time of LIBERO's full protocol over `suites` (50 episodes per task, the suites' step
+    budgets, both cameras rendered every step) for an ARVLAT policy: compile and run, per suite
+    and in all. Without `params` the policy is freshly initialised: every world runs the whole
+    fixed-length scan whatever the weights, so the time is that of a trained policy of the size."""
+    from arvla_jax import normalize as norm_lib
+    from arvla_jax import policy as policy_lib
+    from arvla_jax.evaluate import evaluate_suite
+    from arvla_jax.language import get_encoder
+
+    cfg = policy_config(policy, image_size)
+    if params is None:
+        params = policy_lib.init(jax.random.PRNGKey(0), cfg)
+        stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
+                                     passthrough=np.zeros(7, bool))
+    encoder = encoder or get_encoder("hash")
+    per_suite, compile_s, run_s, episodes = {}, 0.0, 0.0, 0
+    for suite in suites:
+        out = evaluate_suite(suite, n_episodes=n_episodes, backend=backend, image_size=image_size, policy_cfg=cfg,
+                             params=params, stats=stats, encoder=encoder, batch_worlds=batch_worlds)
+        s = out["suite"]
+        per_suite[suite] = {"compile_s": s["compile_s"], "run_s": s["wall_s"], "episodes": s["episodes"],
+                            "compiled_programs": s["compiled_programs"]}
+        compile_s += s["compile_s"]
+        run_s += s["wall_s"]
+        episodes += s["episodes"]
+        print(f"  {suite}: compile {s['compile_s']:.1f} s, run {s['wall_s']:.1f} s, {s['episodes']} episodes",
+              flush=True)
+    return {"bench": "suite_eval", "backend": backend, "image_size": image_size, "policy": policy,
+            "suites": list(suites), "episodes": episodes, "compile_s": compile_s, "run_s": run_s,
+            "total_s": compile_s + run_s, "episodes_per_min_run": 60 * episodes / max(run_s, 1e-9),
+            "render": True, "batch_worlds": batch_worlds, "per_suite": per_suite}
+
+
 def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10) -> dict:
     from arvla_jax import policy as policy_lib
     from arvla_jax.data import WindowedDataset
@@ -216,6 +251,13 @@ def main(args) -> list[dict]:
                 emit(bench_rollout(args.task, b, n, args.image_size, getattr(args, "policy", "tiny")))
         if "render" in what:
             emit(bench_render(args.task, n, args.image_size))
+    if "suite_eval" in what:
+        suites = tuple(x for x in getattr(args, "suites", "libero_spatial,libero_object,libero_goal,libero_10"
+                                          ).split(",") if x)
+        for b in backends:
+            emit(bench_suite_eval(suites, b, args.image_size, getattr(args, "policy", "tiny"),
+                                  n_episodes=getattr(args, "episodes", 50) or 50,
+                                  batch_worlds=getattr(args, "batch_worlds", None)))
     if "train" in what:
         for bs in (32, 128):
             emit(bench_train(getattr(args, "policy", "tiny"), bs, args.image_size))

@@ -687,7 +687,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("bench", help="throughput benchmarks, JSON lines")
     sp.add_argument("--task", default="libero_spatial/0")
     sp.add_argument("--what", default="physics,render,rollout,train",
-                    help="comma list of: physics, render, rollout, train, spin_train")
+                    help="comma list of: physics, render, rollout, train, spin_train, suite_eval")
+    sp.add_argument("--suites", default="libero_spatial,libero_object,libero_goal,libero_10",
+                    help="suite_eval: the suites whose full protocol is timed")
+    sp.add_argument("--episodes", type=int, default=50, help="suite_eval: episodes per task")
+    sp.add_argument("--batch-worlds", type=int, default=None, help="suite_eval: worlds per call")
     sp.add_argument("--backends", default="c,mjx")
     sp.add_argument("--worlds", default="16,64", help="comma list of world counts")
     sp.add_argument("--image-size", type=int, default=128)

@@ -3,6 +3,8 @@
 #   bash benchmarks/gpu_libero.sh expert            # expert table, 40 tasks x 50 states, MJX, cameras on,
 #                                                   # and the four-suite wall time (compile + run) as JSON
 #   bash benchmarks/gpu_libero.sh expert_norender   # the same without rendering (physics + expert only)
+#   bash benchmarks/gpu_libero.sh policy_time       # four-suite protocol with a default-size ARVLAT:
+#                                                   # compile + run, rendering on (bench suite_eval)
 #   bash benchmarks/gpu_libero.sh baseline          # per suite: collect 50 demos/task, train, evaluate
 #                                                   # in distribution and under each perturbation
 # Outputs land under $OUT (JSON, tables, logs). The wheels come along in .whl/ (see DEVICE.md).
@@ -24,6 +26,10 @@ expert_norender() {
     arvla expert --suite "$SUITES" --backend mjx --episodes "$EPISODES" --run-dir "$OUT/expert_mjx_norender" 2>&1 \
       | tee "$OUT/expert_mjx_norender.log"
 }
+policy_time() {
+    python3 -m arvla_jax.cli bench --what suite_eval --suites "$SUITES" --backends mjx --policy "${POLICY:-default}" \
+      --episodes "$EPISODES" ${BATCH:+--batch-worlds $BATCH} --out "$OUT/suite_eval.jsonl" 2>&1 | tee "$OUT/policy_time.log"
+}
 baseline() {
     for suite in ${SUITES//,/ }; do
         data=/tmp/data/$suite run=/tmp/runs/$suite
@@ -39,7 +45,8 @@ for step in "$@"; do
     case "$step" in
       expert) timeout "${EXPERT_S:-540}" bash -c "$(declare -f arvla expert); expert" ;;
       expert_norender) timeout "${EXPERT_S:-540}" bash -c "$(declare -f arvla expert_norender); expert_norender" ;;
+      policy_time) timeout "${POLICY_S:-540}" bash -c "$(declare -f policy_time); policy_time" ;;
       baseline) timeout "${BASELINE_S:-540}" bash -c "$(declare -f arvla baseline); baseline" ;;
-      *) echo "unknown step $step (expert, expert_norender, baseline)"; exit 2 ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline)"; exit 2 ;;
     esac
 done

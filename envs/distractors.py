@@ -2,7 +2,7 @@
 
 At reset, up to `N_DISTRACTORS` objects that the task does not use -- its parked objects and the
 scene's spares (`envs.suites.SceneSpec.distractors`) -- are moved from their parking slots onto
-free spots of the table in front of the robot. Nothing else changes: the task's own objects,
+free spots of the table in front of the robot that the agentview camera sees. Nothing else changes: the task's own objects,
 the fixtures and the articulations keep their stored initial state, the goal and the compiled
 model are the same, so one compiled rollout serves every condition.
 
@@ -27,10 +27,11 @@ N_DISTRACTORS = 3        # objects brought onto the table per episode (fewer if 
 CLEARANCE_M = 0.03       # between a distractor's footprint and anything already there
 DROP_M = 0.002
 # where distractors may stand, relative to the table centre (x toward the camera, y to the left)
-REGION_X_M = (-0.28, 0.22)
-REGION_Y_M = (-0.32, 0.32)
+REGION_X_M = (-0.35, 0.25)
+REGION_Y_M = (-0.45, 0.45)
 TABLE_MARGIN_M = 0.06    # and this far inside the table's edge
-MAX_TRIES = 400
+MAX_TRIES = 1000
+VIEW_MARGIN = 0.15       # a spot's centre is this fraction of the half-image inside agentview's edges
 
 
 def distractor_pool(env, task_index: int) -> tuple[str, ...]:
@@ -67,12 +68,21 @@ def _obstacles(env, d: mujoco.MjData, task_index: int):
                if env.body.get(o) is not None and info.object_qpos_adr[info.object_names.index(o)] >= 0]
     fixtures = [fixture_footprint(m, d, b) for name, b, adr in
                 zip(info.object_names, info.object_body, info.object_qpos_adr) if adr < 0]
-    regions = []
+    regions = []   # the table's own regions (a fixture's regions lie inside its footprint)
+    table = {0, m.body("main_table").id}
     for s in range(m.nsite):
-        if m.site(s).name.endswith("_region"):
+        if m.site(s).name.endswith("_region") and int(m.site_bodyid[s]) in table:
             half = np.abs(d.site_xmat[s].reshape(3, 3)) @ m.site_size[s]
             regions.append((d.site_xpos[s, :2] - half[:2], d.site_xpos[s, :2] + half[:2]))
     return circles, fixtures, regions
+
+
+def _visible(m: mujoco.MjModel, d: mujoco.MjData, point: np.ndarray, margin: float = VIEW_MARGIN) -> bool:
+    """Whether `point` projects inside the agentview image, `margin` of the half-width from its edges."""
+    cam = m.camera("agentview").id
+    p = d.cam_xmat[cam].reshape(3, 3).T @ (point - d.cam_xpos[cam])   # the camera looks along -z
+    t = np.tan(np.deg2rad(m.cam_fovy[cam]) / 2) * (1.0 - margin)
+    return bool(p[2] < 0 and abs(p[0] / -p[2]) < t and abs(p[1] / -p[2]) < t)
 
 
 def episode_rng(seed: int, task_name: str, init_index: int) -> np.random.Generator:
@@ -103,7 +113,8 @@ def cluttered_qpos(env, task_index: int, qpos: np.ndarray, rng: np.random.Genera
         r = footprint_radius(m, env.body[name])
         for _ in range(MAX_TRIES):
             xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(y_lo, y_hi)])
-            if (all(np.linalg.norm(xy - c) > r + rc + CLEARANCE_M for c, rc in circles)
+            if (_visible(m, d, np.array([xy[0], xy[1], env.scene.table_top_z + 0.02]))
+                    and all(np.linalg.norm(xy - c) > r + rc + CLEARANCE_M for c, rc in circles)
                     and all(f.distance(xy) > r + CLEARANCE_M for f in fixtures)
                     and all(np.any(xy < lo - r - CLEARANCE_M) or np.any(xy > hi + r + CLEARANCE_M)
                             for lo, hi in regions)):

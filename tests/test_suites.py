@@ -125,7 +125,8 @@ def _tilted_down_frames(max_tilt_deg, n=12):
     return frames
 
 
-PARKING_TASKS = ["libero_object/0", "libero_object/7", "libero_10/0", "libero_10/4", "libero_10/2", "libero_10/9"]
+PARKING_TASKS = ["libero_object/0", "libero_object/7", "libero_10/0", "libero_10/4", "libero_10/2", "libero_10/9",
+                 "libero_spatial/0", "libero_goal/5", "libero_10/5"]   # the last three park only spares
 
 
 @pytest.mark.parametrize("name", PARKING_TASKS)
@@ -133,7 +134,7 @@ def test_parked_objects_are_out_of_view_and_out_of_contact(models, name):
     task = get_task(name)
     m, info = models[task.scene]
     spec = get_scene(task.scene)
-    parked = [o for o in spec.objects if o not in task.objects]
+    parked = [o for o in spec.movable if o not in task.objects]
     assert parked, name
     body = dict(zip(info.object_names, info.object_body))
     d = mujoco.MjData(m)
@@ -176,7 +177,7 @@ def test_parked_objects_are_out_of_view_and_out_of_contact(models, name):
 
 def test_parking_slots_are_apart():
     for spec in SCENES.values():
-        slots = np.array([parking_slot(spec, o)[:2] for o in spec.objects])
+        slots = np.array([parking_slot(spec, o)[:2] for o in spec.movable])
         gaps = np.linalg.norm(slots[:, None] - slots[None], axis=-1) + np.eye(len(slots))
         assert gaps.min() > 0.4, spec.name
 
@@ -267,12 +268,36 @@ def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path,
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
     stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
                                  passthrough=np.zeros(7, bool))
+    from envs.tasks.paraphrases import HELD_OUT
+
     args = types.SimpleNamespace(suite="libero_goal", preset="tiny", episodes=1, backend="c", video=1,
-                                 run_dir=str(tmp_path))
+                                 run_dir=str(tmp_path), perturb="none,distractor,paraphrase", perturb_seed=0,
+                                 batch_worlds=None)
     out = cli._suite_report(args, expert=False, policy=(params, stats, cfg, get_encoder("hash")), max_steps=3)
-    assert len(out["rows"]) == 10 and out["suites"][0]["compiled_programs"] == 1
+    assert len(out["rows"]) == 30 and [s["condition"] for s in out["suites"]] == ["none", "distractor", "paraphrase"]
+    assert all(s["compiled_programs"] == 1 and s["conditions_in_program"] == 3 for s in out["suites"])
+    assert len({r["scene_compile_s"] for r in out["rows"]}) == 1   # one compile for all three conditions
     assert all(r["episodes"] == 1 and r["mean_length"] == 3 for r in out["rows"])
     for r in out["rows"]:
+        if r["condition"] == "paraphrase":
+            assert r["policy_instruction"] in HELD_OUT[r["instruction"]]
+    for r in out["rows"][:10]:
         assert (tmp_path / f"eval_{r['task'].replace('/', '_')}.mp4").stat().st_size > 0
     assert (tmp_path / "eval_libero_goal.json").exists()
-    assert "LIBERO-Goal" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "LIBERO-Goal" in text and "arvlat [distractor]" in text and "arvlat [paraphrase]" in text
+
+
+def test_conditions_in_one_program_match_separate_runs():
+    """Worlds are independent: the in-distribution episodes give the same results alone, or batched
+    with distractor worlds in padded calls of 8."""
+    from arvla_jax.evaluate import evaluate_suite
+
+    alone = evaluate_suite("libero_spatial", n_episodes=1, expert=True, policy_name="expert")
+    both = evaluate_suite("libero_spatial", n_episodes=1, expert=True, policy_name="expert",
+                          conditions=("none", "distractor"), batch_worlds=8)
+    assert [r["condition"] for r in both["rows"]] == ["none"] * 10 + ["distractor"] * 10
+    for a, b in zip(alone["rows"], both["rows"][:10]):
+        assert (a["task"], a["successes"], a["mean_length"]) == (b["task"], b["successes"], b["mean_length"])
+    assert set(both["conditions"]) == {"none", "distractor"}
+    assert both["conditions"]["none"]["success_rate"] == alone["suite"]["success_rate"] == 1.0
