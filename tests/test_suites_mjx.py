@@ -1,0 +1,55 @@
+"""MJX on a suite scene: the LIBERO-Spatial model (every fixture, five objects, three parked
+spares) stepped by MJX agrees with MuJoCo C through the expert's reach, grasp and lift.
+
+One world, 90 control steps (900 physics steps) after the 10 settle steps; MJX compiles for
+about a minute on a 2-core CPU, so this is the only MJX rollout in the tests.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from envs.experts import expert_init, expert_step, task_expert
+from envs.libero_env import EnvConfig, LiberoEnv
+
+TASK = "libero_spatial/0"
+STEPS = 90
+
+
+def _trajectory(backend: str):
+    env = LiberoEnv(EnvConfig(tasks=(TASK,), backend=backend, render=False))
+    cfg, plans = task_expert(env)
+    plan = jax.tree.map(lambda x: x[0], plans)
+
+    def run(i):
+        s = env.reset_to(i, None, task_index=0)
+
+        def body(carry, _):
+            s, e = carry
+            a, e = expert_step(cfg, plan, s.pipeline_state, e)
+            s = env.step(s, a)
+            return (s, e), (s.pipeline_state.xpos, s.pipeline_state.qpos)
+
+        return jax.lax.scan(body, (s, expert_init()), None, length=STEPS)[1]
+
+    return env, jax.device_get(jax.jit(run)(0))
+
+
+@pytest.fixture(scope="module")
+def both():
+    env, c = _trajectory("c")
+    _, m = _trajectory("mjx")
+    return env, c, m
+
+
+def test_mjx_matches_c_through_a_grasp(both):
+    env, (xpos_c, qpos_c), (xpos_m, qpos_m) = both
+    bowl = env.body["akita_black_bowl_1"]   # the task's target, picked up by the expert
+    top = env.scene.table_top_z
+    assert xpos_c[-1, bowl, 2] > top + 0.01 and xpos_m[-1, bowl, 2] > top + 0.01   # lifted in both
+    for name in env.tasks[0].objects:
+        b = env.body[name]
+        np.testing.assert_allclose(xpos_m[:, b], xpos_c[:, b], atol=2e-3, err_msg=name)
+    np.testing.assert_allclose(qpos_m[:, :7], qpos_c[:, :7], atol=5e-3)
