@@ -322,6 +322,90 @@ def _read_file(f: h5py.File, path: Path) -> DemoFile:
     )
 
 
+@dataclasses.dataclass
+class DemoFileInfo:
+    """What a shard holds, read from its attributes and dataset shapes without loading any frames."""
+
+    path: Path
+    n_episodes: int
+    lengths: list[int]  # steps per demo, in demo order
+    image_shape: tuple[int, int]  # (H, W) of the cameras (the first demo's agentview)
+    instruction: str
+    env_args: dict
+    problem_info: dict
+
+
+def read_demo_info(path: str | os.PathLike) -> DemoFileInfo:
+    """The episode count, lengths, image size, instruction and attributes of one shard, cheaply
+    (for checking many large files before loading them, or before resuming a collection).
+
+    Raises ArvlaError naming the file when it is missing, not HDF5, or has no demos; the arrays
+    themselves are not read, so a file whose data is corrupt past its metadata still passes.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ArvlaError(f"demo file {str(path)!r} does not exist")
+    where = f"demo file {str(path)!r}"
+    try:
+        f = h5py.File(path, "r")
+    except OSError as err:
+        raise ArvlaError(f"{where} is not a readable HDF5 file (corrupt or truncated?): {err}") from None
+    with f:
+        try:
+            if "data" not in f or not isinstance(f["data"], h5py.Group):
+                raise ArvlaError(f"{where} has no 'data' group (top-level keys: {sorted(f.keys())})")
+            data = f["data"]
+            names = sorted((n for n in data.keys() if n.startswith("demo_") and n[5:].isdigit()), key=_demo_index)
+            if not names:
+                raise ArvlaError(f"{where}: 'data' holds no demo_<i> groups (found: {sorted(data.keys())})")
+            problem_info = _json_attr(data, "problem_info", where, default={})
+            env_args = _json_attr(data, "env_args", where, default={})
+            instruction = data.attrs.get("instruction", problem_info.get("language_instruction", ""))
+            if isinstance(instruction, bytes):
+                instruction = instruction.decode()
+            lengths = []
+            for n in names:
+                if "actions" not in data[n] or "obs/agentview_rgb" not in data[n]:
+                    raise ArvlaError(f"{where}, data/{n} has no 'actions' or 'obs/agentview_rgb'; expected keys: "
+                                     f"{_EXPECTED}")
+                lengths.append(int(data[n]["actions"].shape[0]))
+            image = data[names[0]]["obs/agentview_rgb"].shape
+        except (OSError, RuntimeError, KeyError) as err:
+            raise ArvlaError(f"{where} is corrupt or truncated: {err}") from None
+    if len(image) != 4:
+        raise ArvlaError(f"{where}, data/{names[0]}: 'obs/agentview_rgb' has shape {image}; expected [T, H, W, 3]")
+    return DemoFileInfo(path=path, n_episodes=len(names), lengths=lengths, image_shape=(int(image[1]), int(image[2])),
+                        instruction=str(instruction), env_args=env_args, problem_info=problem_info)
+
+
+def resolve_demo_paths(spec: str | os.PathLike) -> list[Path]:
+    """Demo files named by `spec`: one file, a directory (its `*.hdf5` files, sorted by name) or a
+    comma list of files and directories. Raises ArvlaError naming what is missing or empty."""
+    paths: list[Path] = []
+    for part in (p.strip() for p in str(spec).split(",")):
+        if not part:
+            continue
+        p = Path(part)
+        if p.is_dir():
+            found = sorted(q for q in p.glob("*.hdf5") if q.is_file() and not q.name.startswith("."))
+            if not found:
+                raise ArvlaError(f"demo directory {part!r} holds no *.hdf5 files")
+            paths.extend(found)
+        elif p.is_file():
+            paths.append(p)
+        else:
+            raise ArvlaError(f"demo file {part!r} does not exist (give a file, a directory of *.hdf5 files "
+                             "or a comma list of them)")
+    if not paths:
+        raise ArvlaError(f"no demo files in {str(spec)!r}")
+    seen, unique = set(), []
+    for p in paths:
+        if p.resolve() not in seen:
+            seen.add(p.resolve())
+            unique.append(p)
+    return unique
+
+
 # ---------------------------------------------------------------------------------------------
 # Training-side arrays
 
