@@ -8,6 +8,12 @@ import tempfile
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, suffix: str = ".tmp"):
     """Yields a temporary file name beside `path`; on success it is fsynced and renamed over
@@ -20,6 +26,7 @@ def atomic_write(path: str | os.PathLike, suffix: str = ".tmp"):
         yield tmp_name
         with open(tmp_name, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp_name, 0o666 & ~_umask())   # mkstemp makes 0600; give the usual permissions
         os.replace(tmp_name, path)
     except BaseException:
         if os.path.exists(tmp_name):

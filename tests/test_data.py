@@ -1,6 +1,7 @@
 """Demo files: exact round trip, clear errors on bad files, windowing and batch sampling."""
 
 import dataclasses
+import os
 import json
 
 import h5py
@@ -94,6 +95,9 @@ def test_write_is_atomic_and_leaves_no_temp_file(tmp_path, episodes):
         data.write_demos(path, [bad], instruction="b", env_args={}, problem_name="p")
     assert [p.name for p in tmp_path.iterdir()] == ["shard.hdf5"]
     assert data.read_demos(path).instruction == "a"  # the earlier file is untouched
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask   # the usual permissions, not the temp file's 0600
 
 
 def test_reads_libero_style_axis_angle_and_float64(tmp_path):
