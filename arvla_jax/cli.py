@@ -182,6 +182,9 @@ def _suite_report(args, *, expert: bool, policy=None, max_steps: int | None = No
             out = evaluate_suite(name, n_episodes=n, backend=_backend(args.backend), expert=True, policy_name="expert",
                                  max_steps=max_steps, render=True if getattr(args, "render", False) else None,
                                  batch_worlds=getattr(args, "batch_worlds", None),
+                                 conditions=tuple(c.strip() for c in (getattr(args, "perturb", None) or "none").split(",")
+                                                  if c.strip()),
+                                 perturb_seed=getattr(args, "perturb_seed", 0) or 0,
                                  image_size=args.image_size or 128,
                                  progress=lambda r: print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes']} "
                                                           f"mean length {r['mean_length']:.1f}", flush=True))
@@ -586,6 +589,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma list of suites to run instead of --task: libero_spatial, libero_object, libero_goal, "
                          "libero_10 (one compiled program per scene)")
     sp.add_argument("--episodes", type=int, default=None, help="initial states per task (default: the preset's 50)")
+    sp.add_argument("--perturb", default="none",
+                    help="with --suite: comma list of perturbations to run the experts under (e.g. none,distractor; "
+                         "the experts never look, so only distractor changes what they face)")
+    sp.add_argument("--perturb-seed", type=int, default=0, help="seed of the per-episode perturbation draws")
     sp.add_argument("--render", action="store_true",
                     help="render both cameras every step while the experts run (--suite; for timing a full evaluation)")
     sp.add_argument("--batch-worlds", type=int, default=None,
