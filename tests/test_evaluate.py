@@ -51,3 +51,23 @@ def test_nan_actions_are_reported_with_the_episode():
               "nan_action": np.array([False, True])}
     with pytest.raises(ArvlaError, match=r"episodes \[1\]"):
         summarize("libero_spatial/0", result, 1.0, policy_name="arvlat")
+
+
+def test_evaluator_serves_every_condition_with_one_compile(env):
+    """Render, state and language perturbations are all arguments of the same compiled rollout;
+    the distractor condition starts from cluttered states (visible in the first agentview frame)."""
+    from arvla_jax.evaluate import make_evaluator
+    from arvla_jax.language import get_encoder
+
+    params = policy_lib.init(jax.random.PRNGKey(0), CFG)
+    stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
+                                 passthrough=np.zeros(7, bool))
+    evaluate = make_evaluator(env, CFG, get_encoder("hash"), 2, record=True)
+    out = {c: evaluate(params, stats, c) for c in ("none", "distractor", "paraphrase")}
+    assert "compile_s" in out["none"][0]
+    assert all("compile_s" not in out[c][0] for c in ("distractor", "paraphrase"))
+    assert out["paraphrase"][0]["instruction"] != env.task.instruction
+    first = {c: np.asarray(out[c][1]["agentview_rgb"][:, 0], np.int32) for c in out}
+    np.testing.assert_array_equal(first["none"], first["paraphrase"])   # same states, same look
+    changed = np.any(first["none"] != first["distractor"], axis=-1).mean(axis=(1, 2))
+    assert np.all(changed > 0.002), changed   # every episode shows clutter
