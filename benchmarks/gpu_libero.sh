@@ -34,17 +34,17 @@ expert_norender() {
 }
 policy_time() {
     $PY -m arvla_jax.cli bench --what suite_eval --suites "$SUITES" --backends "$BACKEND" --policy "${POLICY:-default}" \
-      --episodes "$EPISODES" ${BATCH:+--batch-worlds $BATCH} --out "$OUT/suite_eval.jsonl" 2>&1 | tee "$OUT/policy_time.log"
+      --episodes "$EPISODES" --batch-worlds "${BATCH:-500}" --out "$OUT/suite_eval.jsonl" 2>&1 | tee "$OUT/policy_time.log"
 }
 baseline() {
     for suite in ${SUITES//,/ }; do
         data=$DATA/$suite run=$RUNS/$suite log="$OUT/baseline_$suite.log"
         arvla collect --suite "$suite" --backend "$BACKEND" --preset "$PRESET" --out "$data" \
-          ${NDEMOS:+--n-demos $NDEMOS} 2>&1 | grep -v "demo/s" | tee -a "$log" || return 1
+          --batch-worlds "${COLLECT_BATCH:-250}" ${NDEMOS:+--n-demos $NDEMOS} 2>&1 | grep -v "demo/s" | tee -a "$log" || return 1
         arvla train --demos "$data" --preset "$PRESET" --run-dir "$run" ${STEPS:+--steps $STEPS} 2>&1 \
           | grep -v "it/s" | tee -a "$log" || return 1
         arvla eval --suite "$suite" --backend "$BACKEND" --preset "$PRESET" --run-dir "$run" --episodes "$EPISODES" \
-          --perturb none,light,color,camera,distractor,paraphrase ${BATCH:+--batch-worlds $BATCH} 2>&1 | tee -a "$log"
+          --perturb none,light,color,camera,distractor,paraphrase --batch-worlds "${BATCH:-500}" 2>&1 | tee -a "$log"
         mkdir -p "$OUT/baseline/$suite" && cp "$data"/manifest.json "$run"/eval_*.json "$run"/train_log.jsonl \
           "$OUT/baseline/$suite/" 2>/dev/null
     done
