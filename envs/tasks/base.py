@@ -104,20 +104,25 @@ def load_init_states(task: TaskSpec, mj_model: mujoco.MjModel) -> np.ndarray:
     return qpos
 
 
-def _with_spares(task: TaskSpec, mj_model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
-    """Stored states without the scene's spare distractors' columns -> full width, spares at qpos0
-    (parked). Returned unchanged when the widths do not match that layout either."""
+def spare_columns(task: TaskSpec, mj_model: mujoco.MjModel) -> list[int]:
+    """qpos columns of the free joints of the scene's spare distractors (envs.suites), sorted."""
     from envs.suites import get_scene
 
-    spares = get_scene(task.scene).distractors
-    spare_cols = set()
-    for name in spares:
+    cols = set()
+    for name in get_scene(task.scene).distractors:
         body = mj_model.body(name).id
         for j in range(mj_model.njnt):
             if int(mj_model.jnt_bodyid[j]) == body:
                 adr = int(mj_model.jnt_qposadr[j])
                 width = 7 if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else 1
-                spare_cols.update(range(adr, adr + width))
+                cols.update(range(adr, adr + width))
+    return sorted(cols)
+
+
+def _with_spares(task: TaskSpec, mj_model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """Stored states without the scene's spare distractors' columns -> full width, spares at qpos0
+    (parked). Returned unchanged when the widths do not match that layout either."""
+    spare_cols = set(spare_columns(task, mj_model))
     keep = [c for c in range(mj_model.nq) if c not in spare_cols]
     if not spare_cols or qpos.shape[1] != len(keep):
         return qpos
