@@ -257,6 +257,16 @@ def _demo_index(name: str) -> int:
     return int(name.split("_", 1)[1])
 
 
+def _open_demo_file(path: Path) -> h5py.File:
+    """The HDF5 file at `path`, open for reading; ArvlaError naming it if missing or not HDF5."""
+    if not path.is_file():
+        raise ArvlaError(f"demo file {str(path)!r} does not exist")
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise ArvlaError(f"demo file {str(path)!r} is not a readable HDF5 file (corrupt or truncated?): {err}") from None
+
+
 def read_demos(path: str | os.PathLike) -> DemoFile:
     """Read every `data/demo_*` of one shard, in numeric order (demo_2 before demo_10).
 
@@ -264,13 +274,7 @@ def read_demos(path: str | os.PathLike) -> DemoFile:
     is not HDF5, is truncated, or does not follow the layout in this module's docstring.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ArvlaError(f"demo file {str(path)!r} does not exist")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as err:
-        raise ArvlaError(f"demo file {str(path)!r} is not a readable HDF5 file (corrupt or truncated?): {err}") from None
-    with f:
+    with _open_demo_file(path) as f:
         try:
             return _read_file(f, path)
         except (OSError, RuntimeError) as err:
@@ -343,14 +347,8 @@ def read_demo_info(path: str | os.PathLike) -> DemoFileInfo:
     themselves are not read, so a file whose data is corrupt past its metadata still passes.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ArvlaError(f"demo file {str(path)!r} does not exist")
     where = f"demo file {str(path)!r}"
-    try:
-        f = h5py.File(path, "r")
-    except OSError as err:
-        raise ArvlaError(f"{where} is not a readable HDF5 file (corrupt or truncated?): {err}") from None
-    with f:
+    with _open_demo_file(path) as f:
         try:
             if "data" not in f or not isinstance(f["data"], h5py.Group):
                 raise ArvlaError(f"{where} has no 'data' group (top-level keys: {sorted(f.keys())})")
