@@ -92,6 +92,18 @@ def _env(task: str, backend: str, image_size: int, render: bool = True):
 # ------------------------------------------------------------------------------------ commands
 
 
+# Executed-motion noise while collecting. One task (the demo): 0.05. Whole suites: 0.02, because
+# 0.05 breaks LIBERO-Object's grasps of the small grocery items (measured with MuJoCo C on 16
+# states each of libero_object/0, /7, /9: 0, 0 and 2 successes at 0.05; 15, 16, 15 at 0.02).
+TASK_EXPERT_NOISE = 0.05
+SUITE_EXPERT_NOISE = 0.02
+
+
+def _expert_noise(args, default: float = TASK_EXPERT_NOISE) -> float:
+    value = getattr(args, "expert_noise", None)
+    return default if value is None else value
+
+
 def cmd_collect(args) -> dict:
     """Expert demos of one task into one HDF5 (`--task`, the default libero_spatial/0), or of every
     task of whole suites into a directory, one HDF5 per task plus manifest.json (`--suite`; a rerun
@@ -108,7 +120,8 @@ def cmd_collect(args) -> dict:
                              f"--task ({task!r}: one task, one file), not both")
         out = args.out or os.path.join(args.run_dir, "demos")
         summary = collect_suite(suite, out, n_demos, backend=_backend(args.backend), image_size=image_size,
-                                batch_worlds=args.batch_worlds or SUITE_BATCH_WORLDS, noise_std=args.expert_noise,
+                                batch_worlds=args.batch_worlds or SUITE_BATCH_WORLDS,
+                                noise_std=_expert_noise(args, SUITE_EXPERT_NOISE),
                                 seed=args.seed)
         if summary["collected"]:
             print(f"collected {summary['demos_collected']} demos of {len(summary['collected'])} task(s) "
@@ -122,7 +135,7 @@ def cmd_collect(args) -> dict:
     env = _env(task or "libero_spatial/0", args.backend, image_size)
     out = args.out or os.path.join(args.run_dir, "demos.hdf5")
     summary = collect_demos(env, out, n_demos, batch_size=getattr(args, "batch_worlds", None) or preset.collect_batch,
-                            noise_std=args.expert_noise, seed=getattr(args, "seed", 0))
+                            noise_std=_expert_noise(args), seed=getattr(args, "seed", 0))
     print(f"collected {summary['n_demos']} demos (expert success {100 * summary['expert_success_rate']:.1f}% "
           f"over {summary['expert_attempts']} episodes) -> {out}")
     return summary
@@ -412,7 +425,7 @@ def _demos_or_collect(args, path: str, n_demos: int, perturbation: str = "none",
         preset = lookup(PRESETS, args.preset, "preset")
         env = _env(args.task, args.backend, args.image_size or preset.image_size)
         summary = collect_demos(env, path, n_demos, batch_size=min(preset.collect_batch, max(n_demos, 10)),
-                                noise_std=args.expert_noise, perturbation=perturbation,
+                                noise_std=_expert_noise(args), perturbation=perturbation,
                                 perturbation_seed=perturbation_seed)
         print(f"collected {summary['n_demos']} demos under {perturbation!r} -> {path}")
     return read_demos(path)
@@ -565,8 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--run-dir", default=run_dir_default, help="where outputs go")
         sp.add_argument("--image-size", type=int, default=None)
         sp.add_argument("--encoder", default="hash", help="instruction encoder")
-        sp.add_argument("--expert-noise", type=float, default=0.05,
-                        help="std of the noise added to executed expert motions while collecting (labels stay clean)")
+        sp.add_argument("--expert-noise", type=float, default=None,
+                        help="std of the noise added to executed expert motions while collecting (labels stay "
+                             f"clean; default {TASK_EXPERT_NOISE}, with collect --suite {SUITE_EXPERT_NOISE})")
 
     sp = sub.add_parser("collect", help="collect expert demonstrations as LIBERO HDF5")
     common(sp)

@@ -270,7 +270,7 @@ def _suite_tasks(suites: Sequence[str], only: Sequence[str] | None) -> list[tupl
 
 def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_demos: int = 50, *,
                   backend: str = "c", image_size: int = 128, batch_worlds: int = SUITE_BATCH_WORLDS,
-                  noise_std: float = 0.05, seed: int = 0, tasks: Sequence[str] | None = None,
+                  noise_std: float = 0.02, seed: int = 0, tasks: Sequence[str] | None = None,
                   max_steps: int | None = None, max_attempts: int | None = None, progress: bool = True) -> dict:
     """Collects `n_demos` successful expert demos of every task of `suites` (a name, a comma list
     or a sequence) into `out_dir`: one HDF5 per task (`suite_demo_path`) and `manifest.json`.

@@ -51,10 +51,10 @@ baseline() {
 }
 for step in "$@"; do
     case "$step" in
-      expert) timeout "${EXPERT_S:-540}" bash -c "$(declare -f arvla expert); expert" ;;
-      expert_norender) timeout "${EXPERT_S:-540}" bash -c "$(declare -f arvla expert_norender); expert_norender" ;;
-      policy_time) timeout "${POLICY_S:-540}" bash -c "$(declare -f policy_time); policy_time" ;;
-      baseline) timeout "${BASELINE_S:-540}" bash -c "$(declare -f arvla baseline); baseline" ;;
+      expert) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert); expert" ;;
+      expert_norender) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert_norender); expert_norender" ;;
+      policy_time) timeout "${POLICY_S:-540}" bash -o pipefail -c "$(declare -f policy_time); policy_time" ;;
+      baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
       *) echo "unknown step $step (expert, expert_norender, policy_time, baseline)"; exit 2 ;;
     esac
 done

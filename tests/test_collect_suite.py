@@ -105,7 +105,7 @@ def test_other_settings_name_the_file_and_the_setting(collected):
     with pytest.raises(ArvlaError,
                        match=r"libero_spatial_0_demo\.hdf5 was collected with image_size=32.*--image-size 32"):
         _collect(out, "--image-size", 64)
-    with pytest.raises(ArvlaError, match=r"n_demos=2, expert_noise_std=0\.05 but this run asks for n_demos=3, "
+    with pytest.raises(ArvlaError, match=r"n_demos=2, expert_noise_std=0\.02 but this run asks for n_demos=3, "
                                          r"expert_noise_std=0\.1"):
         _collect(out, "--n-demos", 3, "--expert-noise", 0.1)
     assert _mtimes(out) == before
