@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 # Luma weights (ITU-R BT.601) for the grey level that contrast jitter blends towards.
 _LUMA = (0.299, 0.587, 0.114)
@@ -210,8 +210,8 @@ def action_noise(key: jax.Array, actions: jax.Array, sigma: float = 0.01) -> jax
 # language paraphrases (texts on the host, choice on the device)
 
 def _default_paraphrases() -> Mapping[str, Sequence[str]]:
-    """The training paraphrases of the 40 LIBERO instructions (`envs.tasks.paraphrases.TRAIN`)."""
-    from envs.tasks.paraphrases import TRAIN
+    """The training paraphrases of the 40 LIBERO instructions (`envs.libero.tasks.paraphrases.TRAIN`)."""
+    from envs.libero.tasks.paraphrases import TRAIN
 
     return TRAIN
 

@@ -30,7 +30,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint import metadata as ocp_metadata
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 ITEMS = ("params", "opt_state", "config", "extras")
 _METADATA_FILE = "_CHECKPOINT_METADATA"

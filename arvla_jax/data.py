@@ -36,8 +36,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.fileio import atomic_write
-from arvla_jax.errors import ArvlaError
+from envs.fileio import atomic_write
+from envs.env import proprio_from_obs
+from envs.errors import ArvlaError
 
 FORMAT_VERSION = 1
 # Measured on 50 demos x 200 steps of two 128x128 cameras from envs.render (984 MB raw): level 1
@@ -406,19 +407,6 @@ def resolve_demo_paths(spec: str | os.PathLike) -> list[Path]:
 
 # ---------------------------------------------------------------------------------------------
 # Training-side arrays
-
-
-def proprio_from_obs(ee_pos, ee_ori, gripper_states):
-    """The proprio vector [..., 8]: ee_pos 3, ee_ori quaternion (x, y, z, w) 4, gripper width 1.
-
-    The width is |q_left| + |q_right|: our Franka's fingers both range 0..0.04 m, robosuite's
-    range 0..0.04 and -0.04..0, and this is the opening in either convention. Works on NumPy and
-    JAX arrays (and under jit); returns the same kind of array as its inputs, in float32.
-    """
-    xp = jnp if any(isinstance(a, jax.Array) for a in (ee_pos, ee_ori, gripper_states)) else np
-    width = xp.sum(xp.abs(gripper_states), axis=-1, keepdims=True)
-    parts = [xp.asarray(ee_pos, dtype=xp.float32), xp.asarray(ee_ori, dtype=xp.float32), width.astype(xp.float32)]
-    return xp.concatenate(parts, axis=-1)
 
 
 class WindowedDataset(NamedTuple):

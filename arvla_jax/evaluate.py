@@ -16,8 +16,8 @@ import numpy as np
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
-from arvla_jax.errors import ArvlaError
-from arvla_jax.fileio import atomic_write
+from envs.errors import ArvlaError
+from envs.fileio import atomic_write, write_json
 
 CAMERA_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
 
@@ -42,7 +42,7 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
     """
     n_frames = policy_cfg.n_frames if policy_cfg is not None else 1
     if expert:
-        from envs.experts import expert_init, expert_step, task_expert
+        from envs.libero.experts import expert_init, expert_step, task_expert
         e_cfg, e_plans = task_expert(env)
 
     def one_world(params, stats, lang_emb, task_id, init_index, render_params, qpos):
@@ -144,12 +144,6 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_json(path: str, payload) -> None:
-    with atomic_write(path) as tmp:
-        with open(tmp, "w") as f:
-            json.dump(payload, f, indent=2)
-
-
 def timed(fn, *args):
     """Runs fn, blocks on its result, returns (result, seconds)."""
     t0 = time.perf_counter()
@@ -209,7 +203,7 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                    batch_worlds: int | None = None) -> dict:
     """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
 
-    Each scene of the suite (envs.suites) is one compiled rollout over all (condition, task,
+    Each scene of the suite (envs.libero.suites) is one compiled rollout over all (condition, task,
     episode) worlds of its tasks: within a condition, world k runs task k // n_episodes from
     initial state k % n_episodes. `conditions` are `envs.perturb` perturbations; each gets its
     own looks, initial states or instruction rows per world, all arguments of the same program,
@@ -224,8 +218,8 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     "videos": {task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])}}.
     """
     from envs import perturb
-    from envs.libero_env import EnvConfig, LiberoEnv
-    from envs.suites import get_suite, suite_tasks
+    from envs.libero.env import EnvConfig, LiberoEnv
+    from envs.libero.suites import get_suite, suite_tasks
 
     spec = get_suite(suite)
     steps = spec.max_steps if max_steps is None else max_steps

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import nn
-from arvla_jax.errors import ArvlaError, lookup
+from envs.errors import ArvlaError, lookup
 
 # pi0's tau distribution in this convention: tau = s (1 - x), x ~ Beta(1.5, 1), s = 0.999, which
 # puts more weight on the noisy end (tau near 0) and never trains exactly at the data end

@@ -17,7 +17,7 @@ from typing import Callable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from arvla_jax.errors import ArvlaError, lookup
+from envs.errors import ArvlaError, lookup
 
 _WORD = re.compile(r"[a-z0-9]+")
 # words in nearly every instruction; at full weight they pull unrelated instructions together

@@ -78,7 +78,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import nn
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 from arvla_jax.optim import EmptyState, GradientTransformation
 
 PyTree = Any

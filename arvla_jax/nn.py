@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 import jax
 import jax.numpy as jnp
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 Params = dict
 Activation = Callable[[jax.Array], jax.Array]

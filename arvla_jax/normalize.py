@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 LIBERO_PASSTHROUGH = (6,)  # gripper command of a 7-D LIBERO action, already ±1
 

@@ -16,7 +16,7 @@ from typing import Any, Callable, NamedTuple, Union
 import jax
 import jax.numpy as jnp
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 PyTree = Any
 Schedule = Callable[[jax.Array], jax.Array]  # int step count [] -> scalar value []

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import flow, nn
-from arvla_jax.errors import ArvlaError, lookup
+from envs.errors import ArvlaError, lookup
 
 ACTION_DIM = 7  # pos 3 + axis-angle rot 3 + gripper 1
 POS, ROT, GRIP = slice(0, 3), slice(3, 6), slice(6, 7)

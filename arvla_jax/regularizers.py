@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from arvla_jax import nn
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 _EXACT = jax.lax.Precision.HIGHEST  # full float32 matmuls (no TF32/bf16 passes on GPUs) for the projections
 TERMS = ("infonce", "consist", "temporal")  # the keys `total_loss` accepts in `terms`

@@ -75,8 +75,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from arvla_jax.errors import ArvlaError
-from arvla_jax.fileio import atomic_write
+from envs.errors import ArvlaError
+from envs.fileio import atomic_write
 
 DTW_COSTS = ("euclidean", "sqeuclidean_sqrt", "cityblock")
 DTW_METHODS = ("wavefront", "rows")

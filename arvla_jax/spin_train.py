@@ -42,7 +42,7 @@ from arvla_jax import policy as policy_lib
 from arvla_jax import regularizers as reg_lib
 from arvla_jax import spectral
 from arvla_jax.data import sample_batch
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 
 @dataclasses.dataclass(frozen=True)

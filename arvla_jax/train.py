@@ -21,7 +21,7 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax.data import make_windowed_dataset
-from arvla_jax.evaluate import write_json
+from envs.fileio import write_json
 
 
 @dataclasses.dataclass(frozen=True)

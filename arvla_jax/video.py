@@ -10,8 +10,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from arvla_jax.fileio import atomic_write
-from arvla_jax.errors import ArvlaError
+from envs.fileio import atomic_write
+from envs.errors import ArvlaError
 
 CAPTION_HEIGHT = 14  # px of caption strip above each tile at scale 1
 

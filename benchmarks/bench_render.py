@@ -4,7 +4,7 @@
 
 The scene is a floor, a table and `--objects` primitives of every supported type on free bodies,
 seen by two cameras (a fixed agentview and one on a moving body), or, with `--scene project`,
-the project scene from envs.scene.build_scene (cameras agentview and eye_in_hand). Each world
+the project scene from envs.libero.scene.build_scene (cameras agentview and eye_in_hand). Each world
 gets its own random object poses. Compilation is timed on its own through `.lower().compile()`,
 then a burn-in call, then `--iters` timed calls each ended by `block_until_ready`.
 """
@@ -118,7 +118,7 @@ def main():
     ap.add_argument("--iters", type=int, default=5, help="timed calls per result")
     args = ap.parse_args()
     if args.scene == "project":
-        from envs.scene import build_scene
+        from envs.libero.scene import build_scene
 
         model, _ = build_scene()
         cameras = ["agentview", "eye_in_hand"]

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from envs import perturb
-from envs.libero_env import EnvConfig, LiberoEnv
+from envs.libero.env import EnvConfig, LiberoEnv
 
 TASKS = ("libero_spatial/0", "libero_object/3", "libero_goal/5", "libero_10/3")
 CONDITIONS = ("none", "light", "color", "camera", "distractor")

@@ -1,7 +1,7 @@
 """Extra distractor objects: the "distractor" perturbation of `envs.perturb`.
 
 At reset, up to `N_DISTRACTORS` objects that the task does not use -- its parked objects and the
-scene's spares (`envs.suites.SceneSpec.distractors`) -- are moved from their parking slots onto
+scene's spares (`envs.libero.suites.SceneSpec.distractors`) -- are moved from their parking slots onto
 free spots of the table in front of the robot that the agentview camera sees. Nothing else changes: the task's own objects,
 the fixtures and the articulations keep their stored initial state, the goal and the compiled
 model are the same, so one compiled rollout serves every condition.
@@ -21,7 +21,7 @@ import zlib
 import mujoco
 import numpy as np
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 N_DISTRACTORS = 3        # objects brought onto the table per episode (fewer if the pool is smaller)
 CLEARANCE_M = 0.03       # between a distractor's footprint and anything already there
@@ -36,7 +36,7 @@ VIEW_MARGIN = 0.15       # a spot's centre is this fraction of the half-image in
 
 def distractor_pool(env, task_index: int) -> tuple[str, ...]:
     """Objects task `task_index` of `env` can be cluttered with: its parked objects, then the spares."""
-    from envs.suites import get_scene
+    from envs.libero.suites import get_scene
 
     spec = get_scene(env.tasks[task_index].scene)
     used = set(env.tasks[task_index].objects)
@@ -44,7 +44,7 @@ def distractor_pool(env, task_index: int) -> tuple[str, ...]:
 
 
 def _region(env) -> tuple[tuple[float, float], tuple[float, float]]:
-    from envs import scene as scene_lib
+    from envs.libero import scene as scene_lib
 
     arena = scene_lib.ARENAS[env.scene.arena]
     cx, cy = arena.table_center_xy
@@ -59,7 +59,7 @@ def _region(env) -> tuple[tuple[float, float], tuple[float, float]]:
 
 def _obstacles(env, d: mujoco.MjData, task_index: int):
     """(circles [(xy, r)], fixture footprints, region rectangles [(lo, hi)]) of the current state."""
-    from envs.tasks.init_states import fixture_footprint, footprint_radius
+    from envs.libero.tasks.init_states import fixture_footprint, footprint_radius
 
     m = env.mj_model
     info = env.scene
@@ -97,7 +97,7 @@ def cluttered_qpos(env, task_index: int, qpos: np.ndarray, rng: np.random.Genera
     if not pool:
         raise ArvlaError(f"task {env.tasks[task_index].name!r} has no object to use as a distractor "
                          "(its scene parks none and holds no spares)")
-    from envs.tasks.init_states import footprint_radius
+    from envs.libero.tasks.init_states import footprint_radius
 
     d = mujoco.MjData(m)
     d.qpos[:] = qpos

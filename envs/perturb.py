@@ -3,7 +3,7 @@
 A render perturbation maps one world's `RenderParams` to a perturbed copy, drawn from a key;
 `render_params_for(env, name, n, seed)` draws one per episode (episode i always gets the same
 draw for a given seed), so `evaluate`'s rollout renders every world with its own look. A language
-perturbation swaps the instruction for one of its paraphrases (`envs.tasks.paraphrases`).
+perturbation swaps the instruction for one of its paraphrases (`envs.libero.tasks.paraphrases`).
 
 | name        | what changes (per episode)                                                        |
 |-------------|-----------------------------------------------------------------------------------|
@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.errors import lookup
+from envs.errors import lookup
 from envs.render import RenderParams
 
 CAMERA_SHIFT_M = 0.02  # camera pose jitter: translation magnitude
@@ -153,7 +153,7 @@ def instruction_for(instruction: str, name: str, seed: int = 0) -> str:
     pert = get_perturbation(name)
     if pert.kind != "language":
         return instruction
-    from envs.tasks.paraphrases import paraphrases_of
+    from envs.libero.tasks.paraphrases import paraphrases_of
 
     options = paraphrases_of(instruction)
     return options[np.random.default_rng(seed).integers(len(options))]

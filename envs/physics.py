@@ -31,7 +31,7 @@ import mujoco.rollout
 import numpy as np
 from mujoco import mjx
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 BACKENDS = ("c", "mjx")
 

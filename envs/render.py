@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 # MuJoCo's default geom colour; a geom left at it takes its material's colour instead.
 _MJ_DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from arvla_jax import ablation, lora as lora_lib, spin_train
+from arvla_jax import lora as lora_lib, spin_train
+from arvla_jax.experiments import ablation
 from arvla_jax import policy as policy_lib
 from arvla_jax.policy import ARVLATConfig
 
@@ -82,7 +83,7 @@ def test_spectral_lora_keeps_the_head_update_in_the_action_subspace():
 def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
     import json
 
-    from arvla_jax.errors import ArvlaError
+    from envs.errors import ArvlaError
 
     for row, seed, cond, rate in [("full", 0, "none", 0.5), ("full", 1, "none", 0.7), ("no_reg", 0, "none", 0.3),
                                   ("full", 0, "color", 0.1)]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import augment
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 H, W = 16, 20
 
@@ -136,7 +136,7 @@ def test_action_noise_statistics():
 
 def test_paraphrase_table_and_draws():
     base = "pick up the black bowl between the plate and the ramekin and place it on the plate"
-    from envs.tasks.paraphrases import TRAIN
+    from envs.libero.tasks.paraphrases import TRAIN
 
     assert len(TRAIN[base]) == 3
     other = "open the top drawer"

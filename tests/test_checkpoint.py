@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import checkpoint as ckpt
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 REPO = Path(__file__).resolve().parents[1]
 

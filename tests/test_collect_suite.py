@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from arvla_jax import cli
-from arvla_jax.collect import MANIFEST, collect_suite, suite_demo_path
+from arvla_jax.experiments.collect import MANIFEST, collect_suite, suite_demo_path
 from arvla_jax.data import Episode, read_demos, write_demos
-from arvla_jax.errors import ArvlaError
-from envs.suites import suite_tasks
-from envs.tasks import get_task
+from envs.errors import ArvlaError
+from envs.libero.suites import suite_tasks
+from envs.libero.tasks import get_task
 
 SUITE = "libero_spatial"
 N_DEMOS = 2

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from arvla_jax import data
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
+from envs.env import proprio_from_obs
 
 H = W = 8
 ENV_ARGS = {"env_name": "Libero_Tabletop_Manipulation", "type": 1, "env_kwargs": {"camera_heights": H, "control_freq": 20}}
@@ -126,7 +127,7 @@ def test_reads_libero_style_axis_angle_and_float64(tmp_path):
     want = np.concatenate([axis * np.sin(angle / 2)[:, None], np.cos(angle / 2)[:, None]], axis=1)
     np.testing.assert_allclose(ep.ee_ori, want, atol=1e-7)
     # robosuite's fingers have opposite signs; the width is still the opening
-    np.testing.assert_allclose(data.proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states)[:, 7], 0.08, rtol=1e-6)
+    np.testing.assert_allclose(proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states)[:, 7], 0.08, rtol=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -217,8 +218,8 @@ def test_write_rejects_length_mismatch(tmp_path, episodes):
 
 def test_proprio_numpy_and_jax_agree(episodes):
     ep = episodes[0]
-    p_np = data.proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states)
-    p_jx = jax.jit(data.proprio_from_obs)(jnp.asarray(ep.ee_pos), jnp.asarray(ep.ee_ori), jnp.asarray(ep.gripper_states))
+    p_np = proprio_from_obs(ep.ee_pos, ep.ee_ori, ep.gripper_states)
+    p_jx = jax.jit(proprio_from_obs)(jnp.asarray(ep.ee_pos), jnp.asarray(ep.ee_ori), jnp.asarray(ep.gripper_states))
     assert isinstance(p_np, np.ndarray) and p_np.shape == (5, 8) and p_np.dtype == np.float32
     assert isinstance(p_jx, jax.Array)
     np.testing.assert_allclose(np.asarray(p_jx), p_np, rtol=1e-6)

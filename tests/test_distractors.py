@@ -10,13 +10,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 from envs import distractors as dis
 from envs import perturb
-from envs.libero_env import EnvConfig, LiberoEnv
-from envs.suites import get_scene, suite_tasks
-from envs.tasks.base import init_state_path, load_init_states
-from envs.tasks.init_states import footprint_radius
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.suites import get_scene, suite_tasks
+from envs.libero.tasks.base import init_state_path, load_init_states
+from envs.libero.tasks.init_states import footprint_radius
 
 SCENES = [("libero_spatial", None, 0), ("libero_object", None, 3), ("libero_goal", None, 5),
           ("libero_10", "libero_10/kitchen", 1), ("libero_10", "libero_10/living_room", 2),

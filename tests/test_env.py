@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_training
 
-from arvla_jax.collect import make_collect_fn, trajectories_to_episodes
+from arvla_jax.experiments.collect import make_collect_fn, trajectories_to_episodes
 from arvla_jax.data import read_demos, write_demos
-from arvla_jax.errors import ArvlaError
-from envs import predicates
-from envs.experts import expert_for_task
-from envs.libero_env import EnvConfig, LiberoEnv, make_env
-from envs.tasks import TASKS, get_task
+from envs.errors import ArvlaError
+from envs.libero import predicates
+from envs.libero.experts import expert_for_task
+from envs.libero.env import EnvConfig, LiberoEnv, make_env
+from envs.libero.tasks import TASKS, get_task
 
 IMAGE = 32
 

@@ -9,10 +9,10 @@ import pytest
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
-from arvla_jax.collect import make_collect_fn
-from arvla_jax.errors import ArvlaError
+from arvla_jax.experiments.collect import make_collect_fn
+from envs.errors import ArvlaError
 from arvla_jax.evaluate import format_table, make_policy_rollout, summarize
-from envs.libero_env import EnvConfig, LiberoEnv
+from envs.libero.env import EnvConfig, LiberoEnv
 
 IMAGE = 32
 CFG = dataclasses.replace(policy_lib.ARVLATConfig.tiny(), image_size=IMAGE, vision_pool="spatial_softmax")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import flow, optim, policy
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 CFG = flow.FlowHeadConfig.tiny()
 

@@ -1,5 +1,5 @@
-"""HeteroMotion on the SO-101 (envs/so101_scene.py, envs/tasks/heteromotion.py, envs/so101_env.py,
-envs/so101_experts.py): the shared scene, the task registry with the paper's instructions, the seeded
+"""HeteroMotion on the SO-101 (envs/so101/scene.py, envs/so101/tasks.py, envs/so101/env.py,
+envs/so101/experts.py): the shared scene, the task registry with the paper's instructions, the seeded
 initial states, every success predicate and the paper's partial-credit scorers on hand-built states
 on both sides of their thresholds, the env's action modes, and the scripted experts on a few initial
 states (MuJoCo C)."""
@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 from envs import physics as phys_lib
 from envs import render as render_lib
-from envs import so101
-from envs import so101_experts as ex
-from envs import so101_scene as sc
-from envs.so101_env import STATE_NAMES, So101Env, So101EnvConfig
-from envs.tasks import heteromotion as hm
+from envs.so101 import robot as so101
+from envs.so101 import experts as ex
+from envs.so101 import scene as sc
+from envs.so101.env import STATE_NAMES, So101Env, So101EnvConfig
+from envs.so101 import tasks as hm
 
 TABLE_Z = sc.TABLE_TOP_Z
 

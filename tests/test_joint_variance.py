@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from arvla_jax import joint_variance as jv
-from arvla_jax.errors import ArvlaError
+from arvla_jax.experiments import joint_variance as jv
+from envs.errors import ArvlaError
 
 
 def test_variance_matches_a_float64_reference_on_resampled_time():

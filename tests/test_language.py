@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import language
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 INSTRUCTIONS = [
     "put the black bowl on the plate",

@@ -1,6 +1,6 @@
 """The 40 LIBERO tasks as data: registry order, exact instructions and goals (facts C.1), stored
 initial states (deterministic, inside their placements, LIBERO's articulation ranges), and the
-traced goal table against `envs.predicates.goal_holds` on hand-built states.
+traced goal table against `envs.libero.predicates.goal_holds` on hand-built states.
 
 No MJX here, and only eager jnp (no rollouts): the experts are tested in tests/test_suites.py.
 """
@@ -15,14 +15,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from arvla_jax.errors import ArvlaError
-from envs import predicates as P
+from envs.errors import ArvlaError
+from envs.libero import predicates as P
 from envs.physics import PhysState
-from envs.suites import build_suite_scene, suite_tasks
-from envs.tasks import TASKS, get_task
-from envs.tasks import goal_table as G
-from envs.tasks import init_states as I
-from envs.tasks.base import load_init_states, spare_columns
+from envs.libero.suites import build_suite_scene, suite_tasks
+from envs.libero.tasks import TASKS, get_task
+from envs.libero.tasks import goal_table as G
+from envs.libero.tasks import init_states as I
+from envs.libero.tasks.base import load_init_states, spare_columns
 
 # facts C.1: task.language (the string fed to policies) and the goal, in LIBERO's order
 BOWL = "akita_black_bowl_1"
@@ -136,7 +136,7 @@ def test_stored_states_satisfy_placements_articulations_and_parking(name):
     joints = I.articulated_joints(m, fixtures)
     overrides = dict(task.articulation)
     goal = P.resolve_goal(m, task.goal)
-    from envs.suites import get_scene, parking_slot
+    from envs.libero.suites import get_scene, parking_slot
     for q in qpos[:CHECKED_STATES]:
         d.qpos[:] = q
         mujoco.mj_forward(m, d)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import lora, optim, policy
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 # smaller than ARVLATConfig.tiny() so the grad functions compile quickly on a shared CPU
 CFG = dataclasses.replace(

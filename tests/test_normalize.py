@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import normalize as nz
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 
 def _libero_like_actions(n=2000, seed=0):

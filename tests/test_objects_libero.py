@@ -15,10 +15,10 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver
 
-from arvla_jax.errors import ArvlaError
-from envs import objects as objects_lib
-from envs import predicates as P
-from envs import scene as scene_lib
+from envs.errors import ArvlaError
+from envs.libero import objects as objects_lib
+from envs.libero import predicates as P
+from envs.libero import scene as scene_lib
 from envs.physics import PhysState
 
 FIXTURES = ("wooden_cabinet", "white_cabinet", "flat_stove", "microwave", "wine_rack", "desk_caddy")

@@ -13,7 +13,7 @@ import optax
 import pytest
 
 from arvla_jax import optim
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 RTOL = 1e-6
 

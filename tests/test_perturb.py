@@ -6,11 +6,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 from envs import perturb
 from envs import render as render_lib
-from envs.libero_env import EnvConfig, LiberoEnv
-from envs.tasks.paraphrases import HELD_OUT, TRAIN, paraphrases_of
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.tasks.paraphrases import HELD_OUT, TRAIN, paraphrases_of
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from envs import physics as P
-from envs.scene import build_scene
+from envs.libero.scene import build_scene
 
 N_STEPS = 50
 N_SUB = 10

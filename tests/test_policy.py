@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import optim, policy
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 CFG = policy.ARVLATConfig.tiny()
 B = 4

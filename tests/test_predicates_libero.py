@@ -15,9 +15,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from arvla_jax.errors import ArvlaError
-from envs import objects as objects_lib
-from envs import predicates as P
+from envs.errors import ArvlaError
+from envs.libero import objects as objects_lib
+from envs.libero import predicates as P
 from envs.physics import PhysState
 
 EPS = 1e-4
@@ -246,7 +246,7 @@ def test_thresholds_are_libero_s():
 # goal_holds and jit
 
 MIXED_GOAL = (
-    ("on", A, B),                                      # the format envs/libero_env.py builds
+    ("on", A, B),                                      # the format envs/libero/env.py builds
     ("in", A, SITE, (0.05, 0.05, 0.05)),
     ("open", DRAWERS, -0.14, True),
     ("turnon", (6,), 0.5),

@@ -9,8 +9,8 @@ from statistics import NormalDist
 import numpy as np
 import pytest
 
-from arvla_jax import pretrain_scale as ps
-from arvla_jax import so101_data as sd
+from arvla_jax.experiments import pretrain_scale as ps
+from arvla_jax.experiments import so101_collect as sd
 from arvla_jax.data import read_demos
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import regularizers as reg
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 B, T, D_ACT, K = 5, 6, 3, 4
 RTOL = 1e-5

@@ -181,7 +181,7 @@ def test_parity_with_mujoco_renderer(scene):
 
 
 def test_parity_on_project_scene():
-    from envs.scene import build_scene
+    from envs.libero.scene import build_scene
 
     model, info = build_scene()
     data = mujoco.MjData(model)

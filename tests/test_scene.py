@@ -13,10 +13,10 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver
 
-from arvla_jax.errors import ArvlaError
-from envs import objects as objects_lib
-from envs import scene as scene_lib
-from envs.scene import LIBERO_SPATIAL_OBJECTS, build_scene
+from envs.errors import ArvlaError
+from envs.libero import objects as objects_lib
+from envs.libero import scene as scene_lib
+from envs.libero.scene import LIBERO_SPATIAL_OBJECTS, build_scene
 
 MOVABLE = ("akita_black_bowl_1", "akita_black_bowl_2", "plate_1", "glazed_rim_porcelain_ramekin_1", "cookies_1")
 FIXTURES = ("wooden_cabinet_1", "flat_stove_1")

@@ -1,4 +1,4 @@
-"""SO-101 MJCF and envs.so101: kinematics against a float64 NumPy chain (facts A.3/A.4), model
+"""SO-101 MJCF and envs.so101.robot: kinematics against a float64 NumPy chain (facts A.3/A.4), model
 structure (A.3-A.5), LeRobot normalisation (A.8), the delta-EE IK step, and holding a pose."""
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from arvla_jax.errors import ArvlaError
-from envs import so101
+from envs.errors import ArvlaError
+from envs.so101 import robot as so101
 
 NAMES = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"]
 
-# Facts A.3, written out again here so the reference does not share code with envs/so101.py:
+# Facts A.3, written out again here so the reference does not share code with envs/so101/robot.py:
 # (pos in parent m, quat w x y z as written) per arm joint body; joint = hinge about local z.
 CHAIN = (
     ((0.0388353, 0.0, 0.0624), (0.0, 0.0, -1.0, 0.0)),

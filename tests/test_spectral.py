@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import pytest
 
 from arvla_jax import spectral as sp
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 DTW_STATIC = ("radius", "cost", "method", "max_len_diff")
 dtw = jax.jit(sp.dtw_distance, static_argnames=DTW_STATIC)  # one compile per shape and band, not per op

@@ -11,7 +11,7 @@ from arvla_jax import augment, optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import spin_train
 from arvla_jax.data import Episode, make_windowed_dataset
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ARVLATConfig
 from arvla_jax.train import TrainConfig, load_policy, train

@@ -1,4 +1,4 @@
-"""Suite scenes (envs.suites): every model builds, runs in MuJoCo C and passes mjx.put_model (no
+"""Suite scenes (envs.libero.suites): every model builds, runs in MuJoCo C and passes mjx.put_model (no
 jit); the arenas of facts C.3; parked objects out of both cameras' view and out of contact; the
 suite rollout (one compiled program per scene, a task per world) with the scripted experts on two
 initial states of a few tasks per suite; the CLI's suite commands.
@@ -19,11 +19,11 @@ from mujoco import mjx
 
 from arvla_jax import cli
 from arvla_jax.evaluate import format_suite_table, make_suite_rollout
-from envs import scene as scene_lib
-from envs.libero_env import EnvConfig, LiberoEnv
-from envs.suites import SCENES, SUITES, build_suite_scene, get_scene, parking_slot, suite_tasks
-from envs.tasks import TASKS, get_task
-from envs.tasks.base import load_init_states
+from envs.libero import scene as scene_lib
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.suites import SCENES, SUITES, build_suite_scene, get_scene, parking_slot, suite_tasks
+from envs.libero.tasks import TASKS, get_task
+from envs.libero.tasks.base import load_init_states
 
 SCENE_NAMES = sorted(SCENES)
 
@@ -194,7 +194,7 @@ def test_view_extent_is_pinned_against_parking(models):
 # ------------------------------------------------------------------------------------------------
 # suite rollout with the experts: one program per scene, a task per world
 
-EXPERT_TASKS = {   # per scene (one program each): tasks whose experts work (envs/tasks/EXPERTS.md)
+EXPERT_TASKS = {   # per scene (one program each): tasks whose experts work (envs/libero/tasks/EXPERTS.md)
     "libero_spatial": (0, 4, 7, 9),
     "libero_object": (2, 7),
     "libero_goal": (0, 3, 7, 8),
@@ -268,7 +268,7 @@ def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path,
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
     stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
                                  passthrough=np.zeros(7, bool))
-    from envs.tasks.paraphrases import HELD_OUT
+    from envs.libero.tasks.paraphrases import HELD_OUT
 
     args = types.SimpleNamespace(suite="libero_goal", preset="tiny", episodes=1, backend="c", video=1,
                                  run_dir=str(tmp_path), perturb="none,distractor,paraphrase", perturb_seed=0,

@@ -11,8 +11,8 @@ import jax
 import numpy as np
 import pytest
 
-from envs.experts import expert_init, expert_step, task_expert
-from envs.libero_env import EnvConfig, LiberoEnv
+from envs.libero.experts import expert_init, expert_step, task_expert
+from envs.libero.env import EnvConfig, LiberoEnv
 
 TASK = "libero_spatial/0"
 STEPS = 90

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from arvla_jax.data import Episode
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ARVLATConfig
 from arvla_jax.train import TrainConfig, load_policy, train

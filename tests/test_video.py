@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import video
-from arvla_jax.errors import ArvlaError
+from envs.errors import ArvlaError
 
 
 def moving_square(t: int, h: int, w: int, color=(220, 60, 30)) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""Drivers that compose the library: collection, ablation, pretraining-scale, joint variance, benchmarks."""

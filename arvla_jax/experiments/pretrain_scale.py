@@ -1,0 +1,375 @@
+"""Pretraining-scale study on the SO-101 (HeteroMotion, section 3.2 / Table 1).
+
+ARVLAT (6 joint targets out, 6 joint positions in, proprio="joints") is pretrained on 0 / 10 /
+25 / 50 / 100 % of the 15 Table-2 task demos (0 % = no pretraining, fine-tuning starts from a
+random init), then each variant is fine-tuned on each downstream task's demos and evaluated in
+closed loop in So101Env over the task's initial states with the env's partial-credit `score`
+(0 / 0.5 / 1 for pick-and-place and stacking, quarters for sorting). Protocol choices:
+
+  * subsets: fraction f takes round(f x n) demos of EVERY pretraining task (at least one), drawn
+    by a seeded permutation: uniform within a task and every task kept (the paper's "sampled
+    uniformly and maintained task diversity");
+  * pretraining steps are proportional to the subset (equal epochs): round(f x pretrain_steps);
+    fine-tuning is a fixed `finetune_steps` for every variant (the paper's 20k for adaptation);
+  * fine-tuning starts from the pretrained weights with a fresh optimizer, action normalisation
+    refitted on the fine-tuning demos;
+  * the SO-101's 4:3 frames are letterboxed to a square and resized to the policy's image size
+    (`square_frames`), identically in training and in the rollout.
+
+Reported: the mean per-episode score per (variant, task) in %, with a 95 % confidence interval
+from the normal approximation of the mean, mean +- 1.96 x s / sqrt(n) (s: sample standard
+deviation, ddof = 1, of the n per-episode scores); the Average column is the mean of the task
+means with half-width 1.96 x sqrt(sum_i s_i^2 / n_i) / n_tasks (independent tasks).
+
+Every run is resumable: a finished training run is recognised by its checkpoint at the final
+step, a finished evaluation by its JSON (`<out>/eval/<variant>__<task>.json`), and is skipped.
+
+Full run (GPU; demos from `arvla so101-collect --tasks all --n-demos 50 --out data/so101`):
+
+    arvla pretrain-scale --demos data/so101 --out runs/pretrain_scale --preset default \\
+        --fractions 0,0.1,0.25,0.5,1 --pretrain-steps 20000 --finetune-steps 20000 --episodes 50 \\
+        --backend mjx
+
+Outputs: `<out>/pretrain_scale.json` and `<out>/pretrain_scale.md` (Table 1 layout).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from arvla_jax import checkpoint as ckpt_lib
+from arvla_jax import normalize as norm_lib
+from arvla_jax import policy as policy_lib
+from envs.errors import ArvlaError
+from envs.so101 import tasks as hm
+
+Z_95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
+COLUMN_TITLES = {"pick_place_cup": "Pick and Place", "stack_blocks": "Stacking", "sort_blocks": "Sorting"}
+CAMERAS = ("top", "side")  # -> policy camera slots 0, 1 (agentview_rgb, eye_in_hand_rgb in the demo files)
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainScaleConfig:
+    fractions: tuple[float, ...] = (0.0, 0.1, 0.25, 0.5, 1.0)  # shares of the pretraining demos
+    pretrain_tasks: tuple[str, ...] = hm.TABLE2_TASKS  # the 15 HeteroMotion tasks
+    downstream_tasks: tuple[str, ...] = hm.DOWNSTREAM_TASKS  # fine-tune + evaluate each
+    pretrain_steps: int = 20_000  # optimizer steps at 100 %; fraction f gets round(f x this)
+    finetune_steps: int = 20_000  # per (variant, downstream task)
+    batch_size: int = 64  # windows per step
+    learning_rate: float = 3e-4  # peak AdamW rate, both stages
+    n_finetune_demos: int = 50  # demos of the downstream task used for fine-tuning
+    eval_episodes: int = 50  # initial states 0..n-1 of the task's table
+    policy: str = "default"  # "default" or "tiny" ARVLATConfig
+    encoder: str = "hash"  # instruction encoder
+    backend: str = "c"  # So101Env physics for evaluation: "c" (CPU) or "mjx" (GPU)
+    seed: int = 0
+
+    @classmethod
+    def tiny(cls) -> "PretrainScaleConfig":
+        return cls(fractions=(0.0, 1.0), downstream_tasks=("pick_place_cup",), pretrain_steps=4, finetune_steps=3,
+                   batch_size=4, n_finetune_demos=2, eval_episodes=2, policy="tiny")
+
+
+def policy_config(cfg: PretrainScaleConfig) -> policy_lib.ARVLATConfig:
+    base = policy_lib.ARVLATConfig.tiny() if cfg.policy == "tiny" else policy_lib.ARVLATConfig()
+    return dataclasses.replace(base, action_dim=6, proprio_dim=6, n_cameras=2)
+
+
+def variant_name(fraction: float) -> str:
+    return f"pt{int(round(100 * fraction)):03d}"
+
+
+# ------------------------------------------------------------------------------------ statistics
+
+
+def mean_ci95(scores) -> dict:
+    """Mean of per-episode scores and its 95 % normal-approximation interval (ddof = 1)."""
+    x = np.asarray(scores, np.float64)
+    if x.size == 0:
+        raise ArvlaError("mean_ci95: no scores")
+    mean = float(x.mean())
+    se = float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else 0.0
+    return {"mean": mean, "se": se, "ci_low": mean - Z_95 * se, "ci_high": mean + Z_95 * se, "n": int(x.size)}
+
+
+def average_ci95(cells: list[dict]) -> dict:
+    """Mean of task means; half-width from their standard errors (independent tasks)."""
+    mean = float(np.mean([c["mean"] for c in cells]))
+    se = math.sqrt(sum(c["se"] ** 2 for c in cells)) / len(cells)
+    return {"mean": mean, "se": se, "ci_low": mean - Z_95 * se, "ci_high": mean + Z_95 * se,
+            "n": int(sum(c["n"] for c in cells))}
+
+
+def build_table(scores: dict, fractions, tasks) -> dict:
+    """scores[variant][task] = per-episode scores -> {"rows": [...], "markdown": str}."""
+    rows = []
+    for f in fractions:
+        v = variant_name(f)
+        cells = {t: mean_ci95(scores[v][t]) for t in tasks}
+        rows.append({"variant": v, "fraction": f, "cells": cells, "average": average_ci95(list(cells.values()))})
+    titles = [COLUMN_TITLES.get(t, t) for t in tasks]
+    lines = ["| Model Configuration | " + " | ".join(titles) + " | Average |",
+             "|---|" + "---|" * (len(tasks) + 1)]
+
+    def fmt(c):
+        return f"{100 * c['mean']:.1f} ± {100 * Z_95 * c['se']:.1f}"
+
+    for r in rows:
+        label = f"ARVLAT ({100 * r['fraction']:g}% Pre-trained)"
+        lines.append(f"| {label} | " + " | ".join(fmt(r["cells"][t]) for t in tasks) + f" | {fmt(r['average'])} |")
+    lines += ["", "Mean per-episode score (%, the env's partial credit) ± the 95 % CI half-width "
+              "(normal approximation, 1.96 s / sqrt(n), ddof = 1)."]
+    return {"rows": rows, "markdown": "\n".join(lines)}
+
+
+# ------------------------------------------------------------------------------------ frames
+
+
+def square_frames(images: jax.Array, size: int) -> jax.Array:
+    """uint8 [..., H, W, 3] -> uint8 [..., size, size, 3]: zero-letterboxed to a square, then resized."""
+    images = jnp.asarray(images)
+    h, w = images.shape[-3], images.shape[-2]
+    side = max(h, w)
+    pad = [(0, 0)] * (images.ndim - 3) + [((side - h) // 2, side - h - (side - h) // 2),
+                                          ((side - w) // 2, side - w - (side - w) // 2), (0, 0)]
+    images = jnp.pad(images, pad)
+    if side == size:
+        return images
+    lead = images.shape[:-3]
+    out = jax.image.resize(images.astype(jnp.float32), (*lead, size, size, 3), "bilinear")
+    return jnp.clip(jnp.round(out), 0, 255).astype(jnp.uint8)
+
+
+def squared_episodes(episodes, size: int):
+    """Host side: every episode's two camera slots through `square_frames`."""
+    _square = jax.jit(square_frames, static_argnums=1)
+    return [dataclasses.replace(e, agentview_rgb=np.asarray(_square(e.agentview_rgb, size)),
+                                eye_in_hand_rgb=np.asarray(_square(e.eye_in_hand_rgb, size))) for e in episodes]
+
+
+# ------------------------------------------------------------------------------------ data
+
+
+def load_task_demos(demo_dir: str, task: str):
+    from arvla_jax.data import read_demos
+
+    path = os.path.join(demo_dir, f"{task}.hdf5")
+    demos = read_demos(path)
+    if demos.env_args.get("robot") != "so101" or not demos.env_args.get("rendered", True):
+        raise ArvlaError(f"{path}: needs rendered SO-101 demos (env_args robot=so101, rendered=true); "
+                         f"got robot={demos.env_args.get('robot')!r}, rendered={demos.env_args.get('rendered')!r}")
+    return demos
+
+
+def subset_indices(n: int, fraction: float, seed: int, task_index: int) -> np.ndarray:
+    """round(fraction x n) demo indices (at least 1 when fraction > 0), a seeded uniform draw."""
+    if fraction <= 0:
+        return np.zeros(0, np.int64)
+    k = min(n, max(1, int(round(fraction * n))))
+    perm = np.random.default_rng([seed, task_index]).permutation(n)
+    return np.sort(perm[:k])
+
+
+# ------------------------------------------------------------------------------------ training
+
+
+def fit(run_dir: str, episodes, instructions, task_ids, *, policy_cfg, steps: int, cfg: PretrainScaleConfig,
+        encoder, init_params=None, progress: bool = True) -> dict:
+    """Behaviour cloning on `episodes` (host loop over jitted steps), from `init_params` or a
+    random init; skipped when `run_dir` holds a checkpoint at `steps`. Returns params, stats."""
+    from arvla_jax.data import make_windowed_dataset
+    from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
+
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    config = {"policy": dataclasses.asdict(policy_cfg), "steps": steps, "encoder": encoder.name,
+              "instructions": list(instructions)}
+    template = policy_lib.init(jax.random.PRNGKey(cfg.seed), policy_cfg)
+    if ckpt_lib.latest_step(ckpt_dir) == steps:
+        _, params, _, _, extras = ckpt_lib.load_checkpoint(ckpt_dir, expected_config=config, params_template=template)
+        return {"params": params, "stats": norm_lib.from_dict(extras["action_stats"]), "skipped": True}
+    train_cfg = TrainConfig(steps=steps, batch_size=cfg.batch_size, learning_rate=cfg.learning_rate,
+                            warmup_steps=min(500, max(1, steps // 10)), seed=cfg.seed)
+    actions = np.concatenate([e.actions for e in episodes], 0)
+    stats = norm_lib.fit_action_stats(actions, passthrough=())
+    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio="joints")
+    ds = jax.device_put(ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions))))
+    lang_table = jnp.asarray(encoder.encode(list(instructions)), jnp.float32)
+    optimizer = make_optimizer(train_cfg)
+    params = template if init_params is None else init_params
+    opt_state = optimizer.init(params)
+    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
+    key = jax.random.PRNGKey(cfg.seed + 1)
+    t0 = time.perf_counter()
+    loss = float("nan")
+    for step in range(steps):  # host loop over jitted steps (logs, interruptible)
+        params, opt_state, metrics = step_fn(params, opt_state, ds, lang_table, jax.random.fold_in(key, step))
+        if progress and ((step + 1) % 500 == 0 or step + 1 == steps):
+            loss = float(metrics["loss"])
+            print(f"  {os.path.basename(run_dir)} step {step + 1}/{steps} loss {loss:.4f}", flush=True)
+    loss = float(metrics["loss"])
+    if not np.isfinite(loss):
+        raise FloatingPointError(f"{run_dir}: training diverged (loss {loss})")
+    ckpt_lib.save_checkpoint(ckpt_dir, steps, params=params, opt_state=opt_state, config=config,
+                             extras={"action_stats": norm_lib.to_dict(stats), "final_loss": loss})
+    return {"params": params, "stats": stats, "skipped": False, "final_loss": loss,
+            "train_wall_s": time.perf_counter() - t0}
+
+
+# ------------------------------------------------------------------------------------ rollout
+
+
+def make_policy_rollout(env, policy_cfg, max_steps: int):
+    """`rollout(params, stats, lang_emb [Dl], init_indices [B]) -> dict` (jit at the call site).
+
+    Policy, renderer and physics of So101Env ("joint" actions) in one `lax.scan` over steps,
+    vmapped over episodes; an episode stops (its world freezes) at the first success. Returns
+    score [B] (the env's running partial credit), success [B], length [B], nan_action [B].
+    """
+    k = policy_cfg.n_frames
+
+    def frame(obs):
+        images = jnp.stack([obs[f"observation.images.{c}"] for c in CAMERAS], 0)  # (C, H, W, 3)
+        return square_frames(images, policy_cfg.image_size), obs["observation.state"]
+
+    def one_world(params, stats, lang_emb, init_index):
+        state = env.reset_to(init_index)
+        images, joints = frame(state.obs)
+        window = (jnp.repeat(images[None], k, 0), jnp.repeat(joints[None], k, 0))  # (K, C, S, S, 3), (K, 6)
+
+        def body(carry, t):
+            state, window, done, length, nan = carry
+            action_n = policy_lib.apply(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
+            action = norm_lib.denormalize(stats, action_n)  # (6,) rad
+            nan = nan | jnp.any(~jnp.isfinite(action))
+            new_state = env.step(state, jnp.nan_to_num(action))
+            state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, new_state)
+            length = jnp.where(done, length, t + 1)
+            done = done | state.info["success"]
+            im, jt = frame(state.obs)
+            window = (jnp.concatenate([window[0][1:], im[None]], 0), jnp.concatenate([window[1][1:], jt[None]], 0))
+            return (state, window, done, length, nan), None
+
+        carry0 = (state, window, jnp.bool_(False), jnp.int32(0), jnp.bool_(False))
+        (state, _, done, length, nan), _ = jax.lax.scan(body, carry0, jnp.arange(max_steps))
+        return {"score": state.info["score"], "success": done, "length": length, "nan_action": nan}
+
+    def rollout(params, stats, lang_emb, init_indices):
+        return jax.vmap(lambda i: one_world(params, stats, lang_emb, i))(init_indices)
+
+    return rollout
+
+
+def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: int, height: int,
+                   backend: str = "c"):
+    """`evaluate(params, stats) -> row` over initial states 0..n-1; the rollout is compiled once
+    (on the first call, whose row carries `compile_s`) and serves every checkpoint."""
+    from arvla_jax.experiments.so101_collect import make_env
+
+    env = make_env(task, render=True, width=width, height=height, backend=backend)
+    n = min(n_episodes, int(env.init_qpos.shape[0]))
+    lang = jnp.asarray(encoder.encode([env.task.language])[0], jnp.float32)
+    rollout = jax.jit(make_policy_rollout(env, policy_cfg, env.task.max_steps))
+    compiled = {}
+
+    def evaluate(params, stats) -> dict:
+        args = (params, stats, lang, jnp.arange(n))
+        row = {}
+        if "fn" not in compiled:
+            t0 = time.perf_counter()
+            compiled["fn"] = rollout.lower(*args).compile()
+            row["compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result = jax.device_get(jax.block_until_ready(compiled["fn"](*args)))
+        wall = time.perf_counter() - t0
+        if np.any(result["nan_action"]):
+            raise ArvlaError(f"the policy produced NaN/inf actions on {task!r}: broken checkpoint (diverged training?)")
+        scores = np.asarray(result["score"], np.float64)
+        row.update({"task": task, "episodes": n, "scores": scores.tolist(), **mean_ci95(scores),
+                    "success_rate": float(np.mean(result["success"])), "mean_length": float(np.mean(result["length"])),
+                    "wall_s": wall, "device": str(jax.devices()[0].device_kind)})
+        return row
+
+    return evaluate
+
+
+# ------------------------------------------------------------------------------------ driver
+
+
+def run(demo_dir: str, out_dir: str, cfg: PretrainScaleConfig = PretrainScaleConfig(), *,
+        progress: bool = True) -> dict:
+    """The whole study (host loop over variants and tasks); writes JSON + markdown into `out_dir`."""
+    from envs.fileio import write_json
+    from envs.fileio import atomic_write
+    from arvla_jax.language import get_encoder
+
+    policy_cfg = policy_config(cfg)
+    encoder = get_encoder(cfg.encoder, dim=policy_cfg.lang_dim)
+    os.makedirs(os.path.join(out_dir, "eval"), exist_ok=True)
+    pre = {t: load_task_demos(demo_dir, t) for t in cfg.pretrain_tasks} if any(f > 0 for f in cfg.fractions) else {}
+    down = {t: load_task_demos(demo_dir, t) for t in cfg.downstream_tasks}
+    width, height = next(iter(down.values())).env_args["image_size"]
+    pre_instructions = [pre[t].instruction for t in cfg.pretrain_tasks] if pre else []
+    scores, runs, evaluators = {}, [], {}
+    for fraction in cfg.fractions:
+        v = variant_name(fraction)
+        scores[v] = {}
+        init_params = None
+        if fraction > 0:
+            episodes, task_ids = [], []
+            for i, t in enumerate(cfg.pretrain_tasks):
+                idx = subset_indices(len(pre[t].episodes), fraction, cfg.seed, i)
+                episodes += [pre[t].episodes[j] for j in idx]
+                task_ids += [i] * len(idx)
+            steps = max(1, int(round(fraction * cfg.pretrain_steps)))
+            if progress:
+                print(f"{v}: pretraining on {len(episodes)} demos of {len(pre)} tasks, {steps} steps", flush=True)
+            out = fit(os.path.join(out_dir, v, "pretrain"), squared_episodes(episodes, policy_cfg.image_size),
+                      pre_instructions, task_ids, policy_cfg=policy_cfg, steps=steps, cfg=cfg, encoder=encoder,
+                      progress=progress)
+            init_params = out["params"]
+            runs.append({"variant": v, "stage": "pretrain", "demos": len(episodes), "steps": steps,
+                         "skipped": out["skipped"], "final_loss": out.get("final_loss")})
+        for task in cfg.downstream_tasks:
+            eval_path = os.path.join(out_dir, "eval", f"{v}__{task}.json")
+            if os.path.exists(eval_path):
+                with open(eval_path) as f:
+                    scores[v][task] = json.load(f)["scores"]
+                continue
+            demos = down[task].episodes[: cfg.n_finetune_demos]
+            if progress:
+                print(f"{v}: fine-tuning on {len(demos)} demos of {task}, {cfg.finetune_steps} steps", flush=True)
+            out = fit(os.path.join(out_dir, v, f"finetune_{task}"), squared_episodes(demos, policy_cfg.image_size),
+                      [down[task].instruction], [0] * len(demos), policy_cfg=policy_cfg, steps=cfg.finetune_steps,
+                      cfg=cfg, encoder=encoder, init_params=init_params, progress=progress)
+            runs.append({"variant": v, "stage": f"finetune_{task}", "demos": len(demos),
+                         "steps": cfg.finetune_steps, "skipped": out["skipped"], "final_loss": out.get("final_loss")})
+            if task not in evaluators:
+                evaluators[task] = make_evaluator(task, policy_cfg, encoder, cfg.eval_episodes, width=width,
+                                                  height=height, backend=cfg.backend)
+            row = evaluators[task](out["params"], out["stats"])
+            row.update(variant=v, fraction=fraction)
+            write_json(eval_path, row)
+            scores[v][task] = row["scores"]
+            if progress:
+                print(f"{v} {task}: score {100 * row['mean']:.1f} % "
+                      f"[{100 * row['ci_low']:.1f}, {100 * row['ci_high']:.1f}] over {row['episodes']} episodes",
+                      flush=True)
+    table = build_table(scores, cfg.fractions, cfg.downstream_tasks)
+    result = {"config": dataclasses.asdict(cfg), "policy": dataclasses.asdict(policy_cfg),
+              "ci_method": "normal approximation: mean +- 1.96 * std(ddof=1) / sqrt(n) of per-episode scores; "
+                           "Average: mean of task means, se = sqrt(sum se_i^2) / n_tasks",
+              "device": str(jax.devices()[0].device_kind), "rows": table["rows"], "runs": runs,
+              "scores": scores, "markdown": table["markdown"]}
+    write_json(os.path.join(out_dir, "pretrain_scale.json"), result)
+    with atomic_write(os.path.join(out_dir, "pretrain_scale.md")) as tmp:
+        with open(tmp, "w") as f:
+            f.write("# Pretraining scale (HeteroMotion Table 1 layout)\n\n" + table["markdown"] + "\n")
+    return result

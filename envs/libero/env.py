@@ -1,0 +1,199 @@
+"""LIBERO tasks on the Franka as a brax `Env`: one unbatched world, `reset(rng)` / `step(state, action)`.
+
+The env holds one compiled scene of a suite (envs.libero.suites) and one or more of its tasks: the
+usual case is one task (`EnvConfig.task`); `EnvConfig.tasks` puts several tasks of the same
+scene in one env, and each world then carries its task index in `state.info["task_index"]`,
+which picks its initial states and its goal row (a traced `envs.libero.tasks.goal_table.GoalTable`).
+
+Batching, episode limits and auto-reset come from brax's own wrappers (`VmapWrapper`,
+`EpisodeWrapper`, `AutoResetWrapper`); `make_env(..., batched=True)` applies them.
+
+Observation (a dict, images rendered in pure JAX each step):
+  agentview_rgb, eye_in_hand_rgb  uint8 [H, W, 3]
+  ee_pos [3], ee_ori [4] (x, y, z, w as robosuite's robot0_eef_quat), gripper_states [2],
+  joint_states [7], proprio [8] = ee_pos + ee_ori + gripper width
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+from brax.envs.wrappers import training as brax_training
+
+from envs.env import proprio_from_obs
+from envs.errors import ArvlaError
+from envs import physics as phys_lib
+from envs import render as render_lib
+from envs.libero.controller import ArmIndex, ControllerConfig, action_to_ctrl, noop_action
+from envs.geometry import mat_to_quat, wxyz_to_xyzw
+from envs.libero.predicates import resolve_goal
+from envs.libero.suites import build_suite_scene, get_scene
+from envs.libero.tasks import get_task
+from envs.libero.tasks import goal_table as goal_lib
+from envs.libero.tasks.base import load_init_states
+
+PANDA_DQ_MAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # franka_ros joint_limits.yaml (facts B.3)
+SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    task: str = "libero_spatial/0"  # registry name, see envs.libero.tasks.TASKS
+    backend: str = "c"  # "c" (MuJoCo C via callback, CPU) or "mjx" (accelerators)
+    image_size: int = 128  # square camera images
+    render: bool = True  # render cameras into observations
+    timestep: float = 0.005  # physics step (s)
+    control_hz: float = 20.0  # policy rate (LIBERO: 20 Hz)
+    n_threads: int | None = None  # C backend thread pool size (default: all cores, at most 16)
+    tasks: tuple[str, ...] | None = None  # several tasks of ONE scene in one env (overrides `task`)
+
+
+class LiberoEnv(Env):
+    """Tasks of one suite scene; every world shares the compiled scene, an episode picks a task
+    and one of its initial states."""
+
+    def __init__(self, cfg: EnvConfig = EnvConfig()):
+        self.cfg = cfg
+        self.tasks = tuple(get_task(name) for name in (cfg.tasks or (cfg.task,)))
+        if not self.tasks:
+            raise ArvlaError("EnvConfig.tasks is empty: name at least one task")
+        self.task = self.tasks[0]
+        scenes = {t.scene for t in self.tasks}
+        if len(scenes) != 1:
+            raise ArvlaError(f"the tasks of one env must share a scene; got scenes {sorted(scenes)} for "
+                             f"{[t.name for t in self.tasks]}")
+        self.scene_spec = get_scene(self.task.scene)
+        mj_model, info = build_suite_scene(self.task.suite, self.task.scene, timestep=cfg.timestep)
+        self.body = {name: b for name, b in zip(info.object_names, info.object_body)}
+        self.mj_model, self.scene = mj_model, info
+        n_sub = int(round(1.0 / (cfg.control_hz * cfg.timestep)))
+        if abs(n_sub * cfg.timestep * cfg.control_hz - 1.0) > 1e-6:
+            raise ArvlaError(f"timestep {cfg.timestep} does not divide the control period 1/{cfg.control_hz} s")
+        self.physics = phys_lib.make_physics(mj_model, backend=cfg.backend, n_substeps=n_sub,
+                                             tcp_site=info.tcp_site, n_threads=cfg.n_threads)
+        jr = mj_model.jnt_range
+        arm_joints = [int(np.where(mj_model.jnt_qposadr == a)[0][0]) for a in info.arm_qpos_adr]
+        self.arm = ArmIndex(
+            arm_qpos_adr=tuple(info.arm_qpos_adr), arm_dof_adr=tuple(info.arm_dof_adr),
+            arm_actuators=tuple(info.arm_actuators), gripper_actuator=info.gripper_actuator,
+            nu=mj_model.nu, q_min=tuple(float(jr[j, 0]) for j in arm_joints),
+            q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos),
+            max_step_rad=tuple(v / cfg.control_hz for v in PANDA_DQ_MAX_RAD_S))
+        self.controller = ControllerConfig()
+        self.goals = tuple(resolve_goal(mj_model, t.goal) for t in self.tasks)
+        self.goal = self.goals[0]  # static-id form (envs.libero.predicates.goal_holds) of the first task
+        self.goal_table = jax.tree.map(jnp.asarray, goal_lib.stack([goal_lib.build(mj_model, g)
+                                                                     for g in self.goals]))  # [T, G, ...]
+        table = np.stack([load_init_states(t, mj_model) for t in self.tasks])  # [T, N, nq]
+        self.task_init_qpos = jnp.asarray(table, jnp.float32)
+        self.init_qpos = self.task_init_qpos[0]  # [N, nq] of the first task
+        self.render_spec = (render_lib.make_render_spec(mj_model, info.cameras, cfg.image_size, cfg.image_size)
+                            if cfg.render else None)
+        self.render_params = render_lib.default_params(self.render_spec) if cfg.render else None
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.tasks)
+
+    # --------------------------------------------------------------------------- brax contract
+    @property
+    def observation_size(self):
+        s = self.cfg.image_size
+        sizes = {"ee_pos": (3,), "ee_ori": (4,), "gripper_states": (2,), "joint_states": (7,), "proprio": (8,)}
+        if self.cfg.render:
+            sizes.update(agentview_rgb=(s, s, 3), eye_in_hand_rgb=(s, s, 3))
+        return sizes
+
+    @property
+    def action_size(self) -> int:
+        return 7
+
+    @property
+    def backend(self) -> str:
+        return self.cfg.backend
+
+    def reset(self, rng: jax.Array) -> State:
+        """Random task and stored initial state, then LIBERO's settle steps."""
+        rng_task, rng_index = jax.random.split(rng)
+        task_index = jax.random.randint(rng_task, (), 0, self.n_tasks)
+        index = jax.random.randint(rng_index, (), 0, self.task_init_qpos.shape[1])
+        return self.reset_to(index, task_index=task_index)
+
+    def reset_to(self, init_index: jax.Array, render_params=None, task_index: jax.Array | int = 0,
+                 qpos: jax.Array | None = None) -> State:
+        """Initial state number `init_index` of task `task_index`'s fixed table, settled. `qpos`
+        [nq], when given, replaces the stored state (e.g. `envs.perturb.init_qpos_for`'s clutter)."""
+        task_index = jnp.asarray(task_index, jnp.int32)
+        if qpos is None:
+            qpos = self.task_init_qpos[task_index, init_index]
+        # Hold the stored posture exactly, gripper open.
+        ctrl0 = jnp.zeros(self.mj_model.nu, jnp.float32)
+        ctrl0 = ctrl0.at[jnp.asarray(self.arm.arm_actuators)].set(qpos[jnp.asarray(self.arm.arm_qpos_adr)])
+        ctrl0 = ctrl0.at[self.arm.gripper_actuator].set(self.controller.gripper_open_m)
+        phys = phys_lib.initial_state(self.physics, qpos, ctrl0)
+
+        def settle(p, _):
+            return self._physics_step(p, noop_action()), None
+
+        phys, _ = jax.lax.scan(settle, phys, None, length=SETTLE_STEPS)
+        params = self.render_params if render_params is None else render_params
+        success = self.goal_holds(phys, task_index)
+        info = {"success": success, "init_index": jnp.asarray(init_index, jnp.int32), "task_index": task_index,
+                "render_params": params}
+        zero = jnp.zeros((), jnp.float32)
+        return State(pipeline_state=phys, obs=self._obs(phys, params), reward=zero, done=zero,
+                     metrics={"success": success.astype(jnp.float32)}, info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        phys = self._physics_step(state.pipeline_state, action)
+        success = self.goal_holds(phys, state.info["task_index"])
+        info = dict(state.info, success=success)
+        reward = success.astype(jnp.float32)  # LIBERO's sparse reward
+        return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
+                             done=reward, metrics={"success": reward}, info=info)
+
+    def goal_holds(self, phys: phys_lib.PhysState, task_index: jax.Array) -> jax.Array:
+        """bool []: the goal of task `task_index` (traced) holds in `phys`."""
+        row = jax.tree.map(lambda x: x[task_index], self.goal_table)
+        return goal_lib.holds(phys, row)
+
+    # ------------------------------------------------------------------------------- internals
+    def _physics_step(self, phys: phys_lib.PhysState, action: jax.Array) -> phys_lib.PhysState:
+        ctrl = action_to_ctrl(self.controller, self.arm, phys, action)
+        return phys_lib.step(self.physics, phys, ctrl)
+
+    def proprio_parts(self, phys: phys_lib.PhysState) -> dict:
+        site = self.scene.tcp_site
+        ee_pos = phys.site_xpos[site]
+        ee_ori = wxyz_to_xyzw(mat_to_quat(phys.site_xmat[site]))
+        fingers = phys.qpos[jnp.asarray(self.scene.finger_qpos_adr)]
+        joints = phys.qpos[jnp.asarray(self.scene.arm_qpos_adr)]
+        return {"ee_pos": ee_pos, "ee_ori": ee_ori, "gripper_states": fingers, "joint_states": joints,
+                "proprio": proprio_from_obs(ee_pos, ee_ori, fingers)}
+
+    def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
+        obs = self.proprio_parts(phys)
+        if self.cfg.render:
+            frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
+                                       phys.cam_xmat, render_params)
+            obs["agentview_rgb"] = frames.rgb[0]
+            obs["eye_in_hand_rgb"] = frames.rgb[1]
+        return obs
+
+
+def make_env(cfg: EnvConfig = EnvConfig(), *, batched: bool = False, episode_length: int | None = None,
+             auto_reset: bool = False) -> Env:
+    """The env, optionally wrapped with brax's VmapWrapper / EpisodeWrapper / AutoResetWrapper."""
+    env: Env = LiberoEnv(cfg)
+    if episode_length is not None:
+        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
+    if batched:
+        env = brax_training.VmapWrapper(env)
+    if auto_reset:
+        env = brax_training.AutoResetWrapper(env)
+    return env

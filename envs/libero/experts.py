@@ -1,0 +1,741 @@
+"""Scripted experts: pure functions of the simulator state, driven by a plan that is DATA.
+
+A task's plan (`TaskSpec.plan`, a few `Step`s) becomes an `ExpertPlan`: fixed-size arrays, one
+row per step -- the primitive's id, the bodies, sites, geoms and joints it acts on, its target
+point, the grasp geometry of the object, heights. `expert_step(cfg, plan, phys, est)` reads only
+the `PhysState`, the plan row of the current step and a three-integer `ExpertState`, so it can
+label any state a policy visits (DAgger), runs inside the same jitted program as physics and
+rendering, and -- since the plan is an argument -- one compiled program serves every task of a
+scene (`vmap` over worlds with one plan each).
+
+Primitives (`KINDS`), each a small closed-loop phase machine:
+
+* pick_place: grasp the object from above (fingers straddling a bowl or mug wall, or centred
+  across a box's narrow side), lift its origin to the carry height, carry it over the target
+  point (a body origin or a region site's centre, plus an offset), lower, release, retreat. A
+  lost grasp sends it back to the approach, a stuck phase likewise.
+  An `entry` offset lowers the object in front of an opening and slides it in (the microwave).
+* open_drawer / close_drawer: pinch the drawer's handle bar and pull the drawer out along its
+  axis until the slide passes LIBERO's threshold, or push the handle in with closed fingers. The
+  top drawer is pinched from above; lower ones horizontally (the hand's collision box would hit
+  the drawer above), and the hand turns down again as it backs away.
+* turn_on: pinch the stove knob's grip bar from above and turn the wrist about the knob's axis.
+* push: fingers closed and low behind the object, slide it on the table to the target point.
+* close_door: push the microwave door round its hinge, the push point following the door's arc.
+
+Wherever the fingers' closing axis may point either way (the fingers are symmetric), the sign
+that keeps joint 7 nearest mid-range is taken (`_closing_axis`): after a drawer or the knob the
+wrist may sit far from home, and the nearer-looking sign can run it into its limit. A finished
+plan holds still with the gripper open. `expert_for_task` keeps the single pick-and-place form
+(one task's config, index and step function) on top of the plan expert.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from envs.errors import ArvlaError, lookup
+from envs.libero import objects as objects_lib
+from envs.geometry import mat_to_axis_angle, quat_to_mat as _quat_rot, yaw_of_quat
+from envs.libero.objects import object_type
+from envs.physics import PhysState
+
+KINDS = ("none", "pick_place", "open_drawer", "close_drawer", "turn_on", "push", "close_door")
+NONE, PICK_PLACE, OPEN_DRAWER, CLOSE_DRAWER, TURN_ON, PUSH, CLOSE_DOOR = range(len(KINDS))
+MAX_STEPS = 3          # plan rows per task (LIBERO-10 needs at most two; one spare)
+MAX_GRASP_DIRS = 8
+# Horizontal distance from the robot base within which the Panda reaches down to the table with
+# the hand pointing down (measured with IK over the tabletop; closer in, the elbow runs out).
+REACH_MIN_M, REACH_MAX_M = 0.33, 0.78
+
+TRANSIT_NEAR_M = 0.05
+HAND_BOX_BELOW_M = 0.045      # the hand's collision box starts this far above the TCP
+HAND_BOX_CLEARANCE_M = 0.005
+# tall items pinched high swing about the pinch axis when jerked: carry them at half speed
+SLOW_CARRY = ("moka_pot", "wine_bottle", "black_book")
+SLOW_CARRY_SPEED = 0.5
+TRANSIT_AFTER_FIXTURE_M = 0.30   # TCP above the table while travelling after a fixture step
+
+# pick_place phases
+APPROACH, DESCEND, CLOSE, LIFT, CARRY, LOWER, SLIDE, RELEASE, BACKOUT, RETREAT = range(10)
+PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "slide", "release", "backout", "retreat")
+
+
+class ExpertState(NamedTuple):
+    step: jax.Array   # int32 [] current plan row
+    phase: jax.Array  # int32 [] phase of the current primitive
+    timer: jax.Array  # int32 [] steps spent in the current phase
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """Static gains and scene indices shared by every task of a scene."""
+
+    tcp_site: int
+    robot_base_xy: tuple[float, float]
+    table_top_z: float
+    wrist_qpos_adr: int  # joint 7 (its axis is the hand's, vertical when the hand points down)
+    approach_height_m: float = 0.10  # above the grasp point before descending
+    close_steps: int = 6  # steps with the gripper closing before lifting
+    release_steps: int = 5
+    pos_gain: float = 1.0  # action per 5 cm of position error
+    rot_gain: float = 1.0  # action per 0.5 rad of orientation error
+    pos_tol_m: float = 0.008
+    retreat_m: float = 0.08  # TCP rise after releasing, above the carry height
+    max_phase_steps: int = 80  # a stuck phase restarts the primitive
+
+
+class ExpertPlan(NamedTuple):
+    """A task's plan as arrays, one row per step (leading [T] for stacked plans)."""
+
+    kind: jax.Array           # int32 [S] KINDS index (NONE pads)
+    obj: jax.Array            # int32 [S] body picked / pushed
+    target_body: jax.Array    # int32 [S] target point: this body's origin (-1: use target_site)
+    target_site: jax.Array    # int32 [S] ... or this site's centre
+    offset: jax.Array         # float32 [S, 3] added to the target point; z: release height
+    grasp_radius: jax.Array   # float32 [S] object axis -> grasp point, horizontally, m
+    grasp_height: jax.Array   # float32 [S] TCP above the object origin when grasping, m
+    grasp_dirs: jax.Array     # int32 [S] candidate grasp directions around the object
+    grasp_yaw0: jax.Array     # float32 [S] first direction, in the object's frame, rad
+    grasp_axis: jax.Array     # float32 [S] preferred world yaw of the closing axis, rad
+    approach_dz: jax.Array    # float32 [S] TCP above the object's origin before descending (clears its top)
+    transit_z: jax.Array      # float32 [S] TCP height while still far from the approach point (0: none)
+    carry_z: jax.Array        # float32 [S] object origin height while carrying, world m
+    entry: jax.Array          # float32 [S, 3] lower at target + entry, then slide in (a microwave); 0: from above
+    carry_speed: jax.Array    # float32 [S] largest position action while holding (tall items swing)
+    grip: jax.Array           # float32 [S] gripper action while holding (+1: fully closed)
+    joint_adr: jax.Array      # int32 [S] qpos address of the fixture joint (drawers, knob, door)
+    joint_goal: jax.Array     # float32 [S] the joint value that ends the step
+    handle_geom: jax.Array    # int32 [S] geom pushed / pulled / pinched
+    axis: jax.Array           # float32 [S, 3] world direction that increases the joint (drawers)
+    from_above: jax.Array     # bool [S] drawers: pinch the handle from above (nothing above it)
+
+    @property
+    def pick_body(self):
+        """The object of the first step."""
+        return self.obj[..., 0]
+
+    @property
+    def place_body(self):
+        """The target body of the first step."""
+        return self.target_body[..., 0]
+
+
+def expert_init() -> ExpertState:
+    return ExpertState(jnp.int32(0), jnp.int32(0), jnp.int32(0))
+
+
+def _row(plan: ExpertPlan, step) -> ExpertPlan:
+    return jax.tree.map(lambda x: x[step], plan)
+
+
+def _servo(cfg: ExpertConfig, tcp, target):
+    """Position part of the action toward `target` [3]."""
+    return jnp.clip(cfg.pos_gain * (target - tcp) / 0.05, -1.0, 1.0)
+
+
+def _rot_action(cfg: ExpertConfig, rot_des, tcp_rot):
+    rot_err = mat_to_axis_angle(rot_des @ tcp_rot.T)
+    return jnp.clip(cfg.rot_gain * rot_err / 0.5, -1.0, 1.0), jnp.linalg.norm(rot_err)
+
+
+def _closing_axis(cfg: ExpertConfig, phys: PhysState, tcp_y, axis):
+    """The sign of a (horizontal) finger closing `axis` that keeps joint 7 nearest mid-range.
+
+    The fingers are symmetric, so +axis and -axis grasp alike, but they differ by half a turn of
+    the wrist. Turning the hand by +a about world z (hand down) turns joint 7 by about -a; of the
+    two, take the one whose predicted joint 7 is nearer 0, away from its +-2.9 rad limits.
+    """
+    q7 = phys.qpos[cfg.wrist_qpos_adr]
+    turn = jnp.arctan2(tcp_y[0] * axis[1] - tcp_y[1] * axis[0], jnp.dot(tcp_y[:2], axis[:2]))
+    flipped = jnp.where(turn > 0, turn - jnp.pi, turn + jnp.pi)
+    return jnp.where(jnp.abs(q7 - turn) <= jnp.abs(q7 - flipped), 1.0, -1.0) * axis
+
+
+def _down_frame(y_axis):
+    """TCP rotation [3, 3] pointing down with its y (finger closing) axis along `y_axis`."""
+    z_axis = jnp.array([0.0, 0.0, -1.0])
+    return jnp.stack([jnp.cross(y_axis, z_axis), y_axis, z_axis], 1)
+
+
+def _grasp_frame(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, tcp_y):
+    """Grasp point [3] and the desired TCP rotation [3, 3] for the step's object.
+
+    Of the object's candidate directions (walls of a bowl, the narrow side of a box), the one
+    whose normal is closest to the preferred closing axis wins (world y, the fingers' axis at the
+    home pose, unless the step says otherwise, e.g. a bowl between drawer walls), so the wrist
+    turns little and joint 7 stays clear of its limits; ties go to the point nearer the robot.
+    """
+    center = phys.xpos[row.obj]
+    yaw = yaw_of_quat(phys.xquat[row.obj]) + row.grasp_yaw0
+    k = jnp.arange(MAX_GRASP_DIRS)
+    angles = yaw + k * (2 * jnp.pi / jnp.maximum(row.grasp_dirs, 1))
+    radials = jnp.stack([jnp.cos(angles), jnp.sin(angles), jnp.zeros_like(angles)], -1)  # (K, 3)
+    points = center[:2] + row.grasp_radius * radials[:, :2]
+    to_base = jnp.linalg.norm(points - jnp.asarray(cfg.robot_base_xy), axis=-1)
+    # points too near the base (or too far) cannot be reached from above: avoid them first
+    out_of_reach = jax.nn.relu(REACH_MIN_M - to_base) + jax.nn.relu(to_base - REACH_MAX_M)
+    prefer = jnp.stack([jnp.cos(row.grasp_axis), jnp.sin(row.grasp_axis), 0.0])
+    score = jnp.round(jnp.abs(radials @ prefer), 3) - 0.01 * to_base - 10.0 * out_of_reach
+    score = jnp.where(k < row.grasp_dirs, score, -jnp.inf)
+    radial = jax.nn.one_hot(jnp.argmax(score), MAX_GRASP_DIRS) @ radials  # gather-free select
+    grasp = center + row.grasp_radius * radial + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
+    return grasp, _down_frame(_closing_axis(cfg, phys, tcp_y, radial))
+
+
+def _target_point(row: ExpertPlan, phys: PhysState):
+    site_point = phys.site_xpos[jnp.maximum(row.target_site, 0)]
+    body_point = phys.xpos[jnp.maximum(row.target_body, 0)]
+    return jnp.where(row.target_body >= 0, body_point, site_point) + row.offset
+
+
+def _pick_place(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    """(action [7], next phase, step done) of pick-and-place."""
+    tcp = phys.site_xpos[cfg.tcp_site]
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    obj = phys.xpos[row.obj]
+    place = _target_point(row, phys)
+    grasp, rot_des = _grasp_frame(cfg, row, phys, tcp_rot[:, 1])
+    tcp_minus_obj = tcp - obj
+    carry_tcp_z = row.carry_z + tcp_minus_obj[2]
+
+    approach = grasp.at[2].set(obj[2] + row.approach_dz)
+    # after a fixture step, travel high until over the object (not through an open drawer)
+    far = jnp.linalg.norm((approach - tcp)[:2]) > TRANSIT_NEAR_M
+    approach = jnp.where(far, approach.at[2].set(jnp.maximum(approach[2], row.transit_z)), approach)
+    has_entry = jnp.linalg.norm(row.entry) > 0
+    targets = jnp.stack([
+        approach,  # APPROACH
+        grasp,  # DESCEND (only once centred over the grasp point, see below)
+        grasp,  # CLOSE
+        jnp.array([tcp[0], tcp[1], carry_tcp_z]),  # LIFT
+        jnp.concatenate([place[:2] + row.entry[:2] + tcp_minus_obj[:2], carry_tcp_z[None]]),  # CARRY
+        place + row.entry + tcp_minus_obj,  # LOWER (in front of the opening when there is an entry)
+        place + tcp_minus_obj,  # SLIDE in
+        tcp,  # RELEASE
+        jnp.array([obj[0], obj[1], tcp[2]]) + row.entry + (tcp - obj) * jnp.array([1.0, 1.0, 0.0]),  # BACKOUT
+        jnp.array([tcp[0], tcp[1], carry_tcp_z + cfg.retreat_m]),  # RETREAT
+    ])
+    target = targets[phase]
+    # Descend only while centred over the grasp point: a finger landing on a rim pushes the object away.
+    off_centre = jnp.linalg.norm((grasp - tcp)[:2]) > 0.004
+    target = jnp.where((phase == DESCEND) & off_centre, target.at[2].set(jnp.maximum(tcp[2], grasp[2] + 0.03)),
+                       target)
+    err = target - tcp
+    rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
+    # Hold the grasp orientation only while reaching for the object; afterwards keep what we have.
+    rot_action = jnp.where(phase <= CLOSE, rot_action, 0.0)
+    grip = jnp.where((phase >= CLOSE) & (phase <= SLIDE), row.grip, -1.0)
+
+    dist = jnp.linalg.norm(err)
+    done_phase = jnp.stack([
+        (dist < cfg.pos_tol_m) & (rot_err < 0.06),  # APPROACH
+        jnp.linalg.norm(grasp - tcp) < cfg.pos_tol_m,  # DESCEND: at the grasp point itself
+        timer >= cfg.close_steps,  # CLOSE
+        jnp.abs(err[2]) < 0.015,  # LIFT
+        jnp.linalg.norm(err[:2]) < cfg.pos_tol_m,  # CARRY
+        dist < cfg.pos_tol_m,  # LOWER
+        (dist < cfg.pos_tol_m) | ~has_entry,  # SLIDE
+        timer >= cfg.release_steps,  # RELEASE
+        (dist < 2 * cfg.pos_tol_m) | ~has_entry | (timer >= 20),  # BACKOUT
+        (dist < 2 * cfg.pos_tol_m) | (timer >= 20),  # RETREAT
+    ])[phase]
+    # A grasp is lost if, after closing, the object has left the fingers.
+    holding = jnp.linalg.norm(tcp - obj) < jnp.hypot(row.grasp_radius, row.grasp_height) + 0.03
+    lost = (phase >= LIFT) & (phase <= SLIDE) & ~holding
+    stuck = (timer >= cfg.max_phase_steps) & (phase != RETREAT)
+    next_phase = jnp.where(lost | stuck, APPROACH, jnp.where(done_phase, phase + 1, phase))
+    step_done = (phase == RETREAT) & done_phase
+    pos_action = _servo(cfg, tcp, target)
+    holding_phase = (phase >= LIFT) & (phase <= SLIDE)
+    pos_action = jnp.where(holding_phase, jnp.clip(pos_action, -row.carry_speed, row.carry_speed), pos_action)
+    action = jnp.concatenate([pos_action, rot_action, grip[None]])
+    return action, next_phase, step_done
+
+
+def _hold(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    del cfg, row, phys
+    return jnp.array([0, 0, 0, 0, 0, 0, -1], jnp.float32), phase, jnp.bool_(False)
+
+
+# drawer phases (open_drawer / close_drawer)
+D_APPROACH, D_INSERT, D_CLOSE, D_MOVE, D_RELEASE, D_RETREAT = range(6)
+DRAWER_STANDOFF_M = 0.10   # TCP in front of the handle before going in
+DRAWER_OVERSHOOT_M = 0.01  # move the slide this far past its goal
+DRAWER_SPEED_M = 0.015     # per step while pulling or pushing (the slide's damping is 50 N s/m)
+DRAWER_PREOPEN_ACTION = 0.35   # gripper action for a 1.3 cm finger opening
+
+
+def _drawer(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    """Open (pinch the handle bar, pull) or close (push the handle) a drawer along row.axis.
+
+    A top drawer is pinched from above, the fingers straddling the bar (the inner one in the gap
+    behind it). Lower drawers are reached horizontally, the hand pointing into the cabinet and
+    the fingers closing vertically round the bar: from above, the hand's collision box would hit
+    the drawer above. Backing away, the hand turns down again.
+    """
+    opening = row.kind == OPEN_DRAWER
+    tcp = phys.site_xpos[cfg.tcp_site]
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    handle = phys.geom_xpos[row.handle_geom]
+    into = row.axis                                  # world direction of +q: into the cabinet
+    up = jnp.array([0.0, 0.0, 1.0])
+    q = phys.qpos[row.joint_adr]
+    level = jnp.stack([jnp.cross(-up, into), -up, into], 1)
+    above = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], into))
+    rot_des = jnp.where(row.from_above, above, level)
+    home = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], jnp.array([0.0, 1.0, 0.0])))
+    rot_des = jnp.where(phase == D_RETREAT, home, rot_des)
+    rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
+    # opening: the pads straddle the bar; closing: closed fingers push on the bar's front
+    insert = jnp.where(opening, 0.002, -0.012)
+    standoff = jnp.where(row.from_above, 0.08 * up, -DRAWER_STANDOFF_M * into)
+    dq = row.joint_goal - q
+    move = dq + jnp.sign(dq) * DRAWER_OVERSHOOT_M
+    retreat = jnp.where(row.from_above, handle + 0.12 * up - 0.05 * into,
+                        handle - 0.15 * into + 0.10 * up)
+    targets = jnp.stack([
+        handle + standoff,                                                  # D_APPROACH
+        handle + jnp.where(row.from_above, 0.0, insert) * into,             # D_INSERT
+        handle + jnp.where(row.from_above, 0.0, insert) * into,             # D_CLOSE
+        tcp + jnp.clip(move, -DRAWER_SPEED_M, DRAWER_SPEED_M) * into,       # D_MOVE
+        tcp,                                                                # D_RELEASE
+        retreat,                                                            # D_RETREAT
+    ])
+    target = targets[phase]
+    err = target - tcp
+    dist = jnp.linalg.norm(err)
+    past = jnp.where(opening, q < row.joint_goal, q > row.joint_goal)
+    done_phase = jnp.stack([
+        (dist < cfg.pos_tol_m) & (rot_err < 0.08),
+        dist < 0.006,
+        (timer >= cfg.close_steps + 2) | ~opening,
+        past,
+        (timer >= cfg.release_steps) | ~opening,
+        ((dist < 2 * cfg.pos_tol_m) & (rot_err < 0.1)) | (timer >= 40),
+    ])[phase]
+    # from above, the fingers go down part-open: the inner pad fits the 2.2 cm gap behind the bar
+    open_action = jnp.where(row.from_above & (phase <= D_INSERT), DRAWER_PREOPEN_ACTION, -1.0)
+    grip = jnp.where(opening & ((phase == D_CLOSE) | (phase == D_MOVE)), 1.0,
+                     jnp.where(opening, open_action, 1.0))
+    # lost the handle while pulling: start again
+    lost = (phase == D_MOVE) & (jnp.linalg.norm(handle - tcp) > 0.04)
+    stuck = (timer >= cfg.max_phase_steps) & (phase != D_RETREAT)
+    next_phase = jnp.where(lost | stuck, D_APPROACH, jnp.where(done_phase, phase + 1, phase))
+    action = jnp.concatenate([_servo(cfg, tcp, target), rot_action, grip[None]])
+    return action, next_phase, (phase == D_RETREAT) & done_phase
+
+
+# knob phases (turn_on)
+K_APPROACH, K_DESCEND, K_CLOSE, K_TURN, K_RELEASE, K_RETREAT = range(6)
+KNOB_TURN_GAIN = 0.6       # rotation action per rad of remaining turn (at most 0.3 rad per step)
+
+
+def _turn_knob(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    """Pinch the knob's grip bar from above and turn the wrist about the knob's (vertical) axis."""
+    tcp = phys.site_xpos[cfg.tcp_site]
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    bar = phys.geom_xpos[row.handle_geom]
+    axis_xy = phys.xpos[row.obj]                     # the hinge passes through the knob body's origin
+    bar_y = phys.geom_xmat[row.handle_geom][:, 1]     # across the bar
+    rot_des = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], bar_y * jnp.array([1.0, 1.0, 0.0])))
+    rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
+    q = phys.qpos[row.joint_adr]
+    grasp = jnp.array([axis_xy[0], axis_xy[1], bar[2]])
+    targets = jnp.stack([
+        grasp + jnp.array([0.0, 0.0, 0.08]),
+        grasp, grasp, grasp, tcp,
+        grasp + jnp.array([0.0, 0.0, 0.10]),
+    ])
+    target = targets[phase]
+    err = target - tcp
+    dist = jnp.linalg.norm(err)
+    turn = jnp.clip(KNOB_TURN_GAIN * (row.joint_goal + 0.1 - q), 0.0, 0.6)
+    rot_action = jnp.where(phase <= K_CLOSE, rot_action,
+                           jnp.where(phase == K_TURN, jnp.array([0.0, 0.0, 1.0]) * turn, 0.0))
+    done_phase = jnp.stack([
+        (dist < cfg.pos_tol_m) & (rot_err < 0.06),
+        dist < 0.005,
+        timer >= cfg.close_steps,
+        q >= row.joint_goal,
+        timer >= cfg.release_steps,
+        (dist < 2 * cfg.pos_tol_m) | (timer >= 20),
+    ])[phase]
+    grip = jnp.where((phase >= K_CLOSE) & (phase <= K_TURN), 1.0, -1.0)
+    stuck = (timer >= cfg.max_phase_steps) & (phase != K_RETREAT)
+    next_phase = jnp.where(stuck, K_APPROACH, jnp.where(done_phase, phase + 1, phase))
+    action = jnp.concatenate([_servo(cfg, tcp, target), rot_action, grip[None]])
+    return action, next_phase, (phase == K_RETREAT) & done_phase
+
+
+# push phases
+P_APPROACH, P_DESCEND, P_PUSH, P_RETREAT = range(4)
+PUSH_SPEED = 0.4           # at most 2 cm per step while pushing
+PUSH_TOL_M = 0.008
+
+
+def _push(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    """Slide an object on the table: closed fingers low behind it, pushing toward the target.
+
+    row.grasp_radius: TCP distance from the object's origin when the pads touch its edge;
+    row.grasp_height: TCP height above the origin while pushing.
+    """
+    tcp = phys.site_xpos[cfg.tcp_site]
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    obj = phys.xpos[row.obj]
+    goal = _target_point(row, phys)
+    to_goal = (goal - obj) * jnp.array([1.0, 1.0, 0.0])
+    remaining = jnp.linalg.norm(to_goal)
+    d = to_goal / jnp.maximum(remaining, 1e-6)
+    behind = obj - d * (row.grasp_radius + 0.02) + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
+    contact = obj - d * row.grasp_radius + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
+    # fingers side by side across the push: the hand's long collision box then lies along the
+    # push line, not sideways into whatever stands beside the path
+    across = jnp.stack([-d[1], d[0], 0.0])
+    rot_action, rot_err = _rot_action(cfg, _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], across)), tcp_rot)
+    targets = jnp.stack([
+        behind + jnp.array([0.0, 0.0, 0.06]),
+        behind,
+        contact + d * jnp.minimum(remaining, 0.03),
+        jnp.array([tcp[0], tcp[1], obj[2] + 0.12]),
+    ])
+    target = targets[phase]
+    err = target - tcp
+    dist = jnp.linalg.norm(err)
+    pos_action = _servo(cfg, tcp, target)
+    pos_action = jnp.where(phase == P_PUSH, jnp.clip(pos_action, -PUSH_SPEED, PUSH_SPEED), pos_action)
+    done_phase = jnp.stack([
+        (dist < cfg.pos_tol_m) & (rot_err < 0.1),
+        dist < cfg.pos_tol_m,
+        remaining < PUSH_TOL_M,
+        (dist < 2 * cfg.pos_tol_m) | (timer >= 20),
+    ])[phase]
+    # off the push line (the object turned or slid sideways): line up again
+    off_line = (phase == P_PUSH) & (jnp.linalg.norm((tcp - contact)[:2]) > 0.05)
+    stuck = (timer >= cfg.max_phase_steps) & (phase != P_RETREAT)
+    next_phase = jnp.where(off_line | stuck, P_APPROACH, jnp.where(done_phase, phase + 1, phase))
+    action = jnp.concatenate([pos_action, rot_action, jnp.ones(1)])
+    return action, next_phase, (phase == P_RETREAT) & done_phase
+
+
+# door phases (close_door)
+C_APPROACH, C_DESCEND, C_PUSH, C_RETREAT = range(4)
+DOOR_PUSH_AT_M = 0.19          # along the door from its hinge
+DOOR_LEAD_RAD = 0.25           # the pushing point runs this far ahead of the door on its arc
+DOOR_CONTACT_M = 0.0215        # TCP to the door's mid-plane when a pad touches it
+
+
+def _close_door(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    """Push a hinged door shut: the pads on the face that leads when the door closes, high on the
+    door so the hand's collision box passes over its top edge; the push follows the door's arc.
+
+    row.obj: the door's body (origin on the hinge, door along its +x); row.grasp_height: TCP
+    height above the hinge's origin while pushing.
+    """
+    tcp = phys.site_xpos[cfg.tcp_site]
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    hinge = phys.xpos[row.obj]
+    q = phys.qpos[row.joint_adr]
+    up = jnp.array([0.0, 0.0, 1.0])
+
+    rot = _quat_rot(phys.xquat[row.obj])
+    along = rot[:, 0] * jnp.array([1.0, 1.0, 0.0])
+    along = along / jnp.maximum(jnp.linalg.norm(along), 1e-6)
+    lead = jnp.clip(row.joint_goal - q, 0.0, DOOR_LEAD_RAD)
+    c, s = jnp.cos(lead), jnp.sin(lead)
+    ahead = jnp.stack([c * along[0] - s * along[1], s * along[0] + c * along[1], 0.0])   # turned toward closed
+    tangent = jnp.cross(up, ahead)                   # where the door's points move as it closes
+    push_z = row.grasp_height * up
+    contact = hinge + DOOR_PUSH_AT_M * ahead - DOOR_CONTACT_M * tangent + push_z
+    behind = hinge + DOOR_PUSH_AT_M * along - (DOOR_CONTACT_M + 0.03) * jnp.cross(up, along) + push_z
+    rot_action, rot_err = _rot_action(cfg, _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], along)), tcp_rot)
+    targets = jnp.stack([
+        behind + 0.08 * up,
+        behind,
+        contact,
+        tcp - 0.05 * tangent + 0.10 * up,
+    ])
+    target = targets[phase]
+    err = target - tcp
+    dist = jnp.linalg.norm(err)
+    pos_action = _servo(cfg, tcp, target)
+    pos_action = jnp.where(phase == C_PUSH, jnp.clip(pos_action, -PUSH_SPEED, PUSH_SPEED), pos_action)
+    rot_action = jnp.where(phase <= C_DESCEND, rot_action, 0.0)
+    done_phase = jnp.stack([
+        (dist < cfg.pos_tol_m) & (rot_err < 0.1),
+        dist < cfg.pos_tol_m,
+        q > row.joint_goal,
+        (dist < 2 * cfg.pos_tol_m) | (timer >= 20),
+    ])[phase]
+    stuck = (timer >= cfg.max_phase_steps) & (phase != C_RETREAT)
+    next_phase = jnp.where(stuck, C_APPROACH, jnp.where(done_phase, phase + 1, phase))
+    action = jnp.concatenate([pos_action, rot_action, jnp.ones(1)])
+    return action, next_phase, (phase == C_RETREAT) & done_phase
+
+
+_PRIMITIVES = {NONE: _hold, PICK_PLACE: _pick_place, OPEN_DRAWER: _drawer, CLOSE_DRAWER: _drawer,
+               TURN_ON: _turn_knob, PUSH: _push, CLOSE_DOOR: _close_door}
+
+
+def _branches(cfg: ExpertConfig):
+    return tuple(functools.partial(_PRIMITIVES.get(k, _hold), cfg) for k in range(len(KINDS)))
+
+
+def expert_step(cfg: ExpertConfig, plan: ExpertPlan, phys: PhysState, est: ExpertState):
+    """One expert step on ONE world: (LIBERO action [7], next ExpertState). `plan` is [S, ...]."""
+    n_steps = plan.kind.shape[0]
+    step = jnp.minimum(est.step, n_steps - 1)
+    row = _row(plan, step)
+    kind = jnp.where(est.step < n_steps, row.kind, NONE)
+    action, next_phase, step_done = jax.lax.switch(kind, _branches(cfg), row, phys, est.phase, est.timer)
+    next_step = jnp.where(step_done, est.step + 1, est.step)
+    next_phase = jnp.where(step_done, 0, next_phase)
+    next_timer = jnp.where((next_phase == est.phase) & (next_step == est.step), est.timer + 1, 0)
+    return action.astype(jnp.float32), ExpertState(next_step.astype(jnp.int32), next_phase.astype(jnp.int32),
+                                                   next_timer.astype(jnp.int32))
+
+
+# ------------------------------------------------------------------------------------------------
+# host side: TaskSpec.plan -> ExpertPlan
+
+GRIP_SQUEEZE_M = 0.006   # commanded finger opening this much inside the object's surface
+
+
+def _grip_action(half_width_m: float) -> float:
+    """Gripper action that closes each finger GRIP_SQUEEZE_M past the object's half-width.
+
+    The finger servo's force grows with the opening error (envs: kp * error / 2 per pad), so
+    commanding "fully closed" on a 6 cm item squeezes with over 100 N and the stiff pinch
+    chatters; a fixed squeeze of a few mm holds every item here with a safe friction margin.
+    """
+    opening = max(0.0, half_width_m - GRIP_SQUEEZE_M)
+    return float(np.clip(1.0 - opening / 0.02, -1.0, 1.0))   # action -1 -> 0.04 m, +1 -> 0 m
+
+
+def _grasp_geometry(obj_type: str) -> tuple[float, float, int, float, float]:
+    """(grasp radius, TCP height above the origin, candidate directions, first direction yaw,
+    half-width pinched)."""
+    O = objects_lib
+    table = {"akita_black_bowl": (O.bowl_wall_centre_radius_m(), 0.035, 8, 0.0, O.BOWL_WALL_THICKNESS_M / 2)}
+    for mug in O.MUGS:
+        table[mug] = (O.mug_wall_centre_radius_m(mug), O.MUGS[mug].height_m - 0.015, 8, 0.0,
+                      O.MUG_WALL_THICKNESS_M / 2)
+    for name, style in O.GROCERIES.items():
+        hx, hy, hz = style.half_m
+        # pinch across the narrow horizontal side, pads 2 cm below the top (low boxes: mid-height)
+        height = max(hz, 2 * hz - 0.025)
+        if abs(hx - hy) < 1e-6:   # square section: any side
+            table[name] = (0.0, height, 4, 0.0, hx)
+        else:
+            table[name] = (0.0, height, 2, math.pi / 2 if hy < hx else 0.0, min(hx, hy))
+    # the hand's collision box starts 4.5 cm above the TCP: it must clear the object's top
+    # moka pot: across the body, away from the handle (+x) and the spout (-x)
+    table["moka_pot"] = (0.0, 2 * O.MOKA_POT_HALF_M[2] - 0.025, 2, math.pi / 2, O.MOKA_POT_HALF_M[1])
+    # the book stands upright: across its thickness, pinched lightly (the grip's "half-width" is
+    # 4 mm over the book's): a firmer pinch on the thin cover chatters and the book creeps down
+    # between the pads (measured over its 50 states: 50/50 here, 39-46/50 half a millimetre either side)
+    table["black_book"] = (0.0, 2 * O.BLACK_BOOK_HALF_M[2] - 0.025, 2, 0.0, O.BLACK_BOOK_HALF_M[0] + 0.004)
+    # the wine bottle by its neck, high enough that the hand's collision box clears its top
+    table["wine_bottle"] = (0.0, O.WINE_BOTTLE_HEIGHT_M - 0.035, 4, 0.0, O.WINE_BOTTLE_NECK_HALF_M[0])
+    return lookup(table, obj_type, "pickable object")
+
+
+def _body_top_z(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> float:
+    top = -np.inf
+    for g in range(m.ngeom):
+        if int(m.body_rootid[m.geom_bodyid[g]]) == root and m.geom_group[g] in (1, 3):
+            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
+            top = max(top, float(d.geom_xpos[g, 2] + half[2]))
+    return top
+
+
+def plan_for_task(task, mj_model: mujoco.MjModel, info, init_qpos: np.ndarray,
+                  max_steps: int = MAX_STEPS) -> ExpertPlan:
+    cfg_defaults = expert_config(info)
+    """The task's plan as numpy arrays [max_steps, ...] for its scene's model.
+
+    Heights that depend on where things are (the carry height: above the object's start, above
+    the target and its container's rim) are taken from the task's stored initial states.
+    """
+    if len(task.plan) > max_steps:
+        raise ArvlaError(f"task {task.name!r} has {len(task.plan)} plan steps; at most {max_steps}")
+    if not task.plan:
+        raise ArvlaError(f"task {task.name!r} has no expert plan")
+    body = dict(zip(info.object_names, info.object_body))
+    S = max_steps
+    p = dict(kind=np.zeros(S, np.int32), obj=np.zeros(S, np.int32), target_body=np.full(S, -1, np.int32),
+             target_site=np.full(S, -1, np.int32), offset=np.zeros((S, 3), np.float32),
+             grasp_radius=np.zeros(S, np.float32), grasp_height=np.zeros(S, np.float32),
+             grasp_dirs=np.ones(S, np.int32), grasp_yaw0=np.zeros(S, np.float32),
+             grasp_axis=np.full(S, np.pi / 2, np.float32), approach_dz=np.zeros(S, np.float32),
+             transit_z=np.zeros(S, np.float32),
+             carry_z=np.zeros(S, np.float32),
+             grip=np.full(S, 1.0, np.float32), entry=np.zeros((S, 3), np.float32),
+             carry_speed=np.ones(S, np.float32),
+             joint_adr=np.zeros(S, np.int32), joint_goal=np.zeros(S, np.float32),
+             handle_geom=np.zeros(S, np.int32), axis=np.zeros((S, 3), np.float32),
+             from_above=np.zeros(S, bool))
+    d = mujoco.MjData(mj_model)
+    starts = []  # per initial state: forward-kinematics data
+    for q in np.asarray(init_qpos)[:50]:
+        d.qpos[:] = q
+        mujoco.mj_forward(mj_model, d)
+        starts.append((d.xpos.copy(), d.site_xpos.copy()))
+    placed_tops = []  # top height of what earlier steps placed
+    for s, step in enumerate(task.plan):
+        kind = KINDS.index(lookup({k: k for k in KINDS[1:]}, step.kind, "plan step kind"))
+        p["kind"][s] = kind
+        if kind == PICK_PLACE:
+            obj = lookup(body, step.obj, "object")
+            radius, height_grasp, dirs, yaw0, half_width = _grasp_geometry(object_type(step.obj))
+            p["obj"][s], p["grasp_radius"][s], p["grasp_height"][s] = obj, radius, height_grasp
+            p["grip"][s] = _grip_action(half_width)
+            if object_type(step.obj) in SLOW_CARRY:
+                p["carry_speed"][s] = SLOW_CARRY_SPEED
+            d.qpos[:] = init_qpos[0]
+            mujoco.mj_forward(mj_model, d)
+            height = _body_top_z(mj_model, d, obj) - d.xpos[obj, 2]
+            p["approach_dz"][s] = max(height_grasp + cfg_defaults.approach_height_m, height + 0.06)
+            if s > 0 and task.plan[s - 1].kind != "pick_place":
+                p["transit_z"][s] = info.table_top_z + TRANSIT_AFTER_FIXTURE_M
+            p["grasp_dirs"][s], p["grasp_yaw0"][s], p["grasp_axis"][s] = dirs, yaw0, step.grasp_yaw
+            p["offset"][s] = step.offset
+            p["entry"][s] = step.entry
+            if step.target in body:
+                p["target_body"][s] = body[step.target]
+                target_root = body[step.target]
+            else:
+                site = mj_model.site(step.target).id
+                p["target_site"][s] = site
+                target_root = int(mj_model.body_rootid[mj_model.site_bodyid[site]])
+            # into a movable container (the basket), whose walls the fingers and the hand's collision
+            # box (4.5 cm above the TCP, 20 cm long) collide with: release high enough for the box
+            # to stay over the rim
+            if target_root != 0 and mj_model.body_jntnum[target_root] > 0 and mj_model.body_weldid[target_root] != 0:
+                d.qpos[:] = init_qpos[0]
+                mujoco.mj_forward(mj_model, d)
+                target0 = (d.xpos[p["target_body"][s]] if p["target_body"][s] >= 0
+                           else d.site_xpos[p["target_site"][s]])[2]
+                rim0 = _body_top_z(mj_model, d, target_root)
+                p["offset"][s, 2] = max(p["offset"][s, 2], rim0 + HAND_BOX_CLEARANCE_M - HAND_BOX_BELOW_M
+                                        - height_grasp - target0)
+            pick_z = max(x[obj, 2] for x, _ in starts)
+            target_z = max((x[p["target_body"][s]] if p["target_body"][s] >= 0 else sx[p["target_site"][s]])[2]
+                           for x, sx in starts) + step.offset[2]
+            d.qpos[:] = init_qpos[0]
+            mujoco.mj_forward(mj_model, d)
+            rim = _body_top_z(mj_model, d, target_root) if target_root != 0 else info.table_top_z
+            # carried clear of the table's clutter, its own start, the target (a container's rim)
+            # and whatever earlier steps put near the target
+            p["carry_z"][s] = max(info.table_top_z + 0.12, pick_z + 0.08, target_z + 0.04, rim + step.clearance,
+                                  *(top + 0.03 for top in placed_tops))
+            placed_tops.append(target_z + height)
+        elif kind in (OPEN_DRAWER, CLOSE_DRAWER):
+            site = mj_model.site(step.obj).id
+            drawer = int(mj_model.site_bodyid[site])
+            joint = int(mj_model.body_jntadr[drawer])
+            if mj_model.body_jntnum[drawer] != 1 or not step.obj.endswith("_region"):
+                raise ArvlaError(f"task {task.name!r}: {step.kind} needs a drawer's region site, got {step.obj!r}")
+            d.qpos[:] = init_qpos[0]
+            mujoco.mj_forward(mj_model, d)
+            p["obj"][s] = drawer
+            p["joint_adr"][s] = mj_model.jnt_qposadr[joint]
+            p["handle_geom"][s] = mj_model.geom(step.obj[: -len("_region")] + "_handle").id
+            p["axis"][s] = d.xaxis[joint]
+            # the top drawer's handle has nothing above it but the cabinet's top, which the hand clears
+            cabinet = int(mj_model.body_rootid[drawer])
+            handle_z = d.geom_xpos[p["handle_geom"][s], 2]
+            p["from_above"][s] = handle_z + 0.05 > _body_top_z(mj_model, d, cabinet)
+            # LIBERO: open if q < -0.14 (range down to -0.16), closed if q > 0
+            p["joint_goal"][s] = -0.15 if kind == OPEN_DRAWER else 0.004
+        elif kind == TURN_ON:
+            p["obj"][s] = mj_model.body(f"{step.obj}_knob").id
+            p["handle_geom"][s] = mj_model.geom(f"{step.obj}_knob_bar").id
+            p["joint_adr"][s] = mj_model.jnt_qposadr[mj_model.joint(f"{step.obj}_button").id]
+            p["joint_goal"][s] = 0.8      # LIBERO: on at >= 0.5 rad
+        elif kind == CLOSE_DOOR:
+            door = mj_model.body(f"{step.obj}_door").id
+            p["obj"][s] = door
+            p["joint_adr"][s] = mj_model.jnt_qposadr[mj_model.joint(f"{step.obj}_microjoint").id]
+            p["joint_goal"][s] = -0.002           # LIBERO: closed if q > -0.005
+            panel = mj_model.geom(f"{step.obj}_door_panel").id
+            # pads 3.5 cm under the door's top edge: the hand box (4.5 cm above the TCP) clears it
+            p["grasp_height"][s] = float(mj_model.geom_pos[panel][2] + mj_model.geom_size[panel][2]) - 0.035
+        elif kind == PUSH:
+            obj = lookup(body, step.obj, "object")
+            base = mj_model.geom(f"{step.obj}_base").id
+            p["obj"][s] = obj
+            p["grasp_radius"][s] = float(max(mj_model.geom_size[base][:2])) + 0.012
+            p["grasp_height"][s] = 0.010
+            p["offset"][s] = step.offset
+            if step.target in body:
+                p["target_body"][s] = body[step.target]
+            else:
+                p["target_site"][s] = mj_model.site(step.target).id
+        else:
+            raise ArvlaError(f"task {task.name!r}: plan step kind {step.kind!r} has no expert yet")
+    return ExpertPlan(**p)
+
+
+def expert_config(info) -> ExpertConfig:
+    return ExpertConfig(tcp_site=info.tcp_site, robot_base_xy=(float(info.robot_base_pos[0]),
+                                                               float(info.robot_base_pos[1])),
+                        table_top_z=float(info.table_top_z), wrist_qpos_adr=int(info.arm_qpos_adr[6]))
+
+
+def task_expert(env) -> tuple[ExpertConfig, ExpertPlan]:
+    """(static config, stacked plans [T, S, ...]) for every task of `env` (a LiberoEnv)."""
+    init = np.asarray(env.task_init_qpos)
+    plans = [plan_for_task(t, env.mj_model, env.scene, init[i]) for i, t in enumerate(env.tasks)]
+    stacked = ExpertPlan(*(jnp.asarray(np.stack(parts)) for parts in zip(*plans)))
+    return expert_config(env.scene), stacked
+
+
+# ------------------------------------------------------------------------------------------------
+# the single pick-and-place expert of one task (the form the first tasks used)
+
+@dataclasses.dataclass(frozen=True)
+class PickPlaceConfig:
+    grasp_radius_m: float  # object origin -> middle of the grasped wall, horizontally
+    grasp_height_m: float  # TCP height above the object origin when grasping
+    n_walls: int = 8  # walls around the object, the first at the object's yaw
+    expert: ExpertConfig | None = None
+    plan: ExpertPlan | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class PickPlaceIndex:
+    pick_body: int
+    place_body: int
+    tcp_site: int
+    finger_qpos_adr: tuple[int, int]
+    robot_base_xy: tuple[float, float]
+    table_top_z: float
+
+
+def pick_place_action(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState, est: ExpertState):
+    """One step of the task's plan expert: (LIBERO action [7], next ExpertState)."""
+    del idx
+    return expert_step(cfg.expert, cfg.plan, phys, est)
+
+
+def expert_for_task(env):
+    """(config, index, step_fn, init_fn) of the scripted expert of `env.task` (its first task)."""
+    task, info = env.task, env.scene
+    cfg, plans = task_expert(env)
+    plan = jax.tree.map(lambda x: x[0], plans)
+    pick, place = task.pick, task.place
+    radius, height, n_walls, _, _ = _grasp_geometry(object_type(pick))
+    idx = PickPlaceIndex(pick_body=env.body[pick], place_body=env.body.get(place, -1), tcp_site=info.tcp_site,
+                         finger_qpos_adr=tuple(info.finger_qpos_adr), robot_base_xy=cfg.robot_base_xy,
+                         table_top_z=float(info.table_top_z))
+    return (PickPlaceConfig(grasp_radius_m=radius, grasp_height_m=height, n_walls=n_walls, expert=cfg, plan=plan),
+            idx, pick_place_action, expert_init)

@@ -1,0 +1,61 @@
+"""LIBERO-Goal on the tabletop arena (facts C.1-C.3): ten goals in ONE scene.
+
+As in LIBERO, all ten tasks share the scene and the initial-state distribution (a bowl, the
+cream cheese, a wine bottle and a plate on the table; the wooden cabinet, the flat stove and the
+wine rack as fixtures, envs.libero.suites.GOAL); only the instruction and the goal differ, so a policy
+must read the instruction to know what to do. The stove stands behind LIBERO's stove-front
+region (-0.09..-0.01, 0.17..0.25); the cabinet's drawers face the robot. Every drawer starts
+closed and the stove off (LIBERO's close / turn-off ranges, strictly on the closed side).
+Placement boxes are this project's own; each task draws its 50 states with its own seed.
+"""
+
+from __future__ import annotations
+
+from envs.libero.tasks.base import Placement, Step, TaskSpec
+
+SUITE = "libero_goal"
+SCENE = "libero_goal"
+MAX_STEPS = 300  # OpenVLA/openpi protocol (longest LIBERO-Goal demo: 270 steps)
+BOWL, CHEESE, BOTTLE, PLATE = "akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"
+OBJECTS = (BOWL, CHEESE, BOTTLE, PLATE)
+PLACEMENTS = (
+    Placement(PLATE, x=(-0.11, -0.07), y=(-0.05, -0.01)),
+    Placement(BOWL, x=(-0.28, -0.24), y=(0.16, 0.20), yaw=(-0.3, 0.3)),
+    Placement(CHEESE, x=(-0.30, -0.26), y=(-0.18, -0.14), yaw=(-0.3, 0.3)),
+    Placement(BOTTLE, x=(-0.30, -0.26), y=(0.34, 0.38)),
+)
+DRAWER_OPEN = -0.15      # pull until the slide is past LIBERO's open threshold (-0.14)
+# target-point offsets: origins released 2 cm above where they rest
+ON_REGION_TOP = 0.0025 + 0.02             # stove cook region: its centre is 2.5 mm under the glass
+ON_CABINET_TOP = 0.00147 + 0.02           # cabinet top_side: its centre is 1.5 mm under the top
+IN_DRAWER = -0.02993 + 0.002 + 0.02       # drawer region: its centre is 3 cm above the floor
+
+TASKS_DATA = (
+    ("open the middle drawer of the cabinet", (("open", "wooden_cabinet_1_middle_region"),),
+     (Step("open_drawer", "wooden_cabinet_1_middle_region"),)),
+    ("put the bowl on the stove", (("on", BOWL, "flat_stove_1_cook_region"),),
+     (Step("pick_place", BOWL, "flat_stove_1_cook_region", (0.0, 0.0, ON_REGION_TOP)),)),
+    ("put the wine bottle on top of the cabinet", (("on", BOTTLE, "wooden_cabinet_1_top_side"),),
+     (Step("pick_place", BOTTLE, "wooden_cabinet_1_top_side", (-0.06, 0.0, ON_CABINET_TOP)),)),
+    # LIBERO checks only the bowl being inside, not the drawer being open
+    ("open the top drawer and put the bowl inside", (("in", BOWL, "wooden_cabinet_1_top_region"),),
+     (Step("open_drawer", "wooden_cabinet_1_top_region"),
+      Step("pick_place", BOWL, "wooden_cabinet_1_top_region", (0.0, 0.0, IN_DRAWER)))),
+    ("put the bowl on top of the cabinet", (("on", BOWL, "wooden_cabinet_1_top_side"),),
+     (Step("pick_place", BOWL, "wooden_cabinet_1_top_side", (-0.03, 0.0, ON_CABINET_TOP)),)),
+    ("push the plate to the front of the stove", (("on", PLATE, "main_table_stove_front_region"),),
+     # LIBERO's region ends 2 cm short of the stove: aim 3.2 cm short of its centre, so that the
+     # plate's rim stays clear of the stove
+     (Step("push", PLATE, "main_table_stove_front_region", (-0.032, 0.0, 0.0)),)),
+    ("put the cream cheese in the bowl", (("on", CHEESE, BOWL),),
+     (Step("pick_place", CHEESE, BOWL, (0.0, 0.0, 0.025)),)),
+    ("turn on the stove", (("turnon", "flat_stove_1"),), (Step("turn_on", "flat_stove_1"),)),
+    ("put the bowl on the plate", (("on", BOWL, PLATE),), (Step("pick_place", BOWL, PLATE, (0.0, 0.0, 0.02)),)),
+    ("put the wine bottle on the rack", (("on", BOTTLE, "wine_rack_1_top_region"),),
+     (Step("pick_place", BOTTLE, "wine_rack_1_top_region", (0.0, 0.0, 0.02)),)),
+)
+
+TASKS = tuple(
+    TaskSpec(name=f"{SUITE}/{i}", suite=SUITE, index=i, instruction=instruction, scene=SCENE, objects=OBJECTS,
+             placements=PLACEMENTS, goal=goal, plan=plan, max_steps=MAX_STEPS, seed=i)
+    for i, (instruction, goal, plan) in enumerate(TASKS_DATA))
