@@ -47,6 +47,7 @@ from envs.libero import objects as objects_lib
 from envs.geometry import mat_to_axis_angle, quat_to_mat as _quat_rot, yaw_of_quat
 from envs.libero.objects import object_type
 from envs.physics import PhysState
+from envs.rollout import Agent
 
 KINDS = ("none", "pick_place", "open_drawer", "close_drawer", "turn_on", "push", "close_door")
 NONE, PICK_PLACE, OPEN_DRAWER, CLOSE_DRAWER, TURN_ON, PUSH, CLOSE_DOOR = range(len(KINDS))
@@ -507,6 +508,13 @@ def expert_step(cfg: ExpertConfig, plan: ExpertPlan, phys: PhysState, est: Exper
 # host side: TaskSpec.plan -> ExpertPlan
 
 GRIP_SQUEEZE_M = 0.006   # commanded finger opening this much inside the object's surface
+
+
+def expert_agent(cfg: ExpertConfig, plan_row: ExpertPlan) -> Agent:
+    """The expert as an `envs.rollout.Agent` for one world: `plan_row` is its task's plan (one row
+    of `task_expert`'s stacked plans); its carry is the `ExpertState`. It never looks at the key."""
+    return Agent(lambda state: expert_init(),
+                 lambda est, state, key: (*expert_step(cfg, plan_row, state.pipeline_state, est), {}))
 
 
 def _grip_action(half_width_m: float) -> float:

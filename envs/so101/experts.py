@@ -40,6 +40,7 @@ from envs.so101 import robot as so101
 from envs.so101 import scene as sc
 from envs.geometry import quat_to_mat, yaw_of_quat
 from envs.physics import PhysState
+from envs.rollout import Agent
 from envs.so101 import tasks as hm
 
 APPROACH, DESCEND, CLOSE, LIFT, CARRY, LOWER, RELEASE, RETREAT = range(8)
@@ -388,6 +389,16 @@ def expert_step(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo, phys: P
 
 
 # ------------------------------------------------------------------------------------ plans
+
+
+def expert_agent(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo) -> Agent:
+    """The expert as an `envs.rollout.Agent` for one world of a task whose plan is `plan`
+    (`plan_for(task)`); it reads the episode's goal from `state.info["goal"]`."""
+    def act(est, state, key):
+        action, est = expert_step(cfg, plan, info, state.pipeline_state, state.info["goal"], est)
+        return action, est, {}
+
+    return Agent(lambda state: expert_init(), act)
 
 
 def _p(name):
