@@ -14,6 +14,19 @@ and return the quantities that the controller, renderer and predicates read, com
 
 The state carries no backend-specific fields, so a trajectory can start on one backend and be
 compared with the other (tests/test_physics.py).
+
+Solver warm start: not carried. Every control period starts the constraint solver from a zero
+`qacc_warmstart` on both backends (MJX: a fresh `mjx.make_data`; C: `mujoco.rollout` zeroes it
+when no `initial_warmstart` is passed), and the substeps inside a period warm-start each other as
+usual. Both backends therefore start a period from the same thing, which keeps them comparable,
+and `PhysState` stays the backend-neutral (time, qpos, qvel, ctrl) plus derived quantities.
+What carrying it would buy was measured (benchmarks/bench_warmstart.py, MuJoCo C 4.0.1 on the
+2-core CPU, the expert's controls replayed on libero_spatial/0 and libero_goal/0, 8 worlds x 150
+control steps x 10 substeps): 7.79 against 7.76-7.78 Newton iterations per physics step (0.1-0.4 %
+fewer with the warm start), 3-5 % less host time per step (within the run-to-run noise of the
+shared host), and trajectories that differ by under 4e-10 rad at the arm joints. Not worth a
+backend-specific field in the state. `mjx.make_data` itself is an allocation of zeros that XLA
+folds into the step.
 """
 
 from __future__ import annotations
