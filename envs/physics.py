@@ -25,8 +25,8 @@ What carrying it would buy was measured (benchmarks/bench_warmstart.py, MuJoCo C
 control steps x 10 substeps): 7.79 against 7.76-7.78 Newton iterations per physics step (0.1-0.4 %
 fewer with the warm start), 3-5 % less host time per step (within the run-to-run noise of the
 shared host), and trajectories that differ by under 4e-10 rad at the arm joints. Not worth a
-backend-specific field in the state. `mjx.make_data` itself is an allocation of zeros that XLA
-folds into the step.
+backend-specific field in the state. (The MJX side, a zeroed `mjx.make_data` per period inside
+the compiled step, has not been timed on a GPU yet.)
 """
 
 from __future__ import annotations
