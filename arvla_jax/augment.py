@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.errors import ArvlaError
+from envs.libero.tasks.paraphrases import TRAIN
 
 # Luma weights (ITU-R BT.601) for the grey level that contrast jitter blends towards.
 _LUMA = (0.299, 0.587, 0.114)
@@ -211,8 +212,6 @@ def action_noise(key: jax.Array, actions: jax.Array, sigma: float = 0.01) -> jax
 
 def _default_paraphrases() -> Mapping[str, Sequence[str]]:
     """The training paraphrases of the 40 LIBERO instructions (`envs.libero.tasks.paraphrases.TRAIN`)."""
-    from envs.libero.tasks.paraphrases import TRAIN
-
     return TRAIN
 
 

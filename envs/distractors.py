@@ -22,6 +22,9 @@ import mujoco
 import numpy as np
 
 from envs.errors import ArvlaError
+from envs.libero import scene as scene_lib
+from envs.libero.suites import get_scene
+from envs.libero.tasks.init_states import fixture_footprint, footprint_radius
 
 N_DISTRACTORS = 3        # objects brought onto the table per episode (fewer if the pool is smaller)
 CLEARANCE_M = 0.03       # between a distractor's footprint and anything already there
@@ -36,16 +39,12 @@ VIEW_MARGIN = 0.15       # a spot's centre is this fraction of the half-image in
 
 def distractor_pool(env, task_index: int) -> tuple[str, ...]:
     """Objects task `task_index` of `env` can be cluttered with: its parked objects, then the spares."""
-    from envs.libero.suites import get_scene
-
     spec = get_scene(env.tasks[task_index].scene)
     used = set(env.tasks[task_index].objects)
     return tuple(o for o in spec.movable if o not in used)
 
 
 def _region(env) -> tuple[tuple[float, float], tuple[float, float]]:
-    from envs.libero import scene as scene_lib
-
     arena = scene_lib.ARENAS[env.scene.arena]
     cx, cy = arena.table_center_xy
     x = (cx + REGION_X_M[0], cx + REGION_X_M[1])
@@ -59,8 +58,6 @@ def _region(env) -> tuple[tuple[float, float], tuple[float, float]]:
 
 def _obstacles(env, d: mujoco.MjData, task_index: int):
     """(circles [(xy, r)], fixture footprints, region rectangles [(lo, hi)]) of the current state."""
-    from envs.libero.tasks.init_states import fixture_footprint, footprint_radius
-
     m = env.mj_model
     info = env.scene
     task = env.tasks[task_index]
@@ -97,8 +94,6 @@ def cluttered_qpos(env, task_index: int, qpos: np.ndarray, rng: np.random.Genera
     if not pool:
         raise ArvlaError(f"task {env.tasks[task_index].name!r} has no object to use as a distractor "
                          "(its scene parks none and holds no spares)")
-    from envs.libero.tasks.init_states import footprint_radius
-
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)

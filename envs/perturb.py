@@ -29,6 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.errors import lookup
+from envs.distractors import distractor_qpos
+from envs.libero.tasks.paraphrases import paraphrases_of
 from envs.render import RenderParams
 
 CAMERA_SHIFT_M = 0.02  # camera pose jitter: translation magnitude
@@ -153,8 +155,6 @@ def instruction_for(instruction: str, name: str, seed: int = 0) -> str:
     pert = get_perturbation(name)
     if pert.kind != "language":
         return instruction
-    from envs.libero.tasks.paraphrases import paraphrases_of
-
     options = paraphrases_of(instruction)
     return options[np.random.default_rng(seed).integers(len(options))]
 
@@ -166,7 +166,5 @@ def init_qpos_for(env, name: str, task_ids, init_indices, seed: int = 0) -> jax.
     task_ids = np.asarray(task_ids, np.int64).reshape(-1)
     init_indices = np.asarray(init_indices, np.int64).reshape(-1)
     if pert.kind == "state":
-        from envs.distractors import distractor_qpos
-
         return jnp.asarray(distractor_qpos(env, task_ids, init_indices, seed), jnp.float32)
     return jnp.asarray(np.asarray(env.task_init_qpos)[task_ids, init_indices], jnp.float32)
