@@ -12,11 +12,13 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+from arvla_jax import dtw as dtw_lib
 from arvla_jax import spectral as sp
+from arvla_jax import spectral_bank as bank_lib
 from envs.errors import ArvlaError
 
 DTW_STATIC = ("radius", "cost", "method", "max_len_diff")
-dtw = jax.jit(sp.dtw_distance, static_argnames=DTW_STATIC)  # one compile per shape and band, not per op
+dtw = jax.jit(dtw_lib.dtw_distance, static_argnames=DTW_STATIC)  # one compile per shape and band, not per op
 
 
 def _frame_cost64(a, b, cost):
@@ -71,18 +73,18 @@ def families(n_families, per_family, scale=1.0, noise=0.05, warp=0.01, d=7, leng
 
 def _rel_residual(bank, tau):
     tau = np.asarray(tau, np.float64)
-    res = np.asarray(sp.residual(bank, tau.astype(np.float32)), np.float64)
+    res = np.asarray(bank_lib.residual(bank, tau.astype(np.float32)), np.float64)
     return np.linalg.norm(res.reshape(len(tau), -1), axis=1) / np.linalg.norm(tau.reshape(len(tau), -1), axis=1)
 
 
 # ----------------------------------------------------------------------------- DTW
 
 
-@pytest.mark.parametrize("method", sp.DTW_METHODS)
+@pytest.mark.parametrize("method", dtw_lib.DTW_METHODS)
 def test_dtw_matches_float64_reference(method):
     rng = np.random.default_rng(0)
     # (n, m, d, radius): equal and unequal lengths, a narrow band, radius >= length (unconstrained)
-    cases = [(25, 25, 7, 3, sp.DTW_COSTS), (30, 18, 3, 2, sp.DTW_COSTS), (18, 30, 3, 0, ("euclidean",)),
+    cases = [(25, 25, 7, 3, dtw_lib.DTW_COSTS), (30, 18, 3, 2, dtw_lib.DTW_COSTS), (18, 30, 3, 0, ("euclidean",)),
              (12, 7, 2, 40, ("sqeuclidean_sqrt",)), (1, 9, 4, 0, ("cityblock",))]
     for n, m, d, radius, costs in cases:
         x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d))
@@ -94,19 +96,19 @@ def test_dtw_matches_float64_reference(method):
         assert swapped == pytest.approx(dtw_reference(x, y, radius, costs[0]), rel=1e-4)  # the band is symmetric
 
 
-@pytest.mark.parametrize("method", sp.DTW_METHODS)
+@pytest.mark.parametrize("method", dtw_lib.DTW_METHODS)
 def test_pairwise_variable_lengths_match_reference(method):
     lengths = [20, 33, 27, 20, 9, 33]
     trajs, masks = _padded_set(lengths, d=5, t_max=36, seed=1)
     for radius in (1, 6, 40):
-        got = np.asarray(sp.pairwise_dtw(trajs, masks, radius, method=method, max_len_diff=24))
+        got = np.asarray(dtw_lib.pairwise_dtw(trajs, masks, radius, method=method, max_len_diff=24))
         assert np.all(np.diag(got) == 0.0) and np.array_equal(got, got.T)
         for a in range(len(lengths)):
             for b in range(a + 1, len(lengths)):
                 want = dtw_reference(trajs[a, : lengths[a]], trajs[b, : lengths[b]], radius)
                 np.testing.assert_allclose(got[a, b], want, rtol=1e-4, err_msg=f"pair {a, b}, radius {radius}")
     # the default storage bound (max_len_diff None = padded length - 1) and chunked pairs agree
-    np.testing.assert_allclose(sp.pairwise_dtw(trajs, masks, 6, method=method), sp.pairwise_dtw(
+    np.testing.assert_allclose(dtw_lib.pairwise_dtw(trajs, masks, 6, method=method), dtw_lib.pairwise_dtw(
         trajs, masks, 6, method=method, max_len_diff=24, batch_size=4), rtol=1e-6)
 
 
@@ -177,12 +179,12 @@ def test_dtw_argument_errors():
     with pytest.raises(ArvlaError, match=r"\[T, d\]"):
         dtw(np.zeros(5), x)
     with pytest.raises(ArvlaError, match="masks"):
-        sp.pairwise_dtw(np.zeros((3, 5, 2)), np.ones((3, 4), bool))
+        dtw_lib.pairwise_dtw(np.zeros((3, 5, 2)), np.ones((3, 4), bool))
 
 
 def test_pairwise_jit_no_recompile():
     trajs, masks = _padded_set([12, 10, 12, 7], d=3, t_max=12, seed=6)
-    fn = jax.jit(lambda t, mk: sp.pairwise_dtw(t, mk, 2, max_len_diff=5))
+    fn = jax.jit(lambda t, mk: dtw_lib.pairwise_dtw(t, mk, 2, max_len_diff=5))
     first = fn(trajs, masks)
     second = fn(trajs + 1.0, masks)  # a shift of every frame leaves DTW unchanged
     assert fn._cache_size() == 1
@@ -312,45 +314,45 @@ def test_projection_is_idempotent_symmetric_and_jittable(four_family_bank):
     bank = four_family_bank[0]
     rng = np.random.default_rng(11)
     a, b = rng.normal(size=(2, 3, 50, 7)).astype(np.float32)
-    proj = jax.jit(sp.project)
+    proj = jax.jit(bank_lib.project)
     pa = np.asarray(proj(bank, a), np.float64)
     np.testing.assert_allclose(proj(bank, pa.astype(np.float32)), pa, atol=1e-5 * np.abs(pa).max())
     lhs = np.sum(pa * b, axis=(1, 2))
     rhs = np.sum(a * np.asarray(proj(bank, b), np.float64), axis=(1, 2))
     np.testing.assert_allclose(lhs, rhs, atol=1e-5 * np.linalg.norm(a) * np.linalg.norm(b))
-    np.testing.assert_allclose(np.asarray(sp.residual(bank, a)) + pa, a, atol=1e-5)
-    coeff = sp.coefficients(bank, a)
+    np.testing.assert_allclose(np.asarray(bank_lib.residual(bank, a)) + pa, a, atol=1e-5)
+    coeff = bank_lib.coefficients(bank, a)
     assert coeff.shape == (3, bank.k)
     np.testing.assert_allclose(np.linalg.norm(coeff, axis=1), np.linalg.norm(pa.reshape(3, -1), axis=1), rtol=1e-5)
     with pytest.raises(ArvlaError, match="T \\* d = 350"):
-        sp.project(bank, np.zeros((2, 49, 7)))
+        bank_lib.project(bank, np.zeros((2, 49, 7)))
 
 
 def test_bank_files_round_trip_and_refuse_bad_files(four_family_bank, tmp_path):
     bank = four_family_bank[0]
     path = tmp_path / "bank.npz"
-    sp.save_bank(path, bank)
-    back = sp.load_bank(path, T=50, d=7)
+    bank_lib.save_bank(path, bank)
+    back = bank_lib.load_bank(path, T=50, d=7)
     np.testing.assert_array_equal(back.basis, bank.basis)
     assert (back.k_star, back.k, back.T, back.d, back.radius) == (bank.k_star, bank.k, 50, 7, 10)
     assert [p.name for p in tmp_path.iterdir()] == ["bank.npz"]  # no temporary left behind
     with pytest.raises(ArvlaError, match="T=50, but T=64"):
-        sp.load_bank(path, T=64)
+        bank_lib.load_bank(path, T=64)
     (tmp_path / "junk.npz").write_bytes(b"not a zip file")
     with pytest.raises(ArvlaError, match="not a readable"):
-        sp.load_bank(tmp_path / "junk.npz")
+        bank_lib.load_bank(tmp_path / "junk.npz")
     with pytest.raises(ArvlaError, match="does not exist"):
-        sp.load_bank(tmp_path / "missing.npz")
+        bank_lib.load_bank(tmp_path / "missing.npz")
     fields = dict(np.load(path))
     np.savez(tmp_path / "other.npz", **{**fields, "format": np.array('{"format": "x", "version": 1}')})
     with pytest.raises(ArvlaError, match="header"):
-        sp.load_bank(tmp_path / "other.npz")
+        bank_lib.load_bank(tmp_path / "other.npz")
     np.savez(tmp_path / "skew.npz", **{**fields, "basis": fields["basis"] * 2.0})
     with pytest.raises(ArvlaError, match="orthonormal"):
-        sp.load_bank(tmp_path / "skew.npz")
+        bank_lib.load_bank(tmp_path / "skew.npz")
     np.savez(tmp_path / "short.npz", **{k: v for k, v in fields.items() if k != "eigvals"})
     with pytest.raises(ArvlaError, match="lacks eigvals"):
-        sp.load_bank(tmp_path / "short.npz")
+        bank_lib.load_bank(tmp_path / "short.npz")
 
 
 def test_build_bank_cache_subsample_and_errors(tmp_path):
