@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from arvla_jax import data
+from arvla_jax import data, demos
 from envs.errors import ArvlaError
 from envs.env import proprio_from_obs
 
@@ -19,12 +19,12 @@ ENV_ARGS = {"env_name": "Libero_Tabletop_Manipulation", "type": 1, "env_kwargs":
 INSTRUCTION = "put the bowl on the plate"
 
 
-def make_episode(rng: np.random.Generator, n: int, success: bool = True) -> data.Episode:
+def make_episode(rng: np.random.Generator, n: int, success: bool = True) -> demos.Episode:
     quat = rng.normal(size=(n, 4)).astype(np.float32)
     quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
     dones = np.zeros(n, np.uint8)
     dones[-1] = success
-    return data.Episode(
+    return demos.Episode(
         actions=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
         agentview_rgb=rng.integers(0, 256, (n, H, W, 3), dtype=np.uint8),
         eye_in_hand_rgb=rng.integers(0, 256, (n, H, W, 3), dtype=np.uint8),
@@ -47,7 +47,7 @@ def episodes():
 @pytest.fixture
 def shard(tmp_path, episodes):
     path = tmp_path / "task_demo.hdf5"
-    data.write_demos(path, episodes, instruction=INSTRUCTION, env_args=ENV_ARGS, problem_name="libero_tabletop_manipulation")
+    demos.write_demos(path, episodes, instruction=INSTRUCTION, env_args=ENV_ARGS, problem_name="libero_tabletop_manipulation")
     return path
 
 
@@ -55,7 +55,7 @@ FIELDS = ["actions", "agentview_rgb", "eye_in_hand_rgb", "ee_pos", "ee_ori", "gr
 
 
 def test_round_trip_bit_exact(shard, episodes):
-    demo_file = data.read_demos(shard)
+    demo_file = demos.read_demos(shard)
     assert demo_file.instruction == INSTRUCTION
     assert demo_file.env_args == ENV_ARGS
     assert demo_file.problem_info == {
@@ -63,7 +63,7 @@ def test_round_trip_bit_exact(shard, episodes):
         "domain_name": "arvla",
         "language_instruction": INSTRUCTION,
     }
-    assert demo_file.format_version == data.FORMAT_VERSION
+    assert demo_file.format_version == demos.FORMAT_VERSION
     assert len(demo_file.episodes) == 3
     for got, want in zip(demo_file.episodes, episodes):
         assert got.success == want.success
@@ -90,12 +90,12 @@ def test_layout_and_attrs_as_libero_writes_them(shard):
 
 def test_write_is_atomic_and_leaves_no_temp_file(tmp_path, episodes):
     path = tmp_path / "shard.hdf5"
-    data.write_demos(path, episodes[:1], instruction="a", env_args={}, problem_name="p")
+    demos.write_demos(path, episodes[:1], instruction="a", env_args={}, problem_name="p")
     bad = dataclasses.replace(episodes[0], agentview_rgb=episodes[0].agentview_rgb.astype(np.float32))
     with pytest.raises(ArvlaError, match="agentview_rgb"):
-        data.write_demos(path, [bad], instruction="b", env_args={}, problem_name="p")
+        demos.write_demos(path, [bad], instruction="b", env_args={}, problem_name="p")
     assert [p.name for p in tmp_path.iterdir()] == ["shard.hdf5"]
-    assert data.read_demos(path).instruction == "a"  # the earlier file is untouched
+    assert demos.read_demos(path).instruction == "a"  # the earlier file is untouched
     mask = os.umask(0)
     os.umask(mask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~mask   # the usual permissions, not the temp file's 0600
@@ -120,7 +120,7 @@ def test_reads_libero_style_axis_angle_and_float64(tmp_path):
         g["obs/ee_ori"] = axis * angle[:, None]
         g["obs/gripper_states"] = np.tile([0.04, -0.04], (3, 1))
         g["obs/joint_states"] = np.zeros((3, 7))
-    demo_file = data.read_demos(path)
+    demo_file = demos.read_demos(path)
     assert demo_file.instruction == "open the drawer" and demo_file.format_version is None
     ep = demo_file.episodes[0]
     assert ep.success and ep.actions.dtype == np.float32
@@ -136,14 +136,14 @@ def test_reads_libero_style_axis_angle_and_float64(tmp_path):
 
 def test_missing_file(tmp_path):
     with pytest.raises(ArvlaError, match="does not exist"):
-        data.read_demos(tmp_path / "nope.hdf5")
+        demos.read_demos(tmp_path / "nope.hdf5")
 
 
 def test_not_hdf5(tmp_path):
     path = tmp_path / "junk.hdf5"
     path.write_bytes(b"this is not an hdf5 file" * 100)
     with pytest.raises(ArvlaError, match="junk.hdf5"):
-        data.read_demos(path)
+        demos.read_demos(path)
 
 
 def test_truncated(tmp_path, shard):
@@ -152,7 +152,7 @@ def test_truncated(tmp_path, shard):
     for frac in (0.1, 0.5, 0.9):
         cut.write_bytes(blob[: int(len(blob) * frac)])
         with pytest.raises(ArvlaError, match="cut.hdf5"):
-            data.read_demos(cut)
+            demos.read_demos(cut)
 
 
 def test_missing_data_group(tmp_path):
@@ -160,17 +160,17 @@ def test_missing_data_group(tmp_path):
     with h5py.File(path, "w") as f:
         f.create_group("mask")
     with pytest.raises(ArvlaError, match="no 'data' group") as err:
-        data.read_demos(path)
+        demos.read_demos(path)
     assert "obs/agentview_rgb" in str(err.value)  # lists the expected keys
 
 
 def test_missing_key_in_demo_3(tmp_path, episodes):
     path = tmp_path / "five.hdf5"
-    data.write_demos(path, episodes + episodes[:2], instruction="x", env_args={}, problem_name="p")
+    demos.write_demos(path, episodes + episodes[:2], instruction="x", env_args={}, problem_name="p")
     with h5py.File(path, "a") as f:
         del f["data/demo_3/obs/agentview_rgb"]
     with pytest.raises(ArvlaError) as err:
-        data.read_demos(path)
+        demos.read_demos(path)
     msg = str(err.value)
     assert "five.hdf5" in msg and "data/demo_3" in msg and "'obs/agentview_rgb'" in msg
     assert "expected keys: actions, rewards, dones, obs/agentview_rgb" in msg
@@ -181,7 +181,7 @@ def test_length_mismatch(shard):
         del f["data/demo_1/obs/ee_pos"]
         f["data/demo_1/obs/ee_pos"] = np.zeros((2, 3), np.float32)  # actions has 3
     with pytest.raises(ArvlaError, match=r"data/demo_1: 'obs/ee_pos' has 2 steps but 'actions' has 3"):
-        data.read_demos(shard)
+        demos.read_demos(shard)
 
 
 def test_wrong_shape(shard):
@@ -190,12 +190,12 @@ def test_wrong_shape(shard):
         f["data/demo_0/actions"] = np.zeros((5, 6), np.float32)
     with pytest.raises(ArvlaError, match=r"data/demo_0: 'actions' has shape \(5, 6\); expected \[T, 7\]|"
                                          r"data/demo_1: 'actions' has shape \(\d+, 7\); the file's first demo"):
-        data.read_demos(shard)
+        demos.read_demos(shard)
     with h5py.File(shard, "a") as f:
         del f["data/demo_0/actions"]
         f["data/demo_0/actions"] = np.zeros((5, 7, 1), np.float32)
     with pytest.raises(ArvlaError, match=r"data/demo_0: 'actions' has shape \(5, 7, 1\); expected \[T, D\]"):
-        data.read_demos(shard)
+        demos.read_demos(shard)
 
 
 def test_wrong_image_dtype(shard):
@@ -203,13 +203,13 @@ def test_wrong_image_dtype(shard):
         del f["data/demo_2/obs/eye_in_hand_rgb"]
         f["data/demo_2/obs/eye_in_hand_rgb"] = np.zeros((7, H, W, 3), np.float32)
     with pytest.raises(ArvlaError, match=r"data/demo_2: 'obs/eye_in_hand_rgb' has dtype float32; expected uint8"):
-        data.read_demos(shard)
+        demos.read_demos(shard)
 
 
 def test_write_rejects_length_mismatch(tmp_path, episodes):
     bad = dataclasses.replace(episodes[0], joint_states=episodes[0].joint_states[:-1])
     with pytest.raises(ArvlaError, match=r"episode 0: 'obs/joint_states' has 4 steps but 'actions' has 5"):
-        data.write_demos(tmp_path / "x.hdf5", [bad], instruction="x", env_args={}, problem_name="p")
+        demos.write_demos(tmp_path / "x.hdf5", [bad], instruction="x", env_args={}, problem_name="p")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -298,8 +298,8 @@ def test_six_joint_robot_round_trip_and_joint_proprio(tmp_path):
         eps.append(dataclasses.replace(ep, actions=rng.normal(size=(n, 6)).astype(np.float32),
                                        joint_states=rng.normal(size=(n, 6)).astype(np.float32)))
     path = tmp_path / "so101.hdf5"
-    data.write_demos(path, eps, instruction="stack the blocks", env_args={"robot": "so101"}, problem_name="x")
-    back = data.read_demos(path).episodes
+    demos.write_demos(path, eps, instruction="stack the blocks", env_args={"robot": "so101"}, problem_name="x")
+    back = demos.read_demos(path).episodes
     np.testing.assert_array_equal(back[1].actions, eps[1].actions)
     ds = data.make_windowed_dataset(back, n_frames=2, proprio="joints")
     assert ds.actions.shape == (12, 6) and ds.proprio.shape == (12, 6)
