@@ -25,13 +25,13 @@ than an XLA error.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import flow, nn
+from arvla_jax.vision import POOLS, VISION_BACKBONES
 from envs.errors import ArvlaError, lookup
 
 ACTION_DIM = 7  # pos 3 + axis-angle rot 3 + gripper 1
@@ -83,7 +83,7 @@ class ARVLATConfig:
             raise ArvlaError(f"head='tanh' predicts one action: action_horizon={self.action_horizon} needs head='flow'")
         if self.head == "flow":
             self.flow_head()  # validates the flow fields
-        lookup(_POOLS, self.vision_pool, "vision pool")
+        lookup(POOLS, self.vision_pool, "vision pool")
         if self.d_model % self.n_heads:
             raise ArvlaError(f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
         if self.n_rec < 1:
@@ -129,61 +129,7 @@ ACTION_HEADS = {
 
 
 # ---------------------------------------------------------------------------------------------
-# vision backbones
-
-
-class VisionBackbone(NamedTuple):
-    """`init(key, cfg) -> params`; `encode(params, cfg, images uint8 [B, K, C, H, W, 3]) -> [B, K, C*Dv]`."""
-
-    init: Callable[[jax.Array, ARVLATConfig], dict]
-    encode: Callable[[dict, ARVLATConfig, jax.Array], jax.Array]
-
-
-def _avg_pool(features: jax.Array) -> jax.Array:
-    return jnp.mean(features, axis=(1, 2))  # [N, h, w, ch] -> [N, ch]
-
-
-def _spatial_softmax(features: jax.Array) -> jax.Array:
-    # keeps *where* each channel fires, which an average pool throws away
-    n, h, w, ch = features.shape
-    weights = jax.nn.softmax(features.reshape(n, h * w, ch), axis=1)  # [N, h*w, ch]
-    ys, xs = jnp.meshgrid(jnp.linspace(-1, 1, h), jnp.linspace(-1, 1, w), indexing="ij")
-    grid = jnp.stack([xs.reshape(-1), ys.reshape(-1)], axis=-1)  # [h*w, 2]
-    return jnp.einsum("npc,pk->nck", weights, grid).reshape(n, 2 * ch)  # [N, 2*ch]
-
-
-_POOLS = {"avg": _avg_pool, "spatial_softmax": _spatial_softmax}
-
-
-def _pooled_width(cfg: ARVLATConfig) -> int:
-    return cfg.conv_channels[-1] * (2 if cfg.vision_pool == "spatial_softmax" else 1)
-
-
-def _conv_init(key: jax.Array, cfg: ARVLATConfig) -> dict:
-    """One conv tower per camera, separate weights: `{"cameras": [tower] * C}`."""
-    towers = []
-    for cam_key in jax.random.split(key, cfg.n_cameras):
-        layer_keys = jax.random.split(cam_key, len(cfg.conv_channels) + 1)
-        in_chs = (3,) + cfg.conv_channels[:-1]
-        convs = [nn.conv2d_init(k, c_in, c_out, 3) for k, c_in, c_out in zip(layer_keys, in_chs, cfg.conv_channels)]
-        towers.append({"convs": convs, "proj": nn.linear_init(layer_keys[-1], _pooled_width(cfg), cfg.vision_dim)})
-    return {"cameras": towers}
-
-
-def _conv_encode(params: dict, cfg: ARVLATConfig, images: jax.Array) -> jax.Array:
-    batch, frames, n_cams, height, width, _ = images.shape
-    pool = _POOLS[cfg.vision_pool]
-    per_camera = []
-    for cam, tower in enumerate(params["cameras"]):  # C is small and static
-        x = images[:, :, cam].reshape(batch * frames, height, width, 3).astype(jnp.float32) / 255.0
-        for conv in tower["convs"]:
-            x = jax.nn.relu(nn.conv2d(conv, x, stride=2))  # [B*K, h/2, w/2, ch]
-        feat = nn.linear(tower["proj"], pool(x))  # [B*K, Dv]
-        per_camera.append(feat.reshape(batch, frames, cfg.vision_dim))
-    return jnp.concatenate(per_camera, axis=-1)  # [B, K, C*Dv]
-
-
-VISION_BACKBONES: dict[str, VisionBackbone] = {"conv": VisionBackbone(_conv_init, _conv_encode)}
+# vision (the backbones: arvla_jax/vision.py)
 
 
 def encode_images(params: dict, cfg: ARVLATConfig, images: jax.Array) -> jax.Array:
