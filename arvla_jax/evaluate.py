@@ -1,30 +1,96 @@
 """Closed-loop evaluation: policy, renderer, controller and physics in ONE jitted `lax.scan`.
 
+The evaluator core is env-agnostic: `compile_rollout` wraps any batched rollout (built on
+`envs.rollout.rollout`, any env, any agent) into a function that compiles once, times every call
+and refuses NaN actions. The LIBERO evaluators below (`make_evaluator` for one task,
+`evaluate_suite` for whole suites) and the SO-101 studies use it.
+
 LIBERO protocol (facts C.6): the env's reset already ran the 10 no-op settle steps; then at most
 `max_steps` policy steps; an episode succeeds as soon as the goal holds, and stops there.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import time
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax import normalize as norm_lib
-from arvla_jax import policy as policy_lib
+from arvla_jax.agents import LIBERO_CAMERA_KEYS, libero_frame, policy_agent
+from envs import perturb
+from envs import rollout as rollout_lib
 from envs.errors import ArvlaError
-from envs.fileio import atomic_write, write_json
+from envs.fileio import write_json  # noqa: F401  (re-exported: the CLI writes its reports with it)
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.experts import expert_agent, task_expert
+from envs.libero.suites import get_suite, suite_tasks
 
-CAMERA_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
+CAMERA_KEYS = LIBERO_CAMERA_KEYS
 
 
-def _frame(obs) -> tuple[jax.Array, jax.Array]:
-    images = jnp.stack([obs[k] for k in CAMERA_KEYS], 0)  # (C, H, W, 3)
-    return images, obs["proprio"]
+# ------------------------------------------------------------------------------------------------
+# the evaluator core: any env, any agent
+
+
+def check_actions_finite(nan_action, context: str) -> None:
+    """Raises an ArvlaError naming the worlds (batch indices) whose `nan_action` [B] is set;
+    `context` says what ran, e.g. "task 'libero_spatial/0'"."""
+    nan_action = np.asarray(jax.device_get(nan_action), bool).reshape(-1)
+    if np.any(nan_action):
+        bad = np.nonzero(nan_action)[0].tolist()
+        raise ArvlaError(f"the policy produced NaN/inf actions in episodes {bad} of {context}: "
+                         "the checkpoint is broken (diverged training?)")
+
+
+def timed(fn, *args):
+    """Runs fn, blocks on its result, returns (result, seconds)."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - t0
+
+
+def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = None
+                    ) -> Callable[..., tuple[dict, dict]]:
+    """The one evaluator core: `run(*args) -> (result, timing)` for any batched closed-loop rollout.
+
+    `rollout(*args) -> dict` is an un-jitted, batched rollout over worlds (e.g. the function
+    `make_suite_rollout` returns, or an SO-101 policy rollout: `jax.vmap` of `envs.rollout.rollout`
+    with an agent) whose result holds `nan_action` [B] bool. The first call lowers and compiles
+    `jax.jit(rollout)` for its arguments, timed on its own (`timing["compile_s"]`, on the first
+    call only); every call then runs that one program and blocks on its result
+    (`timing["wall_s"]`, compile excluded). Later calls must keep the arguments' shapes and dtypes,
+    so one compile serves every checkpoint, instruction and perturbation (they are all arguments).
+
+    With `nan_context` (what ran, e.g. "task 'libero_spatial/0'"), a NaN/inf action in any world
+    raises an ArvlaError naming the worlds (`check_actions_finite`); without it the caller checks
+    (e.g. per task, on its slice of the worlds). `result` stays on the device.
+    """
+    jitted = jax.jit(rollout)
+    program = {}
+
+    def run(*args) -> tuple[dict, dict]:
+        timing = {}
+        if "compiled" not in program:
+            t0 = time.perf_counter()
+            program["compiled"] = jitted.lower(*args).compile()
+            timing["compile_s"] = time.perf_counter() - t0
+        result, timing["wall_s"] = timed(program["compiled"], *args)
+        if nan_context is not None:
+            check_actions_finite(result["nan_action"], nan_context)
+        return result, timing
+
+    return run
+
+
+# ------------------------------------------------------------------------------------------------
+# LIBERO rollouts
+
+
+def _record_cameras(state, action, aux, next_state) -> dict:
+    """The frames the agent saw before each step (frozen after success)."""
+    return {k: state.obs[k] for k in CAMERA_KEYS}
 
 
 def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
@@ -38,52 +104,24 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
     with the task's goal row (and, with `expert=True`, the scripted expert's plan row) gathered
     per world. Returns success [B] bool, length [B] (policy
     steps until success, or max_steps), nan_action [B] bool, task_index [B], and with `record`
-    the camera frames [B, T+1, ...]. The expert ignores params, stats and lang_table.
+    the camera frames [B, T+1, ...] (the reset frame first). The expert ignores params, stats
+    and lang_table.
     """
-    n_frames = policy_cfg.n_frames if policy_cfg is not None else 1
-    if expert:
-        from envs.libero.experts import expert_init, expert_step, task_expert
-        e_cfg, e_plans = task_expert(env)
+    expert_cfg, expert_plans = task_expert(env) if expert else (None, None)
+    cameras = record and env.cfg.render
 
     def one_world(params, stats, lang_emb, task_id, init_index, render_params, qpos):
         state = env.reset_to(init_index, render_params, task_index=task_id, qpos=qpos)
-        images, proprio = _frame(state.obs) if env.cfg.render else (None, state.obs["proprio"])
-        window = None
-        if not expert:
-            window = (jnp.repeat(images[None], n_frames, 0), jnp.repeat(proprio[None], n_frames, 0))
-        est = expert_init() if expert else None
-        plan = jax.tree.map(lambda x: x[task_id], e_plans) if expert else None
-
-        def body(carry, t):
-            state, window, est, done, length, nan = carry
-            if expert:
-                action, est = expert_step(e_cfg, plan, state.pipeline_state, est)
-            else:
-                win_images, win_proprio = window
-                action_n = policy_lib.apply(params, policy_cfg, win_images[None], win_proprio[None],
-                                            lang_emb[None])[0]
-                action = norm_lib.denormalize(stats, action_n)
-            nan = nan | jnp.any(~jnp.isfinite(action))
-            action = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
-            new_state = env.step(state, action)
-            # Once done, the world is frozen (LIBERO stops the episode at success).
-            state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, new_state)
-            success = state.info["success"]
-            length = jnp.where(done, length, t + 1)
-            done = done | success
-            if not expert:
-                im, pr = _frame(state.obs)
-                window = (jnp.concatenate([window[0][1:], im[None]], 0),
-                          jnp.concatenate([window[1][1:], pr[None]], 0))
-            out = {k: state.obs[k] for k in CAMERA_KEYS} if (record and env.cfg.render) else {}
-            return (state, window, est, done, length, nan), out
-
-        carry0 = (state, window, est, jnp.bool_(False), jnp.int32(0), jnp.bool_(False))
-        (state, _, _, done, length, nan), frames = jax.lax.scan(body, carry0, jnp.arange(max_steps))
-        result = {"success": done, "length": length, "nan_action": nan, "task_index": jnp.asarray(task_id, jnp.int32)}
-        if record and env.cfg.render:
-            result.update({k: jnp.concatenate([images[i][None], frames[k]], 0)
-                           for i, k in enumerate(CAMERA_KEYS)})
+        if expert:
+            agent = expert_agent(expert_cfg, jax.tree.map(lambda x: x[task_id], expert_plans))
+        else:
+            agent = policy_agent(params, policy_cfg, stats, lang_emb, libero_frame)
+        traj = rollout_lib.rollout(env, agent, state, max_steps, stop_on_success=True,
+                                   sanitize=rollout_lib.unit_clip, record=_record_cameras if cameras else None)
+        result = {"success": traj.success, "length": traj.length, "nan_action": traj.nan_action,
+                  "task_index": jnp.asarray(task_id, jnp.int32)}
+        if cameras:  # the frames before each step, then the final one: [T+1]
+            result.update({k: jnp.concatenate([traj.steps[k], traj.final.obs[k][None]], 0) for k in CAMERA_KEYS})
         return result
 
     def rollout(params, stats, lang_table, task_ids, init_indices, render_params=None, init_qpos=None,
@@ -122,10 +160,7 @@ def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False
 
 def summarize(task_name: str, result: dict, wall_s: float, *, policy_name: str) -> dict:
     result = jax.device_get(result)
-    if np.any(result["nan_action"]):
-        bad = np.nonzero(result["nan_action"])[0].tolist()
-        raise ArvlaError(f"the policy produced NaN/inf actions in episodes {bad} of task {task_name!r}: "
-                         "the checkpoint is broken (diverged training?)")
+    check_actions_finite(result["nan_action"], f"task {task_name!r}")
     success = np.asarray(result["success"], bool)
     return {"task": task_name, "policy": policy_name, "episodes": int(success.size),
             "success_rate": float(success.mean()), "successes": int(success.sum()),
@@ -144,45 +179,32 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def timed(fn, *args):
-    """Runs fn, blocks on its result, returns (result, seconds)."""
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return out, time.perf_counter() - t0
-
-
 def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = False):
     """`evaluate(params, stats, condition="none", seed=0) -> (row, result)` over episodes 0..n-1.
 
-    One compiled rollout serves every checkpoint and every render perturbation (params, stats,
-    instruction embedding and per-episode looks are all arguments); it is compiled on the first
-    call, whose row carries `compile_s`. `condition` names an `envs.perturb` perturbation;
-    `row` is `summarize`'s plus condition, seed, instruction, device and episodes/min.
+    One compiled rollout (`compile_rollout`) serves every checkpoint and every perturbation
+    (params, stats, instruction embedding, per-episode looks and initial states are all
+    arguments); it is compiled on the first call, whose row carries `compile_s`. `condition` names
+    an `envs.perturb` perturbation; `row` is `summarize`'s plus condition, seed, instruction,
+    device and episodes/min.
     """
-    from envs import perturb
-
     n = min(n_episodes, int(env.init_qpos.shape[0]))
-    rollout = jax.jit(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record))
-    compiled = {}
+    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record),
+                          nan_context=f"task {env.task.name!r}")
 
     def evaluate(params, stats, condition: str = "none", seed: int = 0, policy_name: str = "arvlat"):
         instruction = perturb.instruction_for(env.task.instruction, condition, seed)
         lang = jnp.asarray(encoder.encode([instruction])[0], jnp.float32)
         looks = perturb.render_params_for(env, condition, n, seed)
         qpos = perturb.init_qpos_for(env, condition, np.zeros(n, np.int64), np.arange(n), seed)
-        args = (params, stats, lang, jnp.arange(n), looks, qpos)
-        compile_s = None
-        if "fn" not in compiled:
-            t0 = time.perf_counter()
-            compiled["fn"] = rollout.lower(*args).compile()
-            compile_s = time.perf_counter() - t0
-        result, wall = timed(compiled["fn"], *args)
+        result, timing = run(params, stats, lang, jnp.arange(n), looks, qpos)
+        wall = timing["wall_s"]
         row = summarize(env.task.name, {k: result[k] for k in ("success", "length", "nan_action")}, wall,
                         policy_name=policy_name)
         row.update(condition=condition, seed=seed, instruction=instruction, episodes_per_min=60 * n / wall,
                    device=str(jax.devices()[0].device_kind), backend=env.cfg.backend)
-        if compile_s is not None:
-            row["compile_s"] = compile_s
+        if "compile_s" in timing:
+            row["compile_s"] = timing["compile_s"]
         return row, result
 
     return evaluate
@@ -193,6 +215,107 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
 
 SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO-Object"),
                  ("libero_goal", "LIBERO-Goal"), ("libero_10", "LIBERO-Long"))
+
+_RESULT_KEYS = ("success", "length", "nan_action")
+
+
+def _check_suite_request(expert: bool, policy_cfg, encoder, conditions, batch_worlds) -> tuple[str, ...]:
+    """The conditions to evaluate, after refusing what `evaluate_suite` cannot run."""
+    if not expert and (policy_cfg is None or encoder is None):
+        raise ArvlaError("evaluate_suite needs policy_cfg, params, stats and encoder (or expert=True)")
+    conditions = tuple(conditions) or ("none",)
+    for c in conditions:
+        perturb.get_perturbation(c)
+    if len(set(conditions)) != len(conditions):
+        raise ArvlaError(f"conditions repeat: {conditions}")
+    if batch_worlds is not None and batch_worlds < 1:
+        raise ArvlaError(f"batch_worlds must be >= 1, got {batch_worlds}")
+    return conditions
+
+
+def _scene_worlds(env, n_tasks: int, n: int, conditions: tuple[str, ...], perturb_seed: int,
+                  instructions: list[str] | None, encoder) -> tuple[dict, jax.Array | None]:
+    """Every (condition, task, episode) world of one scene, condition-major then task-major, and
+    the instruction table [conditions x tasks, Dl] (None for the expert, `instructions` None)."""
+    task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), n)
+    init_idx = np.tile(np.arange(n, dtype=np.int32), n_tasks)
+    lang = None
+    if instructions is not None:  # one row per (condition, task): paraphrases are other rows
+        texts = [perturb.instruction_for(text, c, perturb_seed) for c in conditions for text in instructions]
+        lang = jnp.asarray(encoder.encode(texts), jnp.float32)
+    per = [(np.full_like(task_ids, c_i * n_tasks) + task_ids,
+            perturb.render_params_for(env, c, task_ids.size, perturb_seed) if env.cfg.render else None,
+            perturb.init_qpos_for(env, c, task_ids, init_idx, perturb_seed)) for c_i, c in enumerate(conditions)]
+    worlds = {"task_ids": np.tile(task_ids, len(conditions)), "init_idx": np.tile(init_idx, len(conditions)),
+              "lang_ids": np.concatenate([p[0] for p in per]),
+              "looks": jax.tree.map(lambda *x: jnp.concatenate(x), *[p[1] for p in per]),
+              "qpos": jnp.concatenate([p[2] for p in per])}
+    return worlds, lang
+
+
+def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None) -> tuple[dict, float, float]:
+    """(result [worlds] on the host, compile_s, wall_s) of `run` (a `compile_rollout` of a suite
+    rollout) over `worlds` in equal calls of `batch_worlds` (the last padded with world 0)."""
+    total = worlds["task_ids"].size
+    size = total if batch_worlds is None else min(batch_worlds, total)
+    n_calls = -(-total // size)
+    take = np.concatenate([np.arange(total), np.zeros(n_calls * size - total, np.int64)])
+    outs, compile_s, wall = [], 0.0, 0.0
+    for k in range(n_calls):
+        sl = take[k * size:(k + 1) * size]
+        out, timing = run(params, stats, lang, jnp.asarray(worlds["task_ids"][sl]),
+                          jnp.asarray(worlds["init_idx"][sl]), jax.tree.map(lambda x: x[sl], worlds["looks"]),
+                          worlds["qpos"][sl], jnp.asarray(worlds["lang_ids"][sl]))
+        outs.append(jax.device_get(out))
+        compile_s += timing.get("compile_s", 0.0)
+        wall += timing["wall_s"]
+    return {key: np.concatenate([o[key] for o in outs])[:total] for key in _RESULT_KEYS}, compile_s, wall
+
+
+def _scene_rows(result: dict, tasks, n: int, conditions: tuple[str, ...], wall: float, scene_fields: dict, *,
+                policy_name: str, perturb_seed: int, policy_instructions: bool, progress=None) -> list[dict]:
+    """One row per (condition, task) of a scene's `result` (laid out as `_scene_worlds`)."""
+    rows = []
+    for c_i, c in enumerate(conditions):
+        for k, task in enumerate(tasks):
+            lo = (c_i * len(tasks) + k) * n
+            part = {key: result[key][lo:lo + n] for key in result}
+            row = summarize(task.name, part, wall, policy_name=policy_name)
+            row.update(instruction=task.instruction, **scene_fields, condition=c, perturb_seed=perturb_seed)
+            if policy_instructions and c != "none":
+                row["policy_instruction"] = perturb.instruction_for(task.instruction, c, perturb_seed)
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+    return rows
+
+
+def _scene_videos(env, policy_cfg, steps: int, expert: bool, tasks, n_vid: int, params, stats, lang,
+                  condition: str, perturb_seed: int) -> dict:
+    """{task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])} of the
+    first `n_vid` episodes of every task under `condition`, from a recording rollout."""
+    rec = jax.jit(make_suite_rollout(env, policy_cfg, steps, record=True, expert=expert))
+    vid_tasks = jnp.repeat(jnp.arange(len(tasks), dtype=jnp.int32), n_vid)
+    vid_idx = jnp.tile(jnp.arange(n_vid, dtype=jnp.int32), len(tasks))
+    frames = jax.device_get(rec(params, stats, lang, vid_tasks, vid_idx,
+                                perturb.render_params_for(env, condition, vid_tasks.shape[0], perturb_seed),
+                                perturb.init_qpos_for(env, condition, vid_tasks, vid_idx, perturb_seed)))
+    videos = {}
+    for k, task in enumerate(tasks):
+        sl = slice(k * n_vid, (k + 1) * n_vid)
+        videos[task.name] = (frames["agentview_rgb"][sl], frames["eye_in_hand_rgb"][sl],
+                             frames["success"][sl], frames["length"][sl])
+    return videos
+
+
+def _condition_summary(rows: list[dict], suite: str, policy_name: str, condition: str, run_fields: dict) -> dict:
+    """The suite's line for one condition, from its per-task `rows`."""
+    successes = sum(r["successes"] for r in rows)
+    episodes = sum(r["episodes"] for r in rows)
+    return {"suite": suite, "policy": policy_name, "condition": condition, "tasks": len(rows),
+            "episodes": episodes, "successes": successes, "success_rate": successes / max(episodes, 1),
+            "mean_task_success_rate": float(np.mean([r["success_rate"] for r in rows])),
+            "mean_length": float(np.mean([r["mean_length"] for r in rows])), **run_fields}
 
 
 def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", image_size: int = 128,
@@ -217,109 +340,41 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     "suite": summary of the first condition, "conditions": {condition: summary},
     "videos": {task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])}}.
     """
-    from envs import perturb
-    from envs.libero.env import EnvConfig, LiberoEnv
-    from envs.libero.suites import get_suite, suite_tasks
-
     spec = get_suite(suite)
+    conditions = _check_suite_request(expert, policy_cfg, encoder, conditions, batch_worlds)
     steps = spec.max_steps if max_steps is None else max_steps
-    if not expert and (policy_cfg is None or encoder is None):
-        raise ArvlaError("evaluate_suite needs policy_cfg, params, stats and encoder (or expert=True)")
-    conditions = tuple(conditions) or ("none",)
-    for c in conditions:
-        perturb.get_perturbation(c)
-    if len(set(conditions)) != len(conditions):
-        raise ArvlaError(f"conditions repeat: {conditions}")
-    if batch_worlds is not None and batch_worlds < 1:
-        raise ArvlaError(f"batch_worlds must be >= 1, got {batch_worlds}")
+    cameras = (not expert or video_episodes > 0) if render is None else render
     device = str(jax.devices()[0].device_kind)
     rows, videos, scene_walls, scene_compiles = [], {}, [], []
-    for scene in spec.scenes:
+    for scene in spec.scenes:  # host loop: one compiled program per scene
         tasks = suite_tasks(suite, scene.name)
         env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend=backend, image_size=image_size,
-                                  render=(not expert or video_episodes > 0) if render is None else render))
+                                  render=cameras))
         n = min(n_episodes, int(env.task_init_qpos.shape[1]))
-        n_t = len(tasks)
-        task_ids = np.repeat(np.arange(n_t, dtype=np.int32), n)
-        init_idx = np.tile(np.arange(n, dtype=np.int32), n_t)
-        lang = None
-        if not expert:   # one row per (condition, task): paraphrases are other rows
-            texts = [perturb.instruction_for(t.instruction, c, perturb_seed) for c in conditions for t in tasks]
-            lang = jnp.asarray(encoder.encode(texts), jnp.float32)
-        per = [(np.full_like(task_ids, c_i * n_t) + task_ids,
-                perturb.render_params_for(env, c, task_ids.size, perturb_seed) if env.cfg.render else None,
-                perturb.init_qpos_for(env, c, task_ids, init_idx, perturb_seed)) for c_i, c in enumerate(conditions)]
-        worlds = {"task_ids": np.tile(task_ids, len(conditions)), "init_idx": np.tile(init_idx, len(conditions)),
-                  "lang_ids": np.concatenate([p[0] for p in per]),
-                  "looks": jax.tree.map(lambda *x: jnp.concatenate(x), *[p[1] for p in per]),
-                  "qpos": jnp.concatenate([p[2] for p in per])}
-        total = worlds["task_ids"].size
-        size = total if batch_worlds is None else min(batch_worlds, total)
-        n_calls = -(-total // size)
-        pad = n_calls * size - total
-        take = np.concatenate([np.arange(total), np.zeros(pad, np.int64)])
-        rollout = jax.jit(make_suite_rollout(env, policy_cfg, steps, expert=expert))
-
-        def call_args(k):
-            sl = take[k * size:(k + 1) * size]
-            return (params, stats, lang, jnp.asarray(worlds["task_ids"][sl]), jnp.asarray(worlds["init_idx"][sl]),
-                    jax.tree.map(lambda x: x[sl], worlds["looks"]), worlds["qpos"][sl],
-                    jnp.asarray(worlds["lang_ids"][sl]))
-
-        t0 = time.perf_counter()
-        compiled = rollout.lower(*call_args(0)).compile()
-        compile_s = time.perf_counter() - t0
+        instructions = None if expert else [t.instruction for t in tasks]
+        worlds, lang = _scene_worlds(env, len(tasks), n, conditions, perturb_seed, instructions, encoder)
+        run = compile_rollout(make_suite_rollout(env, policy_cfg, steps, expert=expert))
+        result, compile_s, wall = _run_worlds(run, worlds, params, stats, lang, batch_worlds)
         scene_compiles.append(compile_s)
-        outs, wall = [], 0.0
-        for k in range(n_calls):
-            out, w = timed(compiled, *call_args(k))
-            outs.append(jax.device_get(out))
-            wall += w
         scene_walls.append(wall)
-        result = {key: np.concatenate([o[key] for o in outs])[:total] for key in ("success", "length", "nan_action")}
-        for c_i, c in enumerate(conditions):
-            for k, task in enumerate(tasks):
-                lo = c_i * n_t * n + k * n
-                part = {key: result[key][lo:lo + n] for key in result}
-                row = summarize(task.name, part, wall, policy_name=policy_name)
-                row.update(instruction=task.instruction, scene=scene.name, backend=backend, device=device,
-                           scene_compile_s=compile_s, scene_worlds=int(total), condition=c, perturb_seed=perturb_seed)
-                if not expert and c != "none":
-                    row["policy_instruction"] = perturb.instruction_for(task.instruction, c, perturb_seed)
-                rows.append(row)
-                if progress is not None:
-                    progress(row)
+        scene_fields = {"scene": scene.name, "backend": backend, "device": device, "scene_compile_s": compile_s,
+                        "scene_worlds": int(worlds["task_ids"].size)}
+        rows += _scene_rows(result, tasks, n, conditions, wall, scene_fields, policy_name=policy_name,
+                            perturb_seed=perturb_seed, policy_instructions=not expert, progress=progress)
         n_vid = min(video_episodes, n)
         if n_vid:
-            rec = jax.jit(make_suite_rollout(env, policy_cfg, steps, record=True, expert=expert))
-            vid_tasks = jnp.repeat(jnp.arange(n_t, dtype=jnp.int32), n_vid)
-            vid_idx = jnp.tile(jnp.arange(n_vid, dtype=jnp.int32), n_t)
-            c0 = conditions[0]
-            frames = jax.device_get(rec(params, stats, lang, vid_tasks, vid_idx,
-                                        perturb.render_params_for(env, c0, vid_tasks.shape[0], perturb_seed),
-                                        perturb.init_qpos_for(env, c0, vid_tasks, vid_idx, perturb_seed)))
-            for k, task in enumerate(tasks):
-                sl = slice(k * n_vid, (k + 1) * n_vid)
-                videos[task.name] = (frames["agentview_rgb"][sl], frames["eye_in_hand_rgb"][sl],
-                                     frames["success"][sl], frames["length"][sl])
+            videos.update(_scene_videos(env, policy_cfg, steps, expert, tasks, n_vid, params, stats, lang,
+                                        conditions[0], perturb_seed))
     order = {t.name: i for i, t in enumerate(suite_tasks(suite))}
     cond_order = {c: i for i, c in enumerate(conditions)}
     rows.sort(key=lambda r: (cond_order[r["condition"]], order[r["task"]]))   # LIBERO's order, whatever the scenes
-    summaries = {}
-    for c in conditions:
-        mine = [r for r in rows if r["condition"] == c]
-        successes = sum(r["successes"] for r in mine)
-        episodes = sum(r["episodes"] for r in mine)
-        summaries[c] = {
-            "suite": suite, "policy": policy_name, "condition": c, "tasks": len(mine), "episodes": episodes,
-            "successes": successes, "success_rate": successes / max(episodes, 1),
-            "mean_task_success_rate": float(np.mean([r["success_rate"] for r in mine])),
-            "mean_length": float(np.mean([r["mean_length"] for r in mine])),
-            # the scenes' wall and compile times cover all conditions together
-            "wall_s": float(sum(scene_walls)), "compile_s": float(sum(scene_compiles)),
-            "conditions_in_program": len(conditions),
-            "render": bool(env.cfg.render), "backend": backend, "image_size": image_size, "device": device,
-            "compiled_programs": len(spec.scenes), "perturb_seed": perturb_seed}
+    # the scenes' wall and compile times cover all conditions together
+    run_fields = {"wall_s": float(sum(scene_walls)), "compile_s": float(sum(scene_compiles)),
+                  "conditions_in_program": len(conditions), "render": bool(env.cfg.render), "backend": backend,
+                  "image_size": image_size, "device": device, "compiled_programs": len(spec.scenes),
+                  "perturb_seed": perturb_seed}
+    summaries = {c: _condition_summary([r for r in rows if r["condition"] == c], suite, policy_name, c, run_fields)
+                 for c in conditions}
     return {"rows": rows, "suite": summaries[conditions[0]], "conditions": summaries, "videos": videos}
 
 

@@ -9,9 +9,10 @@ import pytest
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
+from arvla_jax.evaluate import format_table, make_evaluator, make_policy_rollout, summarize
 from arvla_jax.experiments.collect import make_collect_fn
+from arvla_jax.language import get_encoder
 from envs.errors import ArvlaError
-from arvla_jax.evaluate import format_table, make_policy_rollout, summarize
 from envs.libero.env import EnvConfig, LiberoEnv
 
 IMAGE = 32
@@ -56,9 +57,6 @@ def test_nan_actions_are_reported_with_the_episode():
 def test_evaluator_serves_every_condition_with_one_compile(env):
     """Render, state and language perturbations are all arguments of the same compiled rollout;
     the distractor condition starts from cluttered states (visible in the first agentview frame)."""
-    from arvla_jax.evaluate import make_evaluator
-    from arvla_jax.language import get_encoder
-
     params = policy_lib.init(jax.random.PRNGKey(0), CFG)
     stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
                                  passthrough=np.zeros(7, bool))
