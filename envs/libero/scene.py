@@ -261,26 +261,7 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
     for name in names:  # fail on a bad name before building anything
         lookup(objects_lib.OBJECTS, objects_lib.object_type(name), "object")
 
-    # The robot's spec is the root of the scene (attaching it under an empty name prefix would work
-    # too, but MuJoCo warns on every compile); its own <option> is overridden below.
-    spec = mujoco.MjSpec.from_file(str(ROBOT_XML))
-    spec.modelname = "libero_tabletop" if arena == "tabletop" else f"libero_{arena}"
-    spec.body("link0").pos = list(arena_spec.robot_base_pos)
-    spec.compiler.degree = False
-    spec.option.timestep = timestep
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # Newton solver with a small iteration budget (MJX runs it inside a while_loop that stops at the
-    # tolerance, so these are caps): enough for resting contacts and a pinch grasp at 5 ms steps.
-    spec.option.iterations = 10
-    spec.option.ls_iterations = 10
-    spec.visual.global_.offwidth = 640
-    spec.visual.global_.offheight = 480
-    extent = view_extent_m if view_extent_m is not None else arena_spec.view_extent_m
-    if extent is not None:
-        spec.stat.extent = extent
-    spec.add_numeric(name="max_geom_pairs", data=[MJX_MAX_GEOM_PAIRS])
-    spec.add_numeric(name="max_contact_points", data=[mjx_max_contact_points])
-
+    spec = _robot_spec(arena_spec, timestep, view_extent_m, mjx_max_contact_points)
     _add_arena(spec, arena_spec)
     for region, bounds in regions:
         objects_lib.add_region_site(spec, region, bounds, arena_spec.table_top_z)
@@ -293,33 +274,71 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
         body.pos = [x, y, arena_spec.table_top_z]
         body.quat = _yaw_quat(yaw)
 
+    _add_pairs(spec, parts, fixture_contacts)
+
+    model = spec.compile()
+    info = _scene_info(model, names, arena_spec)
+    _add_home_key(spec, model, info)
+    return spec.compile(), info
+
+
+def _robot_spec(arena: Arena, timestep: float, view_extent_m: float | None,
+                mjx_max_contact_points: int) -> mujoco.MjSpec:
+    """The Panda's MjSpec at the arena's base pose, with the scene's options and MJX numerics."""
+    # The robot's spec is the root of the scene (attaching it under an empty name prefix would work
+    # too, but MuJoCo warns on every compile); its own <option> is overridden below.
+    spec = mujoco.MjSpec.from_file(str(ROBOT_XML))
+    spec.modelname = "libero_tabletop" if arena.name == "tabletop" else f"libero_{arena.name}"
+    spec.body("link0").pos = list(arena.robot_base_pos)
+    spec.compiler.degree = False
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Newton solver with a small iteration budget (MJX runs it inside a while_loop that stops at the
+    # tolerance, so these are caps): enough for resting contacts and a pinch grasp at 5 ms steps.
+    spec.option.iterations = 10
+    spec.option.ls_iterations = 10
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    extent = view_extent_m if view_extent_m is not None else arena.view_extent_m
+    if extent is not None:
+        spec.stat.extent = extent
+    spec.add_numeric(name="max_geom_pairs", data=[MJX_MAX_GEOM_PAIRS])
+    spec.add_numeric(name="max_contact_points", data=[mjx_max_contact_points])
+    return spec
+
+
+def _add_pairs(spec: mujoco.MjSpec, parts: Sequence[objects_lib.ObjectParts], fixture_contacts: bool) -> None:
+    """The contact pairs of the module docstring's three families (plus the fixture ones)."""
     movable = [p for p in parts if p.movable]
     fixtures = [p for p in parts if not p.movable]
+    finger_params = (FINGER_FRICTION, FINGER_SOLREF, FINGER_SOLIMP, FINGER_CONDIM)
+    table_params = (TABLE_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+    object_params = (OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
     for part in movable:
         for g in part.collision_geoms:
             for finger in ("left_finger_pad", "right_finger_pad", "hand_collision"):
-                _add_pair(spec, finger, g, FINGER_FRICTION, FINGER_SOLREF, FINGER_SOLIMP, FINGER_CONDIM)
-        _add_pair(spec, part.base_geom, "table_top", TABLE_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+                _add_pair(spec, finger, g, *finger_params)
+        _add_pair(spec, part.base_geom, "table_top", *table_params)
     for pad in ("left_finger_pad", "right_finger_pad"):
-        _add_pair(spec, pad, "table_top", TABLE_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+        _add_pair(spec, pad, "table_top", *table_params)
     for a, b in itertools.combinations(movable, 2):
-        _add_pair(spec, a.base_geom, b.base_geom, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+        _add_pair(spec, a.base_geom, b.base_geom, *object_params)
     for a, f in itertools.product(movable, fixtures):
-        _add_pair(spec, a.base_geom, f.base_geom, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+        _add_pair(spec, a.base_geom, f.base_geom, *object_params)
     for a, container in itertools.permutations(movable, 2):
         for g in container.support_geoms:
-            _add_pair(spec, a.base_geom, g, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+            _add_pair(spec, a.base_geom, g, *object_params)
     if fixture_contacts:
         for f in fixtures:
             for g in f.handle_geoms:
                 for finger in ("left_finger_pad", "right_finger_pad", "hand_collision"):
-                    _add_pair(spec, finger, g, FINGER_FRICTION, FINGER_SOLREF, FINGER_SOLIMP, FINGER_CONDIM)
+                    _add_pair(spec, finger, g, *finger_params)
             for a, g in itertools.product(movable, f.support_geoms):
-                _add_pair(spec, a.base_geom, g, OBJECT_PAIR_FRICTION, SUPPORT_SOLREF, SUPPORT_SOLIMP, 3)
+                _add_pair(spec, a.base_geom, g, *object_params)
 
-    model = spec.compile()
-    info = _scene_info(model, names, arena_spec)
 
+def _add_home_key(spec: mujoco.MjSpec, model: mujoco.MjModel, info: SceneInfo) -> None:
+    """Keyframe `home`: the arm at HOME_QPOS, the fingers open, everything else at qpos0."""
     home = model.qpos0.copy()
     home[list(info.arm_qpos_adr)] = HOME_QPOS
     home[list(info.finger_qpos_adr)] = GRIPPER_OPEN_M
@@ -328,8 +347,6 @@ def build_scene(objects: Sequence[str] = LIBERO_SPATIAL_OBJECTS, *, timestep: fl
         ctrl[act] = q
     ctrl[info.gripper_actuator] = GRIPPER_OPEN_M
     spec.add_key(name="home", qpos=home.tolist(), ctrl=ctrl)
-    model = spec.compile()
-    return model, info
 
 
 def _scene_info(model: mujoco.MjModel, names: Sequence[str], arena: Arena) -> SceneInfo:
