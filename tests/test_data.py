@@ -289,8 +289,6 @@ def test_sample_batch_shapes_and_targets(episodes):
 
 def test_six_joint_robot_round_trip_and_joint_proprio(tmp_path):
     """SO-101-style demos (6 joint targets, 6 joints) keep their widths; proprio can be the joints."""
-    import dataclasses
-
     rng = np.random.default_rng(3)
     eps = []
     for n in (5, 7):

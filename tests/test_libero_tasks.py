@@ -18,6 +18,7 @@ import pytest
 from envs.errors import ArvlaError
 from envs.libero import predicates as P
 from envs.physics import PhysState
+from envs.libero.scenes import get_scene, parking_slot
 from envs.libero.suites import build_suite_scene, suite_tasks
 from envs.libero.tasks import TASKS, get_task
 from envs.libero.tasks import goal_table as G
@@ -136,7 +137,6 @@ def test_stored_states_satisfy_placements_articulations_and_parking(name):
     joints = I.articulated_joints(m, fixtures)
     overrides = dict(task.articulation)
     goal = P.resolve_goal(m, task.goal)
-    from envs.libero.suites import get_scene, parking_slot
     for q in qpos[:CHECKED_STATES]:
         d.qpos[:] = q
         mujoco.mj_forward(m, d)

@@ -1,219 +1,37 @@
-"""The four LIBERO suites as data over shared compiled scenes: one MjModel serves many tasks.
+"""The LIBERO suites with their tasks, and the compiled model of each scene.
 
-A task never builds its own model. Each suite has one or more `SceneSpec`s, and a scene is one
-compiled MjModel holding the arena, the suite's fixtures at fixed poses and the UNION of the
-movable objects of the scene's tasks. A task names its scene and its active objects; the other
-movable objects are *parked* (see below). Everything that differs between tasks of a scene --
-initial states, goal, instruction, expert plan -- is then arrays, so a whole scene's tasks run as
-one jitted program vmapped over (task, episode) (`arvla_jax.evaluate.make_suite_rollout`).
-
-How many models per suite, and why:
-
-* ``libero_spatial``: 1 (tabletop). All ten tasks use the same seven items (facts C.2); only
-  the placements and the top drawer's opening differ, and those are initial-state data.
-  Built with fixture contacts, because task 4 takes the bowl out of the top drawer.
-* ``libero_object``: 1 (floor). The union of the ten grocery items and the basket; each task
-  uses its target, five distractors and the basket, and parks the other four items.
-* ``libero_goal``: 1 (tabletop). LIBERO-Goal is one scene for all ten tasks (facts C.1).
-* ``libero_10``: 3 -- ``kitchen`` (tasks 2, 3, 8, 9), ``living_room`` (0, 1, 4, 6, 7) and
-  ``study`` (5). The arenas differ in table height, robot base and agentview pose (facts C.3),
-  and those are compiled constants. Fixture poses are compiled constants too (fixtures have no
-  joints), so the four kitchen scenes of LIBERO share ONE kitchen table on which the stove,
-  the white cabinet, the wine rack and the microwave all stand at fixed poses; a kitchen task
-  sees the other kitchen fixtures as scenery. One model per kitchen scene would be closer to
-  LIBERO's pictures but would split the kitchen tasks over four programs.
-
-Parking. The table's collision surface is a plane, and MuJoCo planes are infinite half-spaces:
-anything below the surface is in penetration, so an object cannot be hidden under the table,
-and any movable object may rest on the plane anywhere. A parked object therefore rests on the
-support plane far from the workspace: its own slot of a grid that starts 2.5 m behind the
-agentview camera (agentview looks toward -x, so everything behind its image plane is out of
-view), slots 0.45 m apart so parked objects never touch each other. The wrist camera points
-down at the table; a parked object is at least 2 m away and within a few degrees of the horizon
-from it, so it could only be seen with the hand tilted more than about 45 degrees from vertical
-(measured over the workspace; tests/test_suites.py checks both cameras, the wrist up to 30
-degrees). Active objects would have to be pushed more than 2 m to reach a parked one. The scene's stat.extent is pinned to the arena's value so the
-renderer's clip planes do not grow with the parking grid.
-
-Distractors. A scene may also hold a few spare objects that no task uses (`SceneSpec.distractors`,
-parked like the rest). The "distractor" perturbation (`envs.distractors`) moves some of a task's
-parked objects and spares onto free spots of the table at reset, so a policy can be tested
-against extra clutter without another compiled model. The stored initial states predate the
-spares: `envs.libero.tasks.base.load_init_states` fills the spares' columns with their parking poses.
+`suite_tasks` lists a suite's (or a scene's) registered tasks in LIBERO's order;
+`build_suite_scene` compiles one scene: its fixtures at their poses, the objects every task of
+the scene uses on the table and the others parked (see envs.libero.scenes, which holds the scenes,
+the suites and the parking slots as task-free data; those names are importable from here too).
 """
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import functools
-import math
 
 import mujoco
 
-from envs.errors import ArvlaError, lookup
 from envs.libero import scene as scene_lib
-from envs.libero.objects import GROCERIES
+from envs.libero.scenes import (  # noqa: F401  (re-exported: the scene data's public names)
+    SCENES, SUITES, SceneSpec, SuiteSpec, get_scene, get_suite, parking_slot,
+)
+from envs.libero.tasks import TASKS
 
-PARK_BEHIND_CAMERA_M = 2.5     # first parking row: this far behind the agentview camera (+x)
-PARK_SPACING_M = 0.45          # between parking slots (bigger than any object)
 # the tabletop suites' stat.extent as compiled with nothing parked far away (the renderer's clip
 # planes scale with it; parked spares must not change the pictures)
 TABLETOP_VIEW_EXTENT_M = 2.339
-PARK_COLUMNS = 4               # slots per row along y
-
-
-@dataclasses.dataclass(frozen=True)
-class Fixture:
-    name: str       # instance name, e.g. wooden_cabinet_1
-    x: float        # world, m
-    y: float
-    yaw: float      # rad
-
-
-@dataclasses.dataclass(frozen=True)
-class Region:
-    """A table region (LIBERO TargetZone): a box site on the support surface."""
-
-    name: str                                     # e.g. main_table_stove_front_region
-    bounds: tuple[float, float, float, float]     # world (x_min, y_min, x_max, y_max), m
-
-
-@dataclasses.dataclass(frozen=True)
-class SceneSpec:
-    """One compiled model: arena, fixtures at fixed poses, the union of the movable objects."""
-
-    name: str                          # "libero_spatial", "libero_10/kitchen"
-    arena: str                         # key of envs.libero.scene.ARENAS
-    fixtures: tuple[Fixture, ...]
-    objects: tuple[str, ...]           # movable objects: union over the scene's tasks
-    regions: tuple[Region, ...] = ()
-    fixture_contacts: bool = True      # drawers, knob and door can be worked
-    # spare movable objects no task uses: always parked, brought onto the table only by the
-    # "distractor" perturbation (envs.distractors), together with the task's own parked objects
-    distractors: tuple[str, ...] = ()
-
-    @property
-    def movable(self) -> tuple[str, ...]:
-        """Every movable object of the compiled model: the tasks' union, then the spares."""
-        return self.objects + self.distractors
-
-    @property
-    def instance_names(self) -> tuple[str, ...]:
-        """The order of SceneInfo.object_names (movable objects first, then fixtures)."""
-        return self.movable + tuple(f.name for f in self.fixtures)
-
-
-@dataclasses.dataclass(frozen=True)
-class SuiteSpec:
-    name: str
-    scenes: tuple[SceneSpec, ...]
-    max_steps: int                     # OpenVLA/openpi policy-step budget (facts C.6)
-
-    def scene(self, name: str | None = None) -> SceneSpec:
-        if name is None:
-            if len(self.scenes) != 1:
-                raise ArvlaError(f"suite {self.name!r} has {len(self.scenes)} scenes; name one of: "
-                                 f"{', '.join(s.name for s in self.scenes)}")
-            return self.scenes[0]
-        return lookup({s.name: s for s in self.scenes}, name, "scene")
-
-
-SPATIAL = SceneSpec(
-    name="libero_spatial", arena="tabletop",
-    # The stove at the centre of LIBERO's stove region; the cabinet at LIBERO's yaw (drawer fronts
-    # toward +y), further right than LIBERO's region to leave room for the rows, and near enough
-    # for the hand to reach down onto its top and into its open top drawer.
-    fixtures=(Fixture("wooden_cabinet_1", -0.08, -0.40, 2.6925), Fixture("flat_stove_1", -0.41, -0.14, 0.0)),
-    objects=scene_lib.LIBERO_SPATIAL_OBJECTS[:5],
-    distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
-)
-
-OBJECT = SceneSpec(
-    name="libero_object", arena="floor", fixtures=(),
-    objects=tuple(f"{g}_1" for g in GROCERIES) + ("basket_1",), fixture_contacts=False,
-)
-
-GOAL = SceneSpec(
-    name="libero_goal", arena="tabletop",
-    # The stove behind LIBERO's stove-front region; the cabinet's drawers face the robot (-x), so
-    # they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
-    # (envs.libero.objects.wine_rack_axes).
-    fixtures=(Fixture("wooden_cabinet_1", -0.02, -0.32, -math.pi / 2), Fixture("flat_stove_1", 0.10, 0.21, 0.0),
-              Fixture("wine_rack_1", -0.08, 0.50, 0.0)),
-    objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
-    # LIBERO's region (facts C.2), in front of (robot side of) the stove
-    regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),
-    distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
-)
-
-KITCHEN = SceneSpec(
-    name="libero_10/kitchen", arena="kitchen_table",
-    fixtures=(Fixture("flat_stove_1", -0.25, 0.22, 0.0),
-              # drawers and the microwave door face the robot (-x)
-              Fixture("white_cabinet_1", 0.0, -0.30, -math.pi / 2),
-              Fixture("microwave_1", 0.05, 0.30, -math.pi / 2),
-              Fixture("wine_rack_1", 0.30, 0.0, 0.0)),
-    objects=("chefmate_8_frypan_1", "moka_pot_1", "moka_pot_2", "akita_black_bowl_1", "wine_bottle_1",
-             "porcelain_mug_1", "white_yellow_mug_1"),
-    distractors=("ketchup_1", "alphabet_soup_1"),
-)
-
-LIVING_ROOM = SceneSpec(
-    name="libero_10/living_room", arena="living_room_table", fixtures=(),
-    objects=("alphabet_soup_1", "cream_cheese_1", "tomato_sauce_1", "ketchup_1", "orange_juice_1", "milk_1",
-             "butter_1", "basket_1", "porcelain_mug_1", "red_coffee_mug_1", "white_yellow_mug_1", "plate_1",
-             "plate_2", "chocolate_pudding_1"),
-    # right of plate_1's spot in LIVING_ROOM_SCENE6 (right = -y from the robot)
-    regions=(Region("living_room_table_plate_right_region", (-0.05, -0.15, 0.05, -0.06)),),
-    fixture_contacts=False,
-)
-
-STUDY = SceneSpec(
-    name="libero_10/study", arena="study_table", fixtures=(Fixture("desk_caddy_1", -0.15, 0.15, 0.0),),
-    objects=("black_book_1", "white_yellow_mug_1"),
-    distractors=("red_coffee_mug_1", "alphabet_soup_1", "butter_1"),
-)
-
-SUITES: dict[str, SuiteSpec] = {s.name: s for s in (
-    SuiteSpec("libero_spatial", (SPATIAL,), 220),
-    SuiteSpec("libero_object", (OBJECT,), 280),
-    SuiteSpec("libero_goal", (GOAL,), 300),
-    SuiteSpec("libero_10", (KITCHEN, LIVING_ROOM, STUDY), 520),
-)}
-SCENES: dict[str, SceneSpec] = {sc.name: sc for s in SUITES.values() for sc in s.scenes}
-
-
-def get_suite(name: str) -> SuiteSpec:
-    return lookup(SUITES, name, "suite")
-
-
-def get_scene(name: str) -> SceneSpec:
-    return lookup(SCENES, name, "scene")
 
 
 def suite_tasks(suite: str, scene: str | None = None) -> tuple:
     """The registered TaskSpecs of `suite` in LIBERO's order (of one scene if `scene` is given)."""
-    from envs.libero.tasks import TASKS
-
     get_suite(suite)
     tasks = sorted((t for t in TASKS.values() if t.suite == suite), key=lambda t: t.index)
     if scene is not None:
         get_scene(scene)
         tasks = [t for t in tasks if t.scene == scene]
     return tuple(tasks)
-
-
-def parking_slot(scene: SceneSpec, obj: str) -> tuple[float, float, float]:
-    """(x, y, yaw) where movable `obj` rests while a task of `scene` does not use it."""
-    if obj not in scene.movable:
-        raise ArvlaError(f"{obj!r} is not a movable object of scene {scene.name!r}; "
-                         f"its movable objects: {', '.join(scene.movable)}")
-    k = scene.movable.index(obj)
-    arena = scene_lib.ARENAS[scene.arena]
-    row, col = divmod(k, PARK_COLUMNS)
-    x = arena.agentview_pos[0] + PARK_BEHIND_CAMERA_M + PARK_SPACING_M * row
-    y = PARK_SPACING_M * (col - (PARK_COLUMNS - 1) / 2)
-    return (x, y, 0.0)
 
 
 def scene_layout(scene: SceneSpec) -> dict[str, tuple[float, float, float]]:
@@ -230,8 +48,6 @@ def scene_layout(scene: SceneSpec) -> dict[str, tuple[float, float, float]]:
 
 
 def _tasks_of_scene(scene: SceneSpec) -> tuple:
-    from envs.libero.tasks import TASKS
-
     return tuple(t for t in TASKS.values() if t.scene == scene.name)
 
 
@@ -277,6 +93,4 @@ def build_suite_scene(suite: str | SuiteSpec, scene: str | None = None, *, times
 
 
 def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-
     return copy.deepcopy(model)

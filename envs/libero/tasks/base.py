@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from envs.errors import ArvlaError
+from envs.libero.scenes import get_scene
 
 INIT_STATE_DIR = os.path.join(os.path.dirname(__file__), "init_states")
 
@@ -59,7 +60,7 @@ class TaskSpec:
     suite: str  # LIBERO suite name
     index: int  # position in LIBERO's task order
     instruction: str  # LIBERO's task.language string (what policies are fed)
-    scene: str  # envs.libero.suites scene the task runs in (one compiled model per scene)
+    scene: str  # envs.libero.scenes scene the task runs in (one compiled model per scene)
     objects: tuple[str, ...]  # the movable objects the task uses; the scene's others are parked
     placements: tuple[Placement, ...]  # movable objects' initial distributions, supports first
     goal: tuple[tuple[str, ...], ...]  # conjunction of (predicate, object/region, ...) by LIBERO name
@@ -105,9 +106,7 @@ def load_init_states(task: TaskSpec, mj_model: mujoco.MjModel) -> np.ndarray:
 
 
 def spare_columns(task: TaskSpec, mj_model: mujoco.MjModel) -> list[int]:
-    """qpos columns of the free joints of the scene's spare distractors (envs.libero.suites), sorted."""
-    from envs.libero.suites import get_scene
-
+    """qpos columns of the free joints of the scene's spare distractors (envs.libero.scenes), sorted."""
     cols = set()
     for name in get_scene(task.scene).distractors:
         body = mj_model.body(name).id

@@ -12,7 +12,7 @@ A state is drawn as follows (host loop, once per state):
    circle round each movable object, a rectangle round each fixture with its drawers and door
    as they stand); an object placed `on` another object or a region starts on its top face (or
    its floor);
-3. the scene's other movable objects stay parked (envs.libero.suites);
+3. the scene's other movable objects stay parked (envs.libero.scenes);
 4. 0.5 s of physics with the arm holding LIBERO's home posture;
 5. the state is kept only if every object still satisfies its placement (on the table inside its
    box, or still On / In its support), nothing touches a parked object, and the goal does not
@@ -35,7 +35,8 @@ from envs.fileio import atomic_write
 from envs.libero import predicates
 from envs.libero.objects import object_type
 from envs.physics import PhysState
-from envs.libero.suites import build_suite_scene, get_scene
+from envs.libero.scenes import get_scene
+from envs.libero.suites import build_suite_scene
 from envs.libero.tasks.base import INIT_STATE_DIR, Placement, TaskSpec, init_state_path
 
 SETTLE_S = 0.5  # objects come to rest before the state is stored

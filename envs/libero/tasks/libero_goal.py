@@ -2,7 +2,7 @@
 
 As in LIBERO, all ten tasks share the scene and the initial-state distribution (a bowl, the
 cream cheese, a wine bottle and a plate on the table; the wooden cabinet, the flat stove and the
-wine rack as fixtures, envs.libero.suites.GOAL); only the instruction and the goal differ, so a policy
+wine rack as fixtures, envs.libero.scenes.GOAL); only the instruction and the goal differ, so a policy
 must read the instruction to know what to do. The stove stands behind LIBERO's stove-front
 region (-0.09..-0.01, 0.17..0.25); the cabinet's drawers face the robot. Every drawer starts
 closed and the stove off (LIBERO's close / turn-off ranges, strictly on the closed side).

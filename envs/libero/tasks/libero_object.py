@@ -2,7 +2,7 @@
 
 Every task puts one item in the basket; its scene holds the target, five distractors and the
 basket, and the suite's shared model holds all ten items (the four a task does not use are
-parked, envs.libero.suites). LIBERO's basket region (facts C.2) fixes the basket at (0, 0.26), 0.6 m
+parked, envs.libero.scenes). LIBERO's basket region (facts C.2) fixes the basket at (0, 0.26), 0.6 m
 in front of the robot (which stands on the floor at x = -0.6). Distractors: task 0's are
 LIBERO's (salad dressing, cream cheese, milk, tomato sauce, butter); for the other tasks this
 project takes the five items that follow the target in the cyclic order of `DISTRACTOR_ORDER`

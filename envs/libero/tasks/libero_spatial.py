@@ -8,7 +8,7 @@ instruction names holds in every initial state and only for the target bowl: e.g
 ramekin" puts the target bowl beside the ramekin and the other bowl far from it. Everything
 stays within the Panda's top-down reach. Coordinates are world metres (table centre at the
 origin, robot base at x = -0.66); the stove stands at (-0.41, -0.14) and the cabinet at
-(-0.08, -0.40) with its drawers opening toward +y (envs.libero.suites.SPATIAL).
+(-0.08, -0.40) with its drawers opening toward +y (envs.libero.scenes.SPATIAL).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ PLAN = (Step("pick_place", "akita_black_bowl_1", "plate_1", (0.0, 0.0, 0.02)),)
 BOWL, BOWL2, PLATE, RAMEKIN, COOKIES = OBJECTS
 TURN = (-0.3, 0.3)      # bowls: any of their 8 walls faces the gripper within +-22.5 deg
 SMALL_TURN = (-0.2, 0.2)
-CABINET_YAW = 2.6925    # envs.libero.suites.SPATIAL: the drawers slide along the cabinet's y
+CABINET_YAW = 2.6925    # envs.libero.scenes.SPATIAL: the drawers slide along the cabinet's y
 
 
 def _task(index: int, instruction: str, placements: tuple[Placement, ...], articulation=(), plan=PLAN) -> TaskSpec:
