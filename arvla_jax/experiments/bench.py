@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.cli import policy_config
+from arvla_jax.presets import policy_config
 
 
 def device_name() -> str:

@@ -1,0 +1,80 @@
+"""Named size presets: one bundle of env, policy and training sizes per name (`--preset`).
+
+`tiny` fits a 2-core CPU in minutes; `default` is the GPU configuration. Command-line flags
+override single fields; the helpers here turn a preset (plus those overrides) into the library's
+config dataclasses, so the CLI and the benchmarks build the same configurations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from arvla_jax.lora import LoRAConfig
+from arvla_jax.policy import ARVLATConfig
+from arvla_jax.regularizers import SpinVLAConfig
+from arvla_jax.spin_train import SpinTrainConfig
+from arvla_jax.train import TrainConfig
+from envs.errors import lookup
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    image_size: int  # camera images (square)
+    n_demos: int  # expert demonstrations to collect
+    collect_batch: int  # worlds per collection sweep
+    policy: str  # "tiny" or "default" ARVLATConfig
+    train: str  # "tiny" or "default" TrainConfig
+    train_steps: int  # optimizer steps
+    eval_episodes: int  # LIBERO: 50
+    video_episodes: int  # episodes written to the MP4
+
+
+PRESETS = {
+    # Fits a 2-core CPU in minutes: small images, few demos, a short training run.
+    "tiny": Preset(image_size=64, n_demos=50, collect_batch=50, policy="tiny", train="tiny",
+                   train_steps=2500, eval_episodes=50, video_episodes=4),
+    # The issue's GPU configuration: 50 demos, >= 10k steps.
+    "default": Preset(image_size=128, n_demos=50, collect_batch=50, policy="default", train="default",
+                      train_steps=10_000, eval_episodes=50, video_episodes=6),
+}
+
+# Executed-motion noise while collecting. One task (the demo): 0.05. Whole suites: 0.02, because
+# 0.05 breaks LIBERO-Object's grasps of the small grocery items (measured with MuJoCo C on 16
+# states each of libero_object/0, /7, /9: 0, 0 and 2 successes at 0.05; 15, 16, 15 at 0.02).
+TASK_EXPERT_NOISE = 0.05
+SUITE_EXPERT_NOISE = 0.02
+
+
+def get_preset(name: str) -> Preset:
+    """The preset called `name`; an unknown name raises ArvlaError listing the valid ones."""
+    return lookup(PRESETS, name, "preset")
+
+
+def policy_config(size: str, image_size: int) -> ARVLATConfig:
+    """The presets' ARVLAT configuration: `size` is "tiny" or "default"."""
+    cfg = ARVLATConfig.tiny() if size == "tiny" else ARVLATConfig()
+    # Spatial-softmax pooling keeps where things are in the image, which a pick-and-place policy
+    # needs; global average pooling throws it away.
+    return dataclasses.replace(cfg, image_size=image_size, vision_pool="spatial_softmax")
+
+
+def train_config(preset: Preset, *, steps: int | None = None, batch_size: int | None = None) -> TrainConfig:
+    """The preset's TrainConfig with its step count; `steps` (which also caps the checkpoint
+    interval, so a short run still saves) and `batch_size` override when given."""
+    cfg = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
+    cfg = dataclasses.replace(cfg, steps=preset.train_steps)
+    if steps is not None:
+        cfg = dataclasses.replace(cfg, steps=steps, ckpt_every=min(cfg.ckpt_every, steps))
+    if batch_size is not None:
+        cfg = dataclasses.replace(cfg, batch_size=batch_size)
+    return cfg
+
+
+def spin_config(preset: Preset) -> SpinTrainConfig:
+    """SpinVLA training settings; the tiny preset uses the tiny regularizer sizes."""
+    cfg = SpinTrainConfig()
+    return dataclasses.replace(cfg, reg=SpinVLAConfig.tiny()) if preset.policy == "tiny" else cfg
+
+
+def lora_config(preset: Preset) -> LoRAConfig:
+    return LoRAConfig.tiny() if preset.policy == "tiny" else LoRAConfig()
