@@ -1,8 +1,9 @@
 """Scripted experts: pure functions of the simulator state, driven by a plan that is DATA.
 
-A task's plan (`TaskSpec.plan`, a few `Step`s) becomes an `ExpertPlan`: fixed-size arrays, one
-row per step -- the primitive's id, the bodies, sites, geoms and joints it acts on, its target
-point, the grasp geometry of the object, heights. `expert_step(cfg, plan, phys, est)` reads only
+A task's plan (`TaskSpec.plan`, a few `Step`s) becomes an `ExpertPlan` (envs.libero.expert_plans,
+whose names are re-exported here): fixed-size arrays, one row per step -- the primitive's id, the
+bodies, sites, geoms and joints it acts on, its target point, the grasp geometry of the object,
+heights. `expert_step(cfg, plan, phys, est)` reads only
 the `PhysState`, the plan row of the current step and a three-integer `ExpertState`, so it can
 label any state a policy visits (DAgger), runs inside the same jitted program as physics and
 rendering, and -- since the plan is an argument -- one compiled program serves every task of a
@@ -34,36 +35,29 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
-import numpy as np
 
-from envs.errors import ArvlaError, lookup
-from envs.libero import objects as objects_lib
 from envs.geometry import mat_to_axis_angle, quat_to_mat as _quat_rot, yaw_of_quat
+from envs.libero.expert_plans import (CLOSE_DOOR, CLOSE_DRAWER, KINDS, MAX_STEPS, NONE, OPEN_DRAWER, PICK_PLACE,
+                                      PUSH, TURN_ON, ExpertConfig, ExpertPlan, expert_config, grasp_geometry,
+                                      plan_for_task, task_expert)
 from envs.libero.objects import object_type
 from envs.physics import PhysState
 from envs.rollout import Agent
 
-KINDS = ("none", "pick_place", "open_drawer", "close_drawer", "turn_on", "push", "close_door")
-NONE, PICK_PLACE, OPEN_DRAWER, CLOSE_DRAWER, TURN_ON, PUSH, CLOSE_DOOR = range(len(KINDS))
-MAX_STEPS = 3          # plan rows per task (LIBERO-10 needs at most two; one spare)
+__all__ = ["ExpertConfig", "ExpertPlan", "ExpertState", "KINDS", "MAX_STEPS", "PickPlaceConfig", "PickPlaceIndex",
+           "expert_agent", "expert_config", "expert_for_task", "expert_init", "expert_step", "pick_place_action",
+           "plan_for_task", "task_expert"]
+
 MAX_GRASP_DIRS = 8
 # Horizontal distance from the robot base within which the Panda reaches down to the table with
 # the hand pointing down (measured with IK over the tabletop; closer in, the elbow runs out).
 REACH_MIN_M, REACH_MAX_M = 0.33, 0.78
 
 TRANSIT_NEAR_M = 0.05
-HAND_BOX_BELOW_M = 0.045      # the hand's collision box starts this far above the TCP
-HAND_BOX_CLEARANCE_M = 0.005
-# tall items pinched high swing about the pinch axis when jerked: carry them at half speed
-SLOW_CARRY = ("moka_pot", "wine_bottle", "black_book")
-SLOW_CARRY_SPEED = 0.5
-TRANSIT_AFTER_FIXTURE_M = 0.30   # TCP above the table while travelling after a fixture step
 
 # pick_place phases
 APPROACH, DESCEND, CLOSE, LIFT, CARRY, LOWER, SLIDE, RELEASE, BACKOUT, RETREAT = range(10)
@@ -74,60 +68,6 @@ class ExpertState(NamedTuple):
     step: jax.Array   # int32 [] current plan row
     phase: jax.Array  # int32 [] phase of the current primitive
     timer: jax.Array  # int32 [] steps spent in the current phase
-
-
-@dataclasses.dataclass(frozen=True)
-class ExpertConfig:
-    """Static gains and scene indices shared by every task of a scene."""
-
-    tcp_site: int
-    robot_base_xy: tuple[float, float]
-    table_top_z: float
-    wrist_qpos_adr: int  # joint 7 (its axis is the hand's, vertical when the hand points down)
-    approach_height_m: float = 0.10  # above the grasp point before descending
-    close_steps: int = 6  # steps with the gripper closing before lifting
-    release_steps: int = 5
-    pos_gain: float = 1.0  # action per 5 cm of position error
-    rot_gain: float = 1.0  # action per 0.5 rad of orientation error
-    pos_tol_m: float = 0.008
-    retreat_m: float = 0.08  # TCP rise after releasing, above the carry height
-    max_phase_steps: int = 80  # a stuck phase restarts the primitive
-
-
-class ExpertPlan(NamedTuple):
-    """A task's plan as arrays, one row per step (leading [T] for stacked plans)."""
-
-    kind: jax.Array           # int32 [S] KINDS index (NONE pads)
-    obj: jax.Array            # int32 [S] body picked / pushed
-    target_body: jax.Array    # int32 [S] target point: this body's origin (-1: use target_site)
-    target_site: jax.Array    # int32 [S] ... or this site's centre
-    offset: jax.Array         # float32 [S, 3] added to the target point; z: release height
-    grasp_radius: jax.Array   # float32 [S] object axis -> grasp point, horizontally, m
-    grasp_height: jax.Array   # float32 [S] TCP above the object origin when grasping, m
-    grasp_dirs: jax.Array     # int32 [S] candidate grasp directions around the object
-    grasp_yaw0: jax.Array     # float32 [S] first direction, in the object's frame, rad
-    grasp_axis: jax.Array     # float32 [S] preferred world yaw of the closing axis, rad
-    approach_dz: jax.Array    # float32 [S] TCP above the object's origin before descending (clears its top)
-    transit_z: jax.Array      # float32 [S] TCP height while still far from the approach point (0: none)
-    carry_z: jax.Array        # float32 [S] object origin height while carrying, world m
-    entry: jax.Array          # float32 [S, 3] lower at target + entry, then slide in (a microwave); 0: from above
-    carry_speed: jax.Array    # float32 [S] largest position action while holding (tall items swing)
-    grip: jax.Array           # float32 [S] gripper action while holding (+1: fully closed)
-    joint_adr: jax.Array      # int32 [S] qpos address of the fixture joint (drawers, knob, door)
-    joint_goal: jax.Array     # float32 [S] the joint value that ends the step
-    handle_geom: jax.Array    # int32 [S] geom pushed / pulled / pinched
-    axis: jax.Array           # float32 [S, 3] world direction that increases the joint (drawers)
-    from_above: jax.Array     # bool [S] drawers: pinch the handle from above (nothing above it)
-
-    @property
-    def pick_body(self):
-        """The object of the first step."""
-        return self.obj[..., 0]
-
-    @property
-    def place_body(self):
-        """The target body of the first step."""
-        return self.target_body[..., 0]
 
 
 def expert_init() -> ExpertState:
@@ -504,207 +444,11 @@ def expert_step(cfg: ExpertConfig, plan: ExpertPlan, phys: PhysState, est: Exper
                                                    next_timer.astype(jnp.int32))
 
 
-# ------------------------------------------------------------------------------------------------
-# host side: TaskSpec.plan -> ExpertPlan
-
-GRIP_SQUEEZE_M = 0.006   # commanded finger opening this much inside the object's surface
-
-
 def expert_agent(cfg: ExpertConfig, plan_row: ExpertPlan) -> Agent:
     """The expert as an `envs.rollout.Agent` for one world: `plan_row` is its task's plan (one row
     of `task_expert`'s stacked plans); its carry is the `ExpertState`. It never looks at the key."""
     return Agent(lambda state: expert_init(),
                  lambda est, state, key: (*expert_step(cfg, plan_row, state.pipeline_state, est), {}))
-
-
-def _grip_action(half_width_m: float) -> float:
-    """Gripper action that closes each finger GRIP_SQUEEZE_M past the object's half-width.
-
-    The finger servo's force grows with the opening error (envs: kp * error / 2 per pad), so
-    commanding "fully closed" on a 6 cm item squeezes with over 100 N and the stiff pinch
-    chatters; a fixed squeeze of a few mm holds every item here with a safe friction margin.
-    """
-    opening = max(0.0, half_width_m - GRIP_SQUEEZE_M)
-    return float(np.clip(1.0 - opening / 0.02, -1.0, 1.0))   # action -1 -> 0.04 m, +1 -> 0 m
-
-
-def _grasp_geometry(obj_type: str) -> tuple[float, float, int, float, float]:
-    """(grasp radius, TCP height above the origin, candidate directions, first direction yaw,
-    half-width pinched)."""
-    O = objects_lib
-    table = {"akita_black_bowl": (O.bowl_wall_centre_radius_m(), 0.035, 8, 0.0, O.BOWL_WALL_THICKNESS_M / 2)}
-    for mug in O.MUGS:
-        table[mug] = (O.mug_wall_centre_radius_m(mug), O.MUGS[mug].height_m - 0.015, 8, 0.0,
-                      O.MUG_WALL_THICKNESS_M / 2)
-    for name, style in O.GROCERIES.items():
-        hx, hy, hz = style.half_m
-        # pinch across the narrow horizontal side, pads 2 cm below the top (low boxes: mid-height)
-        height = max(hz, 2 * hz - 0.025)
-        if abs(hx - hy) < 1e-6:   # square section: any side
-            table[name] = (0.0, height, 4, 0.0, hx)
-        else:
-            table[name] = (0.0, height, 2, math.pi / 2 if hy < hx else 0.0, min(hx, hy))
-    # the hand's collision box starts 4.5 cm above the TCP: it must clear the object's top
-    # moka pot: across the body, away from the handle (+x) and the spout (-x)
-    table["moka_pot"] = (0.0, 2 * O.MOKA_POT_HALF_M[2] - 0.025, 2, math.pi / 2, O.MOKA_POT_HALF_M[1])
-    # the book stands upright: across its thickness, pinched lightly (the grip's "half-width" is
-    # 4 mm over the book's): a firmer pinch on the thin cover chatters and the book creeps down
-    # between the pads (measured over its 50 states: 50/50 here, 39-46/50 half a millimetre either side)
-    table["black_book"] = (0.0, 2 * O.BLACK_BOOK_HALF_M[2] - 0.025, 2, 0.0, O.BLACK_BOOK_HALF_M[0] + 0.004)
-    # the wine bottle by its neck, high enough that the hand's collision box clears its top
-    table["wine_bottle"] = (0.0, O.WINE_BOTTLE_HEIGHT_M - 0.035, 4, 0.0, O.WINE_BOTTLE_NECK_HALF_M[0])
-    return lookup(table, obj_type, "pickable object")
-
-
-def _body_top_z(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> float:
-    top = -np.inf
-    for g in range(m.ngeom):
-        if int(m.body_rootid[m.geom_bodyid[g]]) == root and m.geom_group[g] in (1, 3):
-            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
-            top = max(top, float(d.geom_xpos[g, 2] + half[2]))
-    return top
-
-
-def plan_for_task(task, mj_model: mujoco.MjModel, info, init_qpos: np.ndarray,
-                  max_steps: int = MAX_STEPS) -> ExpertPlan:
-    cfg_defaults = expert_config(info)
-    """The task's plan as numpy arrays [max_steps, ...] for its scene's model.
-
-    Heights that depend on where things are (the carry height: above the object's start, above
-    the target and its container's rim) are taken from the task's stored initial states.
-    """
-    if len(task.plan) > max_steps:
-        raise ArvlaError(f"task {task.name!r} has {len(task.plan)} plan steps; at most {max_steps}")
-    if not task.plan:
-        raise ArvlaError(f"task {task.name!r} has no expert plan")
-    body = dict(zip(info.object_names, info.object_body))
-    S = max_steps
-    p = dict(kind=np.zeros(S, np.int32), obj=np.zeros(S, np.int32), target_body=np.full(S, -1, np.int32),
-             target_site=np.full(S, -1, np.int32), offset=np.zeros((S, 3), np.float32),
-             grasp_radius=np.zeros(S, np.float32), grasp_height=np.zeros(S, np.float32),
-             grasp_dirs=np.ones(S, np.int32), grasp_yaw0=np.zeros(S, np.float32),
-             grasp_axis=np.full(S, np.pi / 2, np.float32), approach_dz=np.zeros(S, np.float32),
-             transit_z=np.zeros(S, np.float32),
-             carry_z=np.zeros(S, np.float32),
-             grip=np.full(S, 1.0, np.float32), entry=np.zeros((S, 3), np.float32),
-             carry_speed=np.ones(S, np.float32),
-             joint_adr=np.zeros(S, np.int32), joint_goal=np.zeros(S, np.float32),
-             handle_geom=np.zeros(S, np.int32), axis=np.zeros((S, 3), np.float32),
-             from_above=np.zeros(S, bool))
-    d = mujoco.MjData(mj_model)
-    starts = []  # per initial state: forward-kinematics data
-    for q in np.asarray(init_qpos)[:50]:
-        d.qpos[:] = q
-        mujoco.mj_forward(mj_model, d)
-        starts.append((d.xpos.copy(), d.site_xpos.copy()))
-    placed_tops = []  # top height of what earlier steps placed
-    for s, step in enumerate(task.plan):
-        kind = KINDS.index(lookup({k: k for k in KINDS[1:]}, step.kind, "plan step kind"))
-        p["kind"][s] = kind
-        if kind == PICK_PLACE:
-            obj = lookup(body, step.obj, "object")
-            radius, height_grasp, dirs, yaw0, half_width = _grasp_geometry(object_type(step.obj))
-            p["obj"][s], p["grasp_radius"][s], p["grasp_height"][s] = obj, radius, height_grasp
-            p["grip"][s] = _grip_action(half_width)
-            if object_type(step.obj) in SLOW_CARRY:
-                p["carry_speed"][s] = SLOW_CARRY_SPEED
-            d.qpos[:] = init_qpos[0]
-            mujoco.mj_forward(mj_model, d)
-            height = _body_top_z(mj_model, d, obj) - d.xpos[obj, 2]
-            p["approach_dz"][s] = max(height_grasp + cfg_defaults.approach_height_m, height + 0.06)
-            if s > 0 and task.plan[s - 1].kind != "pick_place":
-                p["transit_z"][s] = info.table_top_z + TRANSIT_AFTER_FIXTURE_M
-            p["grasp_dirs"][s], p["grasp_yaw0"][s], p["grasp_axis"][s] = dirs, yaw0, step.grasp_yaw
-            p["offset"][s] = step.offset
-            p["entry"][s] = step.entry
-            if step.target in body:
-                p["target_body"][s] = body[step.target]
-                target_root = body[step.target]
-            else:
-                site = mj_model.site(step.target).id
-                p["target_site"][s] = site
-                target_root = int(mj_model.body_rootid[mj_model.site_bodyid[site]])
-            # into a movable container (the basket), whose walls the fingers and the hand's collision
-            # box (4.5 cm above the TCP, 20 cm long) collide with: release high enough for the box
-            # to stay over the rim
-            if target_root != 0 and mj_model.body_jntnum[target_root] > 0 and mj_model.body_weldid[target_root] != 0:
-                d.qpos[:] = init_qpos[0]
-                mujoco.mj_forward(mj_model, d)
-                target0 = (d.xpos[p["target_body"][s]] if p["target_body"][s] >= 0
-                           else d.site_xpos[p["target_site"][s]])[2]
-                rim0 = _body_top_z(mj_model, d, target_root)
-                p["offset"][s, 2] = max(p["offset"][s, 2], rim0 + HAND_BOX_CLEARANCE_M - HAND_BOX_BELOW_M
-                                        - height_grasp - target0)
-            pick_z = max(x[obj, 2] for x, _ in starts)
-            target_z = max((x[p["target_body"][s]] if p["target_body"][s] >= 0 else sx[p["target_site"][s]])[2]
-                           for x, sx in starts) + step.offset[2]
-            d.qpos[:] = init_qpos[0]
-            mujoco.mj_forward(mj_model, d)
-            rim = _body_top_z(mj_model, d, target_root) if target_root != 0 else info.table_top_z
-            # carried clear of the table's clutter, its own start, the target (a container's rim)
-            # and whatever earlier steps put near the target
-            p["carry_z"][s] = max(info.table_top_z + 0.12, pick_z + 0.08, target_z + 0.04, rim + step.clearance,
-                                  *(top + 0.03 for top in placed_tops))
-            placed_tops.append(target_z + height)
-        elif kind in (OPEN_DRAWER, CLOSE_DRAWER):
-            site = mj_model.site(step.obj).id
-            drawer = int(mj_model.site_bodyid[site])
-            joint = int(mj_model.body_jntadr[drawer])
-            if mj_model.body_jntnum[drawer] != 1 or not step.obj.endswith("_region"):
-                raise ArvlaError(f"task {task.name!r}: {step.kind} needs a drawer's region site, got {step.obj!r}")
-            d.qpos[:] = init_qpos[0]
-            mujoco.mj_forward(mj_model, d)
-            p["obj"][s] = drawer
-            p["joint_adr"][s] = mj_model.jnt_qposadr[joint]
-            p["handle_geom"][s] = mj_model.geom(step.obj[: -len("_region")] + "_handle").id
-            p["axis"][s] = d.xaxis[joint]
-            # the top drawer's handle has nothing above it but the cabinet's top, which the hand clears
-            cabinet = int(mj_model.body_rootid[drawer])
-            handle_z = d.geom_xpos[p["handle_geom"][s], 2]
-            p["from_above"][s] = handle_z + 0.05 > _body_top_z(mj_model, d, cabinet)
-            # LIBERO: open if q < -0.14 (range down to -0.16), closed if q > 0
-            p["joint_goal"][s] = -0.15 if kind == OPEN_DRAWER else 0.004
-        elif kind == TURN_ON:
-            p["obj"][s] = mj_model.body(f"{step.obj}_knob").id
-            p["handle_geom"][s] = mj_model.geom(f"{step.obj}_knob_bar").id
-            p["joint_adr"][s] = mj_model.jnt_qposadr[mj_model.joint(f"{step.obj}_button").id]
-            p["joint_goal"][s] = 0.8      # LIBERO: on at >= 0.5 rad
-        elif kind == CLOSE_DOOR:
-            door = mj_model.body(f"{step.obj}_door").id
-            p["obj"][s] = door
-            p["joint_adr"][s] = mj_model.jnt_qposadr[mj_model.joint(f"{step.obj}_microjoint").id]
-            p["joint_goal"][s] = -0.002           # LIBERO: closed if q > -0.005
-            panel = mj_model.geom(f"{step.obj}_door_panel").id
-            # pads 3.5 cm under the door's top edge: the hand box (4.5 cm above the TCP) clears it
-            p["grasp_height"][s] = float(mj_model.geom_pos[panel][2] + mj_model.geom_size[panel][2]) - 0.035
-        elif kind == PUSH:
-            obj = lookup(body, step.obj, "object")
-            base = mj_model.geom(f"{step.obj}_base").id
-            p["obj"][s] = obj
-            p["grasp_radius"][s] = float(max(mj_model.geom_size[base][:2])) + 0.012
-            p["grasp_height"][s] = 0.010
-            p["offset"][s] = step.offset
-            if step.target in body:
-                p["target_body"][s] = body[step.target]
-            else:
-                p["target_site"][s] = mj_model.site(step.target).id
-        else:
-            raise ArvlaError(f"task {task.name!r}: plan step kind {step.kind!r} has no expert yet")
-    return ExpertPlan(**p)
-
-
-def expert_config(info) -> ExpertConfig:
-    return ExpertConfig(tcp_site=info.tcp_site, robot_base_xy=(float(info.robot_base_pos[0]),
-                                                               float(info.robot_base_pos[1])),
-                        table_top_z=float(info.table_top_z), wrist_qpos_adr=int(info.arm_qpos_adr[6]))
-
-
-def task_expert(env) -> tuple[ExpertConfig, ExpertPlan]:
-    """(static config, stacked plans [T, S, ...]) for every task of `env` (a LiberoEnv)."""
-    init = np.asarray(env.task_init_qpos)
-    plans = [plan_for_task(t, env.mj_model, env.scene, init[i]) for i, t in enumerate(env.tasks)]
-    stacked = ExpertPlan(*(jnp.asarray(np.stack(parts)) for parts in zip(*plans)))
-    return expert_config(env.scene), stacked
 
 
 # ------------------------------------------------------------------------------------------------
@@ -741,7 +485,7 @@ def expert_for_task(env):
     cfg, plans = task_expert(env)
     plan = jax.tree.map(lambda x: x[0], plans)
     pick, place = task.pick, task.place
-    radius, height, n_walls, _, _ = _grasp_geometry(object_type(pick))
+    radius, height, n_walls, _, _ = grasp_geometry(object_type(pick))
     idx = PickPlaceIndex(pick_body=env.body[pick], place_body=env.body.get(place, -1), tcp_site=info.tcp_site,
                          finger_qpos_adr=tuple(info.finger_qpos_adr), robot_base_xy=cfg.robot_base_xy,
                          table_top_z=float(info.table_top_z))
