@@ -1,15 +1,73 @@
-"""What every robot's env shares: the observation layout.
+"""What every robot's env shares: the env protocol, the observation layout, the action space and
+brax's wrappers.
 
-Observation layout of the LIBERO env (robosuite's names): `ee_pos` [3], `ee_ori` [4] (x, y, z, w),
-`gripper_states` [2] (finger joint positions), `joint_states` [7], `proprio` [8] =
-`proprio_from_obs(ee_pos, ee_ori, gripper_states)`, and `<camera>_rgb` uint8 [H, W, 3] per camera.
+The protocol (`RobotEnv`, a brax `Env`): ONE unbatched world,
+  reset(rng) -> State                    a random initial state
+  reset_to(init_index, render_params=None, task_index=0, qpos=None) -> State
+                                         initial state `init_index` of task `task_index`'s table;
+                                         `qpos` [nq], when given, replaces the stored state
+  step(state, action) -> State           one control period
+  observation_size, action_size, backend brax's contract
+  action_spec                            `ActionSpec`: the controller's action space
+  cameras                                the rendered cameras, in order (empty with render off)
+
+Observation layout, the same keys for every robot (robosuite's names):
+  <camera>_rgb    uint8 [H, W, 3] per rendered camera (`camera_key`)
+  proprio         float32 [P] the policy's low-dim input (LIBERO: `proprio_from_obs`, 8;
+                  SO-101: the 6 joint positions in the action's units)
+  joint_states    float32 [J] the arm's joint positions (rad)
+  ee_pos          float32 [3] the TCP site's position, world frame (m)
+  ee_ori          float32 [4] the TCP's orientation, quaternion (x, y, z, w)
+  gripper_states  float32 [2] the gripper (LIBERO: finger joint positions; SO-101: jaw joint
+                  position and jaw servo target, rad)
+`state.info` holds at least `INFO_KEYS`; `state.reward` and `state.done` are the success as float32.
 """
 
 from __future__ import annotations
 
+import abc
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.envs.base import Env, State
+from brax.envs.wrappers import training as brax_training
+
+from envs.errors import ArvlaError
+
+LOW_DIM_KEYS = ("proprio", "joint_states", "ee_pos", "ee_ori", "gripper_states")
+INFO_KEYS = ("success", "init_index", "task_index", "render_params")
+
+
+def camera_key(camera: str) -> str:
+    """The observation key of camera `camera`'s image: `<camera>_rgb`."""
+    return f"{camera}_rgb"
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionSpec:
+    """An env's action space: `size` values, each inside [low[i], high[i]] (inf: unbounded)."""
+
+    size: int
+    low: tuple[float, ...]  # [size]
+    high: tuple[float, ...]  # [size]
+    units: str  # one line: what each value means and in which units
+
+    def __post_init__(self):
+        if len(self.low) != self.size or len(self.high) != self.size:
+            raise ArvlaError(f"ActionSpec: low and high need {self.size} values, got {len(self.low)} and "
+                             f"{len(self.high)}")
+
+
+def observation_sizes(cameras, image_hw: tuple[int, int], *, proprio: int, joints: int) -> dict:
+    """`observation_size` of the common layout: {key: shape}."""
+    sizes = {"proprio": (proprio,), "joint_states": (joints,), "ee_pos": (3,), "ee_ori": (4,),
+             "gripper_states": (2,)}
+    for cam in cameras:
+        sizes[camera_key(cam)] = (*image_hw, 3)
+    return sizes
+
 
 def proprio_from_obs(ee_pos, ee_ori, gripper_states):
     """The proprio vector [..., 8]: ee_pos 3, ee_ori quaternion (x, y, z, w) 4, gripper width 1.
@@ -23,3 +81,41 @@ def proprio_from_obs(ee_pos, ee_ori, gripper_states):
     parts = [xp.asarray(ee_pos, dtype=xp.float32), xp.asarray(ee_ori, dtype=xp.float32), width.astype(xp.float32)]
     return xp.concatenate(parts, axis=-1)
 
+
+class RobotEnv(Env):
+    """The protocol every robot's env follows (module docstring); `cfg.backend` names the physics."""
+
+    @property
+    @abc.abstractmethod
+    def action_spec(self) -> ActionSpec:
+        """The controller's action space."""
+
+    @property
+    @abc.abstractmethod
+    def cameras(self) -> tuple[str, ...]:
+        """The rendered cameras, in order: the observation holds `camera_key(c)` for each."""
+
+    @abc.abstractmethod
+    def reset_to(self, init_index: jax.Array, render_params=None, task_index: jax.Array | int = 0,
+                 qpos: jax.Array | None = None) -> State:
+        """Initial state `init_index` of task `task_index`'s table (`qpos` [nq] overrides it)."""
+
+    @property
+    def action_size(self) -> int:
+        return self.action_spec.size
+
+    @property
+    def backend(self) -> str:
+        return self.cfg.backend
+
+
+def wrap(env: Env, *, batched: bool = False, episode_length: int | None = None, auto_reset: bool = False) -> Env:
+    """`env` with brax's EpisodeWrapper (when `episode_length`), VmapWrapper (`batched`) and
+    AutoResetWrapper (`auto_reset`), in that order."""
+    if episode_length is not None:
+        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
+    if batched:
+        env = brax_training.VmapWrapper(env)
+    if auto_reset:
+        env = brax_training.AutoResetWrapper(env)
+    return env

@@ -1,5 +1,8 @@
 """The LIBERO env end to end on the C backend: brax contract and wrappers, controller, expert,
-predicate, stored initial states, demonstration collection into HDF5."""
+predicate, stored initial states, demonstration collection into HDF5; and the env protocol
+(envs.env) that the LIBERO and SO-101 envs share."""
+
+import inspect
 
 import jax
 import jax.numpy as jnp
@@ -9,11 +12,14 @@ from brax.envs.wrappers import training as brax_training
 
 from arvla_jax.experiments.collect import make_collect_fn, trajectories_to_episodes
 from arvla_jax.data import read_demos, write_demos
+from envs.env import INFO_KEYS, LOW_DIM_KEYS, ActionSpec, RobotEnv, camera_key
 from envs.errors import ArvlaError
 from envs.libero import predicates
 from envs.libero.experts import expert_for_task
 from envs.libero.env import EnvConfig, LiberoEnv, make_env
 from envs.libero.tasks import TASKS, get_task
+from envs.so101 import robot as so101
+from envs.so101.env import So101Env, So101EnvConfig, make_so101_env
 
 IMAGE = 32
 
@@ -144,3 +150,96 @@ def test_expert_config_for_task(env):
     cfg, idx, _, _ = expert_for_task(env)
     assert idx.pick_body == env.body["akita_black_bowl_1"] and idx.place_body == env.body["plate_1"]
     assert 0.05 < cfg.grasp_radius_m < 0.07
+
+
+# ------------------------------------------------------------------------------- the env protocol
+
+
+@pytest.fixture(scope="module")
+def so101_env():
+    return So101Env(So101EnvConfig(task="pick_place_cup", cameras=("top", "side", "wrist_cam"), image_width=32,
+                                   image_height=24))
+
+
+def _signature(env):
+    return [(p.name, p.default) for p in inspect.signature(env.reset_to).parameters.values()]
+
+
+def test_both_envs_share_reset_to_the_observation_layout_and_info(env, so101_env):
+    assert _signature(env) == _signature(so101_env) == [
+        ("init_index", inspect.Parameter.empty), ("render_params", None), ("task_index", 0), ("qpos", None)]
+    cases = ((env, ("agentview", "eye_in_hand"), (IMAGE, IMAGE), 8, 7, jnp.zeros(7)),
+             (so101_env, ("top", "side", "wrist_cam"), (24, 32), 6, 6, None))
+    for e, cameras, image_hw, n_proprio, n_joints, action in cases:
+        assert isinstance(e, RobotEnv) and e.cameras == cameras
+        state = jax.jit(e.reset_to)(0)
+        action = state.obs["proprio"] if action is None else action  # SO-101: hold the joints
+        for s in (state, jax.jit(e.step)(state, action)):
+            assert set(s.obs) == set(e.observation_size) == {*LOW_DIM_KEYS, *(camera_key(c) for c in cameras)}
+            for key, shape in e.observation_size.items():
+                assert s.obs[key].shape == shape, (key, s.obs[key].shape)
+                assert s.obs[key].dtype == (jnp.uint8 if key.endswith("_rgb") else jnp.float32), key
+            assert set(INFO_KEYS) <= set(s.info) and int(s.info["task_index"]) == 0
+            assert s.obs["proprio"].shape == (n_proprio,) and s.obs["joint_states"].shape == (n_joints,)
+            assert s.obs[camera_key(cameras[0])].shape == (*image_hw, 3)
+            np.testing.assert_allclose(np.linalg.norm(s.obs["ee_ori"]), 1.0, atol=1e-5)
+            np.testing.assert_array_equal(s.obs["ee_pos"], s.pipeline_state.site_xpos[e.scene.tcp_site])
+    assert {"goal", "score"} <= set(state.info)  # SO-101's own info
+
+
+def test_so101_observation_is_what_its_demos_record(so101_env):
+    s = jax.jit(so101_env.reset_to)(4)
+    phys, scene = s.pipeline_state, so101_env.scene
+    np.testing.assert_array_equal(s.obs["proprio"], s.obs["joint_states"])  # "joint" mode: radians
+    np.testing.assert_array_equal(s.obs["joint_states"], phys.qpos[np.asarray(scene.robot_qpos_adr)])
+    np.testing.assert_array_equal(s.obs["gripper_states"], [phys.qpos[scene.robot_qpos_adr[5]],
+                                                            phys.ctrl[scene.robot_actuators[5]]])
+
+
+def test_action_specs():
+    spec = LiberoEnv(EnvConfig(render=False)).action_spec
+    assert isinstance(spec, ActionSpec) and spec.size == 7 and spec.low == (-1.0,) * 7 and spec.high == (1.0,) * 7
+    assert spec.units
+    for mode in ("joint", "joint_normalized", "ee_delta"):
+        e = So101Env(So101EnvConfig(task="pick_place_cup", render=False, action_mode=mode))
+        spec = e.action_spec
+        assert spec.size == e.action_size == 6 and len(spec.low) == len(spec.high) == 6 and spec.units
+        assert all(lo < hi for lo, hi in zip(spec.low, spec.high))
+        if mode == "joint":
+            np.testing.assert_allclose(spec.low, so101.CTRL_RANGES_RAD[:, 0], atol=1e-5)
+            np.testing.assert_allclose(spec.high, so101.CTRL_RANGES_RAD[:, 1], atol=1e-5)
+        elif mode == "joint_normalized":
+            np.testing.assert_array_equal(np.stack([spec.low, spec.high], 1), so101.NORM_RANGES)
+        else:
+            assert spec.low[:5] == (-np.inf,) * 5 and spec.high[:5] == (np.inf,) * 5
+    with pytest.raises(ArvlaError, match="low and high"):
+        ActionSpec(2, (0.0,), (1.0, 1.0), "bad")
+
+
+def test_so101_reset_to_task_index_and_qpos_override():
+    e = So101Env(So101EnvConfig(task="pick_place_cup", render=False))
+    with pytest.raises(ArvlaError, match="task_index must be 0"):
+        e.reset_to(0, task_index=1)
+    reset = jax.jit(e.reset_to)
+    stored = reset(2)
+    same = jax.jit(lambda i, q: e.reset_to(i, qpos=q))(2, e.init_qpos[2])
+    np.testing.assert_array_equal(same.pipeline_state.qpos, stored.pipeline_state.qpos)
+    np.testing.assert_array_equal(same.obs["proprio"], stored.obs["proprio"])
+    other = jax.jit(lambda i, q: e.reset_to(i, qpos=q))(2, e.init_qpos[5])
+    np.testing.assert_array_equal(other.pipeline_state.qpos, reset(5).pipeline_state.qpos)
+    np.testing.assert_array_equal(other.info["goal"], e.init_goal[2])  # the goal of row init_index
+    assert int(other.info["init_index"]) == 2
+
+
+def test_make_so101_env_wraps_with_brax():
+    wrapped = make_so101_env(So101EnvConfig(task="pick_place_cup", render=False), batched=True, episode_length=2,
+                             auto_reset=True)
+    assert isinstance(wrapped, brax_training.AutoResetWrapper) and isinstance(wrapped.unwrapped, So101Env)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    assert state.obs["proprio"].shape == (2, 6)
+    first = state.pipeline_state.qpos
+    step = jax.jit(wrapped.step)
+    for _ in range(2):
+        state = step(state, state.obs["proprio"])
+    assert np.all(np.asarray(state.done) == 1.0)
+    np.testing.assert_allclose(state.pipeline_state.qpos, first, atol=1e-6)

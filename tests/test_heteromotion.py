@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from arvla_jax.experiments import expert_tables
 from envs.errors import ArvlaError
 from envs import physics as phys_lib
 from envs import render as render_lib
@@ -430,7 +431,8 @@ def env():
 def test_env_joint_actions_and_the_hand(env):
     """Joint targets are tracked; the hand follows its scripted path to the handover pose."""
     state = jax.jit(env.reset_to)(3)
-    assert set(state.obs) == {"observation.state"} and state.obs["observation.state"].shape == (6,)
+    assert set(state.obs) == {"proprio", "joint_states", "ee_pos", "ee_ori", "gripper_states"}
+    assert state.obs["proprio"].shape == (6,)
     assert STATE_NAMES[0] == "shoulder_pan.pos" and STATE_NAMES[-1] == "gripper.pos"
     target = jnp.asarray([0.3, -0.2, 0.4, 1.1, -0.5, 0.6], jnp.float32)
 
@@ -439,7 +441,7 @@ def test_env_joint_actions_and_the_hand(env):
         return state, state.pipeline_state.xpos[env.scene.hand_body]
 
     state, hand = jax.jit(lambda s: jax.lax.scan(run, s, None, length=75))(state)  # 2.5 s
-    assert np.allclose(state.obs["observation.state"], target, atol=0.02)
+    assert np.allclose(state.obs["proprio"], target, atol=0.02)
     goal = hm.init_states("give_block_to_human").goal[3]
     assert np.linalg.norm(np.asarray(hand[0]) - goal[hm.G_HAND_START]) < 0.02
     assert np.linalg.norm(np.asarray(hand[-1]) - goal[hm.G_HAND_END]) < 0.005
@@ -469,8 +471,8 @@ def test_env_action_modes(env):
 def test_env_renders_the_paper_views():
     env = So101Env(So101EnvConfig(task="sort_blocks", image_width=32, image_height=24))
     obs = jax.jit(env.reset_to)(0).obs
-    assert obs["observation.images.top"].shape == (24, 32, 3) and obs["observation.images.side"].dtype == jnp.uint8
-    assert env.observation_size["observation.images.top"] == (24, 32, 3)
+    assert obs["top_rgb"].shape == (24, 32, 3) and obs["side_rgb"].dtype == jnp.uint8
+    assert env.observation_size["top_rgb"] == (24, 32, 3)
     assert env.instruction == "Put each cube into the cup of the same colour"
 
 
@@ -487,3 +489,20 @@ def test_expert_solves_its_task(name):
     assert np.all(np.asarray(out.success)), (name, out)
     assert np.all(np.asarray(out.score) == 1.0)
     assert np.all(np.asarray(out.plan_step) == len(ex.plan_for(name)))  # every primitive finished
+
+
+def test_expert_table_writer_matches_the_committed_table(tmp_path):
+    row = dict(task="pick_place_cup", category="pick_place", instruction="Put the red cube in the blue cup",
+               prompt=None, successes=49, episodes=50, final_successes=48, mean_score=0.99, mean_steps=60.0,
+               max_steps=300)
+    path = tmp_path / "table.md"
+    expert_tables.write_table([row], str(path))
+    text = path.read_text()
+    assert ("| pick_place_cup | pick_place | Put the red cube in the blue cup | 49 / 50 | 60.0 | 48 | 0.990 "
+            "| 300 |") in text
+    assert "All tasks: 49 / 50 episodes. Below 90 %: none." in text
+    # the committed table was written by the same writer (same header, same command)
+    with open(expert_tables.TABLE_PATH) as f:
+        committed = f.read()
+    header = text.split("| pick_place_cup")[0]
+    assert committed.startswith(header) and "python -m arvla_jax.experiments.expert_tables" in header

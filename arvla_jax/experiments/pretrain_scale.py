@@ -48,6 +48,11 @@ import numpy as np
 from arvla_jax import checkpoint as ckpt_lib
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
+from arvla_jax.agents import policy_agent
+from arvla_jax.evaluate import compile_rollout
+from arvla_jax.experiments import so101_collect
+from envs import rollout as rollout_lib
+from envs.env import camera_key
 from envs.errors import ArvlaError
 from envs.so101 import tasks as hm
 
@@ -229,37 +234,21 @@ def fit(run_dir: str, episodes, instructions, task_ids, *, policy_cfg, steps: in
 def make_policy_rollout(env, policy_cfg, max_steps: int):
     """`rollout(params, stats, lang_emb [Dl], init_indices [B]) -> dict` (jit at the call site).
 
-    Policy, renderer and physics of So101Env ("joint" actions) in one `lax.scan` over steps,
-    vmapped over episodes; an episode stops (its world freezes) at the first success. Returns
-    score [B] (the env's running partial credit), success [B], length [B], nan_action [B].
+    The policy (`arvla_jax.agents.policy_agent`, fed the top and side cameras through
+    `square_frames` and `proprio`, the joints) in So101Env ("joint" actions): one
+    `envs.rollout.rollout` per episode, vmapped; an episode stops (its world freezes) at the first
+    success. Returns score [B] (the env's running partial credit), success [B], length [B],
+    nan_action [B].
     """
-    k = policy_cfg.n_frames
-
     def frame(obs):
-        images = jnp.stack([obs[f"observation.images.{c}"] for c in CAMERAS], 0)  # (C, H, W, 3)
-        return square_frames(images, policy_cfg.image_size), obs["observation.state"]
+        images = jnp.stack([obs[camera_key(c)] for c in CAMERAS], 0)  # (C, H, W, 3)
+        return square_frames(images, policy_cfg.image_size), obs["proprio"]
 
     def one_world(params, stats, lang_emb, init_index):
-        state = env.reset_to(init_index)
-        images, joints = frame(state.obs)
-        window = (jnp.repeat(images[None], k, 0), jnp.repeat(joints[None], k, 0))  # (K, C, S, S, 3), (K, 6)
-
-        def body(carry, t):
-            state, window, done, length, nan = carry
-            action_n = policy_lib.apply(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
-            action = norm_lib.denormalize(stats, action_n)  # (6,) rad
-            nan = nan | jnp.any(~jnp.isfinite(action))
-            new_state = env.step(state, jnp.nan_to_num(action))
-            state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, new_state)
-            length = jnp.where(done, length, t + 1)
-            done = done | state.info["success"]
-            im, jt = frame(state.obs)
-            window = (jnp.concatenate([window[0][1:], im[None]], 0), jnp.concatenate([window[1][1:], jt[None]], 0))
-            return (state, window, done, length, nan), None
-
-        carry0 = (state, window, jnp.bool_(False), jnp.int32(0), jnp.bool_(False))
-        (state, _, done, length, nan), _ = jax.lax.scan(body, carry0, jnp.arange(max_steps))
-        return {"score": state.info["score"], "success": done, "length": length, "nan_action": nan}
+        agent = policy_agent(params, policy_cfg, stats, lang_emb, frame)
+        traj = rollout_lib.rollout(env, agent, env.reset_to(init_index), max_steps, stop_on_success=True)
+        return {"score": traj.final.info["score"], "success": traj.success, "length": traj.length,
+                "nan_action": traj.nan_action}
 
     def rollout(params, stats, lang_emb, init_indices):
         return jax.vmap(lambda i: one_world(params, stats, lang_emb, i))(init_indices)
@@ -269,32 +258,23 @@ def make_policy_rollout(env, policy_cfg, max_steps: int):
 
 def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: int, height: int,
                    backend: str = "c"):
-    """`evaluate(params, stats) -> row` over initial states 0..n-1; the rollout is compiled once
-    (on the first call, whose row carries `compile_s`) and serves every checkpoint."""
-    from arvla_jax.experiments.so101_collect import make_env
-
-    env = make_env(task, render=True, width=width, height=height, backend=backend)
+    """`evaluate(params, stats) -> row` over initial states 0..n-1. The rollout goes through
+    `arvla_jax.evaluate.compile_rollout` (compiled once, on the first call, whose row carries
+    `compile_s`; NaN/inf actions refused) and serves every checkpoint; the row is the scoring:
+    per-episode scores, `mean_ci95`, success rate, mean length, wall time, device."""
+    env = so101_collect.make_env(task, render=True, width=width, height=height, backend=backend)
     n = min(n_episodes, int(env.init_qpos.shape[0]))
     lang = jnp.asarray(encoder.encode([env.task.language])[0], jnp.float32)
-    rollout = jax.jit(make_policy_rollout(env, policy_cfg, env.task.max_steps))
-    compiled = {}
+    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps), nan_context=f"task {task!r}")
 
     def evaluate(params, stats) -> dict:
-        args = (params, stats, lang, jnp.arange(n))
-        row = {}
-        if "fn" not in compiled:
-            t0 = time.perf_counter()
-            compiled["fn"] = rollout.lower(*args).compile()
-            row["compile_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        result = jax.device_get(jax.block_until_ready(compiled["fn"](*args)))
-        wall = time.perf_counter() - t0
-        if np.any(result["nan_action"]):
-            raise ArvlaError(f"the policy produced NaN/inf actions on {task!r}: broken checkpoint (diverged training?)")
+        result, timing = run(params, stats, lang, jnp.arange(n))
+        result = jax.device_get(result)
         scores = np.asarray(result["score"], np.float64)
+        row = {"compile_s": timing["compile_s"]} if "compile_s" in timing else {}
         row.update({"task": task, "episodes": n, "scores": scores.tolist(), **mean_ci95(scores),
                     "success_rate": float(np.mean(result["success"])), "mean_length": float(np.mean(result["length"])),
-                    "wall_s": wall, "device": str(jax.devices()[0].device_kind)})
+                    "wall_s": timing["wall_s"], "device": str(jax.devices()[0].device_kind)})
         return row
 
     return evaluate

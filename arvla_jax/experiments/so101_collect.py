@@ -5,10 +5,11 @@ for the SO-101, which has no wrist-mounted "eye in hand" view in the paper's set
 
   actions          float32 [T, 6]  the expert's absolute joint targets (rad), motor order
                                    (LeRobot's `action`, in radians)
-  joint_states     float32 [T, 6]  `observation.state` (rad), named by env_args["joint_names"]
-                                   (LeRobot's "<motor>.pos", envs.so101.env.STATE_NAMES)
-  agentview_rgb    uint8 [T, H, W, 3]  the TOP camera (`observation.images.top`)
-  eye_in_hand_rgb  uint8 [T, H, W, 3]  the SIDE camera (`observation.images.side`)
+  joint_states     float32 [T, 6]  the env's `joint_states` (rad; LeRobot's `observation.state`),
+                                   named by env_args["joint_names"] (LeRobot's "<motor>.pos",
+                                   envs.so101.env.STATE_NAMES)
+  agentview_rgb    uint8 [T, H, W, 3]  the TOP camera (`top_rgb`; LeRobot's `observation.images.top`)
+  eye_in_hand_rgb  uint8 [T, H, W, 3]  the SIDE camera (`side_rgb`; LeRobot's `observation.images.side`)
   ee_pos           float32 [T, 3]  TCP site ("gripperframe") position, world frame (m)
   ee_ori           float32 [T, 4]  TCP orientation, quaternion (x, y, z, w)
   gripper_states   float32 [T, 2]  (gripper joint position, gripper servo target), rad
@@ -33,11 +34,15 @@ import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from arvla_jax.data import Episode, write_demos
+from envs.env import camera_key
 from envs.errors import ArvlaError
-from envs.geometry import mat_to_quat
+from envs.rollout import rollout, with_motion_noise
 from envs.so101 import tasks as hm
+from envs.so101.env import STATE_NAMES, So101Env, So101EnvConfig
+from envs.so101.experts import ExpertConfig, expert_agent, plan_for
 
 TASK_SETS = {"all": tuple(hm.HETERO_TASKS), "table2": hm.TABLE2_TASKS, "downstream": hm.DOWNSTREAM_TASKS}
 CAMERA_SLOTS = (("top", "agentview_rgb"), ("side", "eye_in_hand_rgb"))  # SO-101 camera -> Episode slot
@@ -57,8 +62,6 @@ def resolve_tasks(spec: str) -> tuple[str, ...]:
 
 def make_env(task: str, *, render: bool = True, width: int = 128, height: int = 96, backend: str = "c"):
     """So101Env in "joint" mode with the top and side cameras; backend "c" (CPU) or "mjx" (GPU)."""
-    from envs.so101.env import So101Env, So101EnvConfig
-
     return So101Env(So101EnvConfig(task=task, backend=backend, action_mode="joint", cameras=("top", "side"),
                                    image_width=width, image_height=height, render=render))
 
@@ -66,41 +69,25 @@ def make_env(task: str, *, render: bool = True, width: int = 128, height: int = 
 def make_collect_fn(env, n_steps: int):
     """`collect(init_indices [B], keys [B, 2], noise_std_rad []) -> dict of [B, T, ...]` (jit at the call site).
 
-    Every world runs `n_steps`; `first_success` [B] (-1: never) says where each demo ends:
-    record t is the observation and label before step t, so a demo is records 0..first_success.
+    Every world runs `n_steps` (`envs.rollout.rollout`, never frozen) with the expert's action plus
+    `noise_std_rad` x N(0, 1) on the five arm joints (step keys `split(key, n_steps)`);
+    `first_success` [B] (-1: never) says where each demo ends: record t is the observation and
+    clean label before step t, so a demo is records 0..first_success.
     """
-    from envs.so101.experts import ExpertConfig, expert_init, expert_step, plan_for
-
     plan = plan_for(env.task.name)
     cfg = ExpertConfig(control_hz=env.cfg.control_hz)
-    tcp = env.scene.tcp_site
-    grip_adr = env.scene.robot_qpos_adr[5]
-    grip_act = env.scene.robot_actuators[5]
     motion = jnp.array([1, 1, 1, 1, 1, 0], jnp.float32)  # noise on the arm, never on the jaws
+    cameras = [(camera_key(cam), slot) for cam, slot in CAMERA_SLOTS if cam in env.cameras]
+
+    def record(state, action, aux, next_state):
+        obs = state.obs
+        out = {"actions": aux["label"], **{k: obs[k] for k in ("joint_states", "ee_pos", "ee_ori", "gripper_states")}}
+        return out | {slot: obs[key] for key, slot in cameras}
 
     def one_world(init_index, key, noise_std_rad):
-        state = env.reset_to(init_index)
-
-        def body(carry, step_key):
-            state, est, first, t = carry
-            phys = state.pipeline_state
-            action, est = expert_step(cfg, plan, env.scene, phys, state.info["goal"], est)
-            quat_wxyz = mat_to_quat(phys.site_xmat[tcp])
-            record = {"actions": action, "joint_states": state.obs["observation.state"],
-                      "ee_pos": phys.site_xpos[tcp], "ee_ori": jnp.roll(quat_wxyz, -1),
-                      "gripper_states": jnp.stack([phys.qpos[grip_adr], phys.ctrl[grip_act]])}
-            if env.cfg.render:
-                for cam, slot in CAMERA_SLOTS:
-                    record[slot] = state.obs[f"observation.images.{cam}"]
-            noise = noise_std_rad * motion * jax.random.normal(step_key, (6,))
-            state = env.step(state, action + noise)
-            first = jnp.where((first < 0) & state.info["success"], t, first)
-            return (state, est, first, t + 1), record
-
-        carry0 = (state, expert_init(), jnp.int32(-1), jnp.int32(0))
-        (_, _, first, _), traj = jax.lax.scan(body, carry0, jax.random.split(key, n_steps))
-        traj["first_success"] = first
-        return traj
+        agent = with_motion_noise(expert_agent(cfg, plan, env.scene), noise_std_rad, motion)
+        traj = rollout(env, agent, env.reset_to(init_index), n_steps, key=key, record=record)
+        return {**traj.steps, "first_success": traj.first_success}
 
     def collect(init_indices, keys, noise_std_rad):
         return jax.vmap(one_world, in_axes=(0, 0, None))(init_indices, keys, noise_std_rad)
@@ -151,9 +138,6 @@ def collect_task(task: str, out_path: str, n_demos: int = 50, *, render: bool = 
     Worlds run in batches of `batch_size` initial states (one compiled program, the last batch
     padded). Pass 0 over the initial-state table is clean, later passes noisy (module docstring).
     """
-    from envs.so101.env import STATE_NAMES
-    from tqdm import tqdm
-
     if n_demos < 1:
         raise ArvlaError(f"n_demos must be >= 1, got {n_demos}")
     env = make_env(task, render=render, width=width, height=height)

@@ -1,4 +1,4 @@
-"""LIBERO tasks on the Franka as a brax `Env`: one unbatched world, `reset(rng)` / `step(state, action)`.
+"""LIBERO tasks on the Franka as an `envs.env.RobotEnv`: one unbatched world, `reset_to` / `step`.
 
 The env holds one compiled scene of a suite (envs.libero.suites) and one or more of its tasks: the
 usual case is one task (`EnvConfig.task`); `EnvConfig.tasks` puts several tasks of the same
@@ -6,26 +6,25 @@ scene in one env, and each world then carries its task index in `state.info["tas
 which picks its initial states and its goal row (a traced `envs.libero.tasks.goal_table.GoalTable`).
 
 Batching, episode limits and auto-reset come from brax's own wrappers (`VmapWrapper`,
-`EpisodeWrapper`, `AutoResetWrapper`); `make_env(..., batched=True)` applies them.
+`EpisodeWrapper`, `AutoResetWrapper`); `make_env(..., batched=True)` applies them (`envs.env.wrap`).
 
-Observation (a dict, images rendered in pure JAX each step):
-  agentview_rgb, eye_in_hand_rgb  uint8 [H, W, 3]
-  ee_pos [3], ee_ori [4] (x, y, z, w as robosuite's robot0_eef_quat), gripper_states [2],
-  joint_states [7], proprio [8] = ee_pos + ee_ori + gripper width
+Action (`action_spec`): LIBERO's 7-D delta end effector in [-1, 1] (envs.libero.controller).
+Observation (envs.env's layout, images rendered in pure JAX each step):
+  agentview_rgb, eye_in_hand_rgb  uint8 [S, S, 3] (cameras "agentview", "eye_in_hand")
+  ee_pos [3], ee_ori [4] (x, y, z, w as robosuite's robot0_eef_quat), gripper_states [2] (finger
+  joints), joint_states [7], proprio [8] = ee_pos + ee_ori + gripper width
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
-from brax.envs.wrappers import training as brax_training
 
-from envs.env import proprio_from_obs
+from envs.env import ActionSpec, RobotEnv, camera_key, observation_sizes, proprio_from_obs, wrap
 from envs.errors import ArvlaError
 from envs import physics as phys_lib
 from envs import render as render_lib
@@ -39,6 +38,9 @@ from envs.libero.tasks.base import load_init_states
 
 PANDA_DQ_MAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # franka_ros joint_limits.yaml (facts B.3)
 SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
+ACTION_SPEC = ActionSpec(7, (-1.0,) * 7, (1.0,) * 7,
+                         "delta end effector per step: dx dy dz (1 = 5 cm), axis-angle (1 = 0.5 rad), gripper "
+                         "(-1 open, +1 closed)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +55,7 @@ class EnvConfig:
     tasks: tuple[str, ...] | None = None  # several tasks of ONE scene in one env (overrides `task`)
 
 
-class LiberoEnv(Env):
+class LiberoEnv(RobotEnv):
     """Tasks of one suite scene; every world shares the compiled scene, an episode picks a task
     and one of its initial states."""
 
@@ -104,18 +106,15 @@ class LiberoEnv(Env):
     @property
     def observation_size(self):
         s = self.cfg.image_size
-        sizes = {"ee_pos": (3,), "ee_ori": (4,), "gripper_states": (2,), "joint_states": (7,), "proprio": (8,)}
-        if self.cfg.render:
-            sizes.update(agentview_rgb=(s, s, 3), eye_in_hand_rgb=(s, s, 3))
-        return sizes
+        return observation_sizes(self.cameras, (s, s), proprio=8, joints=7)
 
     @property
-    def action_size(self) -> int:
-        return 7
+    def action_spec(self) -> ActionSpec:
+        return ACTION_SPEC
 
     @property
-    def backend(self) -> str:
-        return self.cfg.backend
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.scene.cameras) if self.cfg.render else ()
 
     def reset(self, rng: jax.Array) -> State:
         """Random task and stored initial state, then LIBERO's settle steps."""
@@ -181,19 +180,12 @@ class LiberoEnv(Env):
         if self.cfg.render:
             frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
                                        phys.cam_xmat, render_params)
-            obs["agentview_rgb"] = frames.rgb[0]
-            obs["eye_in_hand_rgb"] = frames.rgb[1]
+            for i, cam in enumerate(self.cameras):
+                obs[camera_key(cam)] = frames.rgb[i]
         return obs
 
 
 def make_env(cfg: EnvConfig = EnvConfig(), *, batched: bool = False, episode_length: int | None = None,
              auto_reset: bool = False) -> Env:
     """The env, optionally wrapped with brax's VmapWrapper / EpisodeWrapper / AutoResetWrapper."""
-    env: Env = LiberoEnv(cfg)
-    if episode_length is not None:
-        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
-    if batched:
-        env = brax_training.VmapWrapper(env)
-    if auto_reset:
-        env = brax_training.AutoResetWrapper(env)
-    return env
+    return wrap(LiberoEnv(cfg), batched=batched, episode_length=episode_length, auto_reset=auto_reset)

@@ -1,4 +1,4 @@
-"""One HeteroMotion task on the SO-101 as a brax `Env`: one unbatched world, `reset_to(i)` / `step`.
+"""One HeteroMotion task on the SO-101 as an `envs.env.RobotEnv`: one unbatched world, `reset_to` / `step`.
 
 Actions follow LeRobot's SO-101 follower: absolute goal positions for the six motors in motor-ID
 order (`shoulder_pan` ... `gripper`), sent to the position servos and held for one control period.
@@ -7,19 +7,26 @@ order (`shoulder_pan` ... `gripper`), sent to the position servos and held for o
   "joint_normalized"  LeRobot's normalised units (arm -100..100, gripper 0..100; envs.so101.robot)
   "ee_delta"          (dx, dy, dz [m, arm base frame = world axes], dpitch, droll [rad], gripper
                       [rad, absolute]): one envs.so101.ik_step from the measured arm joints
-Targets are clipped to the servos' ctrlranges.
+Targets are clipped to the servos' ctrlranges. `action_spec` states the mode's space.
 
-Observation (dict, LeRobot's dataset keys):
-  observation.state             float32 [6] joint positions, in the action's units (rad or normalised)
-                                (the names are `STATE_NAMES`, LeRobot's "<motor>.pos")
-  observation.images.<camera>   uint8 [H, W, 3] per rendered camera (default top and side, 128 x 96)
-The task's instruction is `env.instruction` (a string, not part of the pytree).
+Observation (envs.env's layout, the same keys as LIBERO's):
+  <camera>_rgb    uint8 [H, W, 3] per rendered camera (`top_rgb`, `side_rgb`, `wrist_cam_rgb`;
+                  default top and side, 128 x 96)
+  proprio         float32 [6] joint positions in the action's units (rad or normalised): LeRobot's
+                  `observation.state`, whose names are `STATE_NAMES` ("<motor>.pos")
+  joint_states    float32 [6] joint positions (rad), motor order
+  ee_pos [3], ee_ori [4] (x, y, z, w)   the TCP site ("gripperframe"), world frame
+  gripper_states  float32 [2] (jaw joint position, jaw servo target), rad
+LeRobot's key names (`observation.state`, `observation.images.<camera>`) belong to the data
+written for LeRobot users, not to the env. The task's instruction is `env.instruction` (a
+string, not part of the pytree).
 
 The human hand of the human-interaction tasks follows its scripted path (envs.so101.tasks.
 hand_target) through its own actuators; the policy never controls it. Episodes start from the
-task's initial-state table (`reset_to(init_index)`); brax's wrappers add limits and batching.
-`info` carries the init index, the goal vector, `success` and, for every task, `score` (the
-paper's partial credit for the downstream tasks, success 0/1 otherwise; a running maximum).
+task's initial-state table (`reset_to(init_index)`; one task per env, so `task_index` is 0);
+brax's wrappers add limits and batching. `info` carries the init index, the task index, the goal
+vector, `success` and, for every task, `score` (the paper's partial credit for the downstream
+tasks, success 0/1 otherwise; a running maximum).
 """
 
 from __future__ import annotations
@@ -28,10 +35,12 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
-from brax.envs.wrappers import training as brax_training
 
+from envs.env import ActionSpec, RobotEnv, camera_key, observation_sizes, wrap
 from envs.errors import ArvlaError
+from envs.geometry import mat_to_quat, wxyz_to_xyzw
 from envs import physics as phys_lib
 from envs import render as render_lib
 from envs.so101 import robot as so101
@@ -56,7 +65,7 @@ class So101EnvConfig:
     n_threads: int | None = None  # C backend thread pool size (default: all cores, at most 16)
 
 
-class So101Env(Env):
+class So101Env(RobotEnv):
     """One HeteroMotion task; every world shares the compiled scene, an episode picks an initial state."""
 
     def __init__(self, cfg: So101EnvConfig = So101EnvConfig()):
@@ -74,7 +83,8 @@ class So101Env(Env):
         self.init_qpos = jnp.asarray(states.qpos, jnp.float32)
         self.init_goal = jnp.asarray(states.goal, jnp.float32)
         self.ik = so101.IKConfig()
-        ctrl_range = self.mj_model.actuator_ctrlrange[list(self.scene.robot_actuators)]
+        ctrl_range = self.mj_model.actuator_ctrlrange[list(self.scene.robot_actuators)]  # [6, 2] rad
+        self._ctrl_range = tuple(tuple(float(x) for x in ctrl_range[:, i]) for i in (0, 1))
         self._ctrl_lo = jnp.asarray(ctrl_range[:, 0], jnp.float32)
         self._ctrl_hi = jnp.asarray(ctrl_range[:, 1], jnp.float32)
         if cfg.render:
@@ -91,27 +101,38 @@ class So101Env(Env):
 
     @property
     def observation_size(self):
-        sizes = {"observation.state": (6,)}
-        if self.cfg.render:
-            for cam in self.cfg.cameras:
-                sizes[f"observation.images.{cam}"] = (self.cfg.image_height, self.cfg.image_width, 3)
-        return sizes
+        return observation_sizes(self.cameras, (self.cfg.image_height, self.cfg.image_width), proprio=6, joints=6)
 
     @property
-    def action_size(self) -> int:
-        return 6
+    def action_spec(self) -> ActionSpec:
+        lo, hi = self._ctrl_range
+        if self.cfg.action_mode == "joint":
+            return ActionSpec(6, lo, hi, "absolute joint targets (rad), motor order; clipped to the servos' ctrlranges")
+        if self.cfg.action_mode == "joint_normalized":
+            norm = so101.NORM_RANGES
+            return ActionSpec(6, tuple(float(x) for x in norm[:, 0]), tuple(float(x) for x in norm[:, 1]),
+                              "absolute joint targets in LeRobot's normalised units (arm -100..100, gripper 0..100)")
+        inf = float("inf")
+        return ActionSpec(6, (-inf,) * 5 + lo[5:], (inf,) * 5 + hi[5:],
+                          "dx dy dz (m, arm base frame), dpitch droll (rad) of the TCP, absolute gripper target (rad)")
 
     @property
-    def backend(self) -> str:
-        return self.cfg.backend
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.cfg.cameras) if self.cfg.render else ()
 
     def reset(self, rng: jax.Array) -> State:
         """A random initial state of the task's table."""
         return self.reset_to(jax.random.randint(rng, (), 0, self.init_qpos.shape[0]))
 
-    def reset_to(self, init_index: jax.Array, render_params=None) -> State:
-        """Initial state number `init_index` of the task's table (already settled)."""
-        qpos = self.init_qpos[init_index]
+    def reset_to(self, init_index: jax.Array, render_params=None, task_index: jax.Array | int = 0,
+                 qpos: jax.Array | None = None) -> State:
+        """Initial state number `init_index` of the task's table (already settled). The env holds one
+        task: `task_index` must be 0. `qpos` [nq], when given, replaces the stored state; the goal
+        vector is still row `init_index` of the table."""
+        if isinstance(task_index, (int, np.integer)) and task_index != 0:
+            raise ArvlaError(f"So101Env holds one task ({self.task.name!r}): task_index must be 0, got {task_index}")
+        if qpos is None:
+            qpos = self.init_qpos[init_index]
         goal = self.init_goal[init_index]
         robot = qpos[jnp.asarray(self.scene.robot_qpos_adr)]
         phys = phys_lib.initial_state(self.physics, qpos, self._ctrl(robot, goal, jnp.zeros((), jnp.float32)))
@@ -119,7 +140,7 @@ class So101Env(Env):
         success = self.task.success(self.scene, phys, goal)
         score = hm.score_update(self.task, self.scene, phys, goal, jnp.zeros((), jnp.float32))
         info = {"success": success, "score": score, "init_index": jnp.asarray(init_index, jnp.int32),
-                "goal": goal, "render_params": params}
+                "task_index": jnp.asarray(task_index, jnp.int32), "goal": goal, "render_params": params}
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=phys, obs=self._obs(phys, params), reward=zero, done=zero,
                      metrics={"success": success.astype(jnp.float32), "score": score}, info=info)
@@ -162,28 +183,25 @@ class So101Env(Env):
         return phys_lib.step(self.physics, phys, ctrl)
 
     def joint_state(self, phys: phys_lib.PhysState) -> jax.Array:
-        """observation.state [6]: the motors' positions in the action's units."""
+        """proprio [6] (LeRobot's observation.state): the motors' positions in the action's units."""
         q = phys.qpos[jnp.asarray(self.scene.robot_qpos_adr)]
         return so101.rad_to_normalized(q) if self.cfg.action_mode == "joint_normalized" else q
 
     def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
-        obs = {"observation.state": self.joint_state(phys)}
+        site = self.scene.tcp_site
+        jaw_qpos, jaw_servo = self.scene.robot_qpos_adr[5], self.scene.robot_actuators[5]
+        obs = {"proprio": self.joint_state(phys), "joint_states": phys.qpos[jnp.asarray(self.scene.robot_qpos_adr)],
+               "ee_pos": phys.site_xpos[site], "ee_ori": wxyz_to_xyzw(mat_to_quat(phys.site_xmat[site])),
+               "gripper_states": jnp.stack([phys.qpos[jaw_qpos], phys.ctrl[jaw_servo]])}
         if self.cfg.render:
             frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
                                        phys.cam_xmat, render_params)
-            for i, cam in enumerate(self.cfg.cameras):
-                obs[f"observation.images.{cam}"] = frames.rgb[i]
+            for i, cam in enumerate(self.cameras):
+                obs[camera_key(cam)] = frames.rgb[i]
         return obs
 
 
 def make_so101_env(cfg: So101EnvConfig = So101EnvConfig(), *, batched: bool = False,
                    episode_length: int | None = None, auto_reset: bool = False) -> Env:
     """The env, optionally wrapped with brax's VmapWrapper / EpisodeWrapper / AutoResetWrapper."""
-    env: Env = So101Env(cfg)
-    if episode_length is not None:
-        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
-    if batched:
-        env = brax_training.VmapWrapper(env)
-    if auto_reset:
-        env = brax_training.AutoResetWrapper(env)
-    return env
+    return wrap(So101Env(cfg), batched=batched, episode_length=episode_length, auto_reset=auto_reset)

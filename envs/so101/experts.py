@@ -9,7 +9,9 @@ An expert is a plan, a tuple of primitives run in order, each a small phase mach
     jaws closed, push along the object-to-goal line until a stop test holds, back off, retreat.
     Drifting off the line lifts and re-approaches.
 The expert's own state is three integers (primitive, phase, steps in phase), so it can label any
-state a policy visits and runs in the same jitted program as physics.
+state a policy visits and runs in the same jitted program as physics. Each task's plan and the
+objects' grasps are data in envs.so101.expert_plans (re-exported here); the table of every
+expert's success is written by `python -m arvla_jax.experiments.expert_tables`.
 
 Actions are LeRobot-style absolute joint targets [6] (rad). Motion is planned in joint space from
 the previous command (`phys.ctrl`): each step moves the commanded TCP at most `speed` toward the
@@ -28,20 +30,21 @@ with the fixed jaw beside one face, and the closing moving jaw presses the objec
 from __future__ import annotations
 
 import dataclasses
-import math
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from envs.errors import ArvlaError, lookup
+from envs.errors import ArvlaError
+from envs.geometry import yaw_of_quat
+from envs.physics import PhysState
+from envs.rollout import Agent, rollout
 from envs.so101 import robot as so101
 from envs.so101 import scene as sc
-from envs.geometry import quat_to_mat, yaw_of_quat
-from envs.physics import PhysState
-from envs.rollout import Agent
-from envs.so101 import tasks as hm
+from envs.so101.expert_plans import GRASPS, PLANS, Grasp, PickPlace, Push, grasp_of, plan_for
+
+__all__ = ["ExpertConfig", "ExpertEpisodes", "ExpertState", "GRASPS", "Grasp", "PLANS", "PickPlace", "Push",
+           "expert_agent", "expert_init", "expert_step", "make_expert_rollout", "plan_for"]
 
 APPROACH, DESCEND, CLOSE, LIFT, CARRY, LOWER, RELEASE, RETREAT = range(8)
 PICK_PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat")
@@ -79,44 +82,6 @@ class ExpertConfig:
     max_phase_steps: int = 150  # a phase stuck this long restarts the primitive
     ik: so101.IKConfig = so101.IKConfig(max_step_rad=0.12)  # per IK iteration, two per step: 7 rad/s
 
-
-@dataclasses.dataclass(frozen=True)
-class Grasp:
-    half_width_m: float  # object half-size along the closing direction
-    height_m: float  # TCP height above the object's origin at the grasp
-    open_rad: float  # gripper opening while approaching
-    n_faces: int  # closing directions 2 pi / n_faces apart (4: any side of a square)
-    face_yaw_rad: float = 0.0  # first closing direction relative to the object's x axis
-
-
-GRASPS = {
-    "block": Grasp(sc.BLOCK_HALF_M, sc.BLOCK_HALF_M, 0.8, 4),
-    "cracker": Grasp(sc.CRACKER_HALF_M[1], 0.010, 0.7, 2, math.pi / 2),  # across the narrow side
-    "marker": Grasp(sc.MARKER_HALF_M[1], 0.009, 0.6, 2, math.pi / 2),  # across the long axis
-}
-
-Fn = Callable[[sc.So101SceneInfo, PhysState, jax.Array], jax.Array]  # (info, phys, goal) -> array
-
-
-@dataclasses.dataclass(frozen=True)
-class PickPlace:
-    obj: str
-    place: Fn  # world position [3] of the object's origin when released
-    place_dir: Fn | None = None  # closing direction [3] wanted at release (None: keep the grasp's)
-    gate_pick: Fn | None = None  # descend only once this holds
-    gate_place: Fn | None = None  # lower only once this holds
-    place_tol_m: float | None = None  # release-point tolerance (default ExpertConfig.pos_tol_m)
-
-
-@dataclasses.dataclass(frozen=True)
-class Push:
-    obj: str
-    goal: Fn  # world xy [2] the object is pushed toward
-    done: Fn  # stop pushing
-
-
-def _grasp_of(name: str) -> Grasp:
-    return GRASPS["block" if name.startswith("block_") else name]
 
 
 # ------------------------------------------------------------------------------------ motion
@@ -244,7 +209,7 @@ def _advance(phase, timer, done, restart, cfg: ExpertConfig, terminal_phase: int
 
 
 def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal, phase, timer):
-    grasp = _grasp_of(prim.obj)
+    grasp = grasp_of(prim.obj)
     body = info.body(prim.obj)
     obj = phys.xpos[body]
     tcp = _tcp(info, phys)
@@ -388,7 +353,7 @@ def expert_step(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo, phys: P
                                                     timer.astype(jnp.int32))
 
 
-# ------------------------------------------------------------------------------------ plans
+# ------------------------------------------------------------------------------------ rollouts
 
 
 def expert_agent(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo) -> Agent:
@@ -401,143 +366,8 @@ def expert_agent(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo) -> Age
     return Agent(lambda state: expert_init(), act)
 
 
-def _p(name):
-    return lambda info, phys, goal: phys.xpos[info.body(name)]
-
-
-def _on_table(xy_fn):
-    def place(info, phys, goal):
-        xy = xy_fn(info, phys, goal)
-        return jnp.stack([xy[0], xy[1], jnp.float32(info.table_top_z + 0.004)])
-    return place
-
-
-def _in_bin(spot_xy=(0.0, 0.0)):
-    def place(info, phys, goal):
-        b = info.body("bin")
-        rot = quat_to_mat(phys.xquat[b])
-        return phys.xpos[b] + rot @ jnp.array([spot_xy[0], spot_xy[1], sc.BIN_HEIGHT_M + 0.012])
-    return place
-
-
-def _bin_long_axis_across(info, phys, goal):
-    """Closing direction that lays a long object along the bin's long side: the bin's y axis."""
-    return quat_to_mat(phys.xquat[info.body("bin")])[:, 1]
-
-
-def _in_cup(cup):
-    def place(info, phys, goal):
-        return phys.xpos[info.body(cup)] + jnp.array([0.0, 0.0, sc.CUP_HEIGHT_M + 0.01])
-    return place
-
-
-def _on_palm(info, phys, goal):
-    return phys.xpos[info.hand_body] + jnp.array([0.0, 0.0, sc.PALM_HALF_M[2] + 0.02])
-
-
-def _hand_arrived(info, phys, goal):
-    return phys.time >= hm.HAND_ARRIVED_S + 0.2
-
-
-def _sides_target(info, phys, goal):
-    y = jnp.where(goal[hm.G_BRANCH] > 0.5, 0.0, goal[hm.G_AUX] * 0.135)
-    return jnp.stack([jnp.float32(0.21), y])
-
-
-def _bin_or_box_target(info, phys, goal):
-    box = phys.xpos[info.body("box")] + jnp.array([-0.065, 0.0, 0.0])
-    at_box = box.at[2].set(info.table_top_z + 0.004)
-    return jnp.where(goal[hm.G_BRANCH] > 0.5, at_box, _in_bin()(info, phys, goal))
-
-
-def _bowl_target(info, phys, goal):
-    bowl = phys.xpos[info.body("bowl")]
-    dx = jnp.where(goal[hm.G_BRANCH] > 0.5, -0.075, 0.075)
-    return jnp.stack([bowl[0] + dx, bowl[1]])
-
-
-def _between_blocks(info, phys, goal):
-    return 0.5 * (phys.xpos[info.body("block_red")][:2] + phys.xpos[info.body("block_blue")][:2])
-
-
-def _beside_green(dy):
-    def xy(info, phys, goal):
-        g = phys.xpos[info.body("block_green")]
-        return jnp.stack([g[0], g[1] + dy])
-    return xy
-
-
-def _right_of_marker(info, phys, goal):
-    m = phys.xpos[info.body("marker")]
-    return jnp.stack([m[0], m[1] - 0.065])
-
-
-def _slide_goal(info, phys, goal):
-    return jnp.stack([phys.xpos[info.body("block_red")][0], jnp.float32(-0.14)])
-
-
-def _slid(info, phys, goal):
-    return phys.xpos[info.body("block_red")][1] <= hm.RIGHT_SIDE_Y_M - 0.012
-
-
-def _mark_centre(info, phys, goal):
-    return phys.xpos[info.body(sc.MARK)][:2]
-
-
-def _on_mark(info, phys, goal):
-    d = phys.xpos[info.body("block_green")][:2] - phys.xpos[info.body(sc.MARK)][:2]
-    return jnp.linalg.norm(d) < 0.012
-
-
-def _box_centre(info, phys, goal):
-    return phys.xpos[info.body("box")][:2]
-
-
-def _touches_box(info, phys, goal):
-    return phys.body_contact[info.body("block_yellow"), info.body("box")]
-
-
-def _stack_on_blue(info, phys, goal):
-    return phys.xpos[info.body("block_blue")] + jnp.array([0.0, 0.0, 2 * sc.BLOCK_HALF_M + 0.004])
-
-
-PLANS: dict[str, tuple] = {
-    "cond_sides": (PickPlace("block_green", _on_table(_sides_target)),),
-    "cond_bin_or_box": (PickPlace("block_yellow", _bin_or_box_target),),
-    "cond_bowl": (PickPlace("block_blue", _on_table(_bowl_target)),),
-    "marker_between_blocks": (PickPlace("marker", _on_table(_between_blocks)),),
-    "blocks_in_line": (PickPlace("block_red", _on_table(_beside_green(0.065))),
-                       PickPlace("block_blue", _on_table(_beside_green(-0.065)))),
-    "block_right_of_marker": (PickPlace("block_yellow", _on_table(_right_of_marker)),),
-    "slide_block_right": (Push("block_red", _slide_goal, _slid),),
-    "push_block_to_region": (Push("block_green", _mark_centre, _on_mark),),
-    "push_block_to_box": (Push("block_yellow", _box_centre, _touches_box),),
-    "bin_all_but_red": (PickPlace("block_blue", _in_bin((-0.035, 0.0))),
-                        PickPlace("block_green", _in_bin((0.035, 0.0)))),
-    "bin_all_but_block": (PickPlace("marker", _in_bin((0.0, -0.02)), _bin_long_axis_across),
-                          PickPlace("cracker", _in_bin((0.0, 0.03)))),
-    "bin_non_blue": (PickPlace("marker", _in_bin((0.0, -0.02)), _bin_long_axis_across),
-                     PickPlace("block_red", _in_bin((0.0, 0.03)))),
-    "give_block_to_human": (PickPlace("block_red", _on_palm, gate_place=_hand_arrived),),
-    "take_block_from_human": (PickPlace("block_blue", _in_bin(), gate_pick=_hand_arrived),),
-    "give_cracker_to_human": (PickPlace("cracker", _on_palm, gate_place=_hand_arrived),),
-    "pick_place_cup": (PickPlace("block_red", _in_cup("cup_blue")),),
-    "stack_blocks": (PickPlace("block_red", _stack_on_blue, place_tol_m=0.003),),
-    "sort_blocks": (PickPlace("block_red", _in_cup("cup_red")), PickPlace("block_blue", _in_cup("cup_blue"))),
-}
-
-
-def plan_for(task_name: str) -> tuple:
-    """The expert's plan for a HeteroMotion task; ArvlaError lists the tasks that have one."""
-    hm.get_task(task_name)
-    return lookup(PLANS, task_name, "task with a scripted expert")
-
-
-# ------------------------------------------------------------------------------------ rollouts
-
-
 class ExpertEpisodes(NamedTuple):
-    success: jax.Array  # bool [B] the goal held at some step
+    success: jax.Array  # bool [B] the goal held after some step before the last (first_success < n_steps)
     first_success: jax.Array  # int32 [B] step of the first success (n_steps when never)
     final_success: jax.Array  # bool [B] the goal holds at the last step
     score: jax.Array  # float32 [B] the task's score (running maximum, see heteromotion.score_update)
@@ -547,7 +377,8 @@ class ExpertEpisodes(NamedTuple):
 
 def make_expert_rollout(env, n_steps: int | None = None, cfg: ExpertConfig | None = None):
     """`rollout(init_indices [B]) -> ExpertEpisodes`: the task's expert from each initial state for
-    n_steps (default the task's max_steps), in one jitted scan over steps, vmapped over episodes.
+    n_steps (default the task's max_steps), one `envs.rollout.rollout` per episode (the world runs
+    the whole budget, never frozen), vmapped over episodes and jitted.
 
     env: an envs.so101.env.So101Env in "joint" action mode (render off for speed).
     """
@@ -559,87 +390,8 @@ def make_expert_rollout(env, n_steps: int | None = None, cfg: ExpertConfig | Non
                          f"not {env.cfg.action_mode!r}")
 
     def episode(init_index):
-        state = env.reset_to(init_index)
-
-        def body(carry, t):
-            state, est, first = carry
-            action, est = expert_step(cfg, plan, env.scene, state.pipeline_state, state.info["goal"], est)
-            state = env.step(state, action)
-            first = jnp.where((first == n_steps) & state.info["success"], t + 1, first)
-            return (state, est, first), None
-
-        carry = (state, expert_init(), jnp.int32(n_steps))
-        (state, est, first), _ = jax.lax.scan(body, carry, jnp.arange(n_steps, dtype=jnp.int32))
-        return ExpertEpisodes(first < n_steps, first, state.info["success"], state.info["score"], est.step, est.phase)
+        traj = rollout(env, expert_agent(cfg, plan, env.scene), env.reset_to(init_index), n_steps)
+        est, info = traj.carry, traj.final.info
+        return ExpertEpisodes(traj.length < n_steps, traj.length, info["success"], info["score"], est.step, est.phase)
 
     return jax.jit(jax.vmap(episode))
-
-
-# ------------------------------------------------------------------------------------ measurement
-
-
-def measure(task_names=None, n_episodes: int = hm.N_INIT_STATES) -> list[dict]:
-    """Each expert's success over its task's first `n_episodes` initial states (MuJoCo C, no
-    rendering). Host-side loop over tasks; each task is one jitted, vmapped rollout."""
-    from envs.so101.env import So101Env, So101EnvConfig
-
-    rows = []
-    for name in task_names or tuple(PLANS):
-        env = So101Env(So101EnvConfig(task=name, render=False))
-        out = make_expert_rollout(env)(jnp.arange(n_episodes))
-        success = np.asarray(out.success)
-        first = np.asarray(out.first_success)
-        rows.append(dict(task=name, category=env.task.category, instruction=env.task.instruction,
-                         prompt=env.task.prompt,
-                         successes=int(success.sum()), episodes=n_episodes,
-                         final_successes=int(np.asarray(out.final_success).sum()),
-                         mean_score=float(np.asarray(out.score).mean()),
-                         mean_steps=float(first[success].mean()) if success.any() else float("nan"),
-                         max_steps=env.task.max_steps))
-    return rows
-
-
-def write_table(rows: list[dict], path: str) -> None:
-    lines = [
-        "# HeteroMotion scripted experts on the SO-101 (measured)",
-        "",
-        "`python -m envs.so101.experts` regenerates this file: every task's expert from each of its 50",
-        "initial states (envs/so101/tasks.py), MuJoCo C physics at 300 Hz, 30 Hz control, no",
-        "rendering. An episode succeeds when the task's success predicate holds at some step within",
-        "its step budget (the env's `done`); *steps* is the mean number of control steps to that first",
-        "success over the successful episodes (30 steps = 1 s). *at end* counts episodes whose goal",
-        "still holds at the last step of the budget; *score* is the mean of the env's score (the",
-        "paper's partial credit for the three downstream tasks, success otherwise).",
-        "",
-        "| task | category | instruction | successes / episodes | steps | at end | score | budget |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        said = r["instruction"] + (f" (prompt: \"{r['prompt']}\")" if r.get("prompt") else "")
-        lines.append(f"| {r['task']} | {r['category']} | {said} | {r['successes']} / {r['episodes']} "
-                     f"| {r['mean_steps']:.1f} | {r['final_successes']} | {r['mean_score']:.3f} | {r['max_steps']} |")
-    total = sum(r["successes"] for r in rows), sum(r["episodes"] for r in rows)
-    below = [r["task"] for r in rows if r["successes"] < 0.9 * r["episodes"]]
-    lines += ["", f"All tasks: {total[0]} / {total[1]} episodes."
-              f" Below 90 %: {', '.join(below) if below else 'none'}.", ""]
-    with open(path, "w") as f:
-        f.write("\n".join(lines))
-
-
-def main(argv=None) -> None:
-    import argparse
-    import os
-
-    parser = argparse.ArgumentParser(description="measure the SO-101 HeteroMotion experts and write the table")
-    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all 18)")
-    parser.add_argument("--episodes", type=int, default=hm.N_INIT_STATES)
-    parser.add_argument("--out", default=os.path.join(os.path.dirname(hm.__file__), "heteromotion_experts.md"))
-    args = parser.parse_args(argv)
-    rows = measure(args.tasks, args.episodes)
-    for r in rows:
-        print(f"{r['task']:24s} {r['successes']:3d} / {r['episodes']}  steps {r['mean_steps']:.1f}", flush=True)
-    write_table(rows, args.out)
-
-
-if __name__ == "__main__":
-    main()
