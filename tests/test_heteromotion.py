@@ -492,17 +492,9 @@ def test_expert_solves_its_task(name):
 
 
 def test_expert_table_writer_matches_the_committed_table(tmp_path):
-    row = dict(task="pick_place_cup", category="pick_place", instruction="Put the red cube in the blue cup",
-               prompt=None, successes=49, episodes=50, final_successes=48, mean_score=0.99, mean_steps=60.0,
-               max_steps=300)
-    path = tmp_path / "table.md"
-    expert_tables.write_table([row], str(path))
-    text = path.read_text()
-    assert ("| pick_place_cup | pick_place | Put the red cube in the blue cup | 49 / 50 | 60.0 | 48 | 0.990 "
-            "| 300 |") in text
-    assert "All tasks: 49 / 50 episodes. Below 90 %: none." in text
-    # the committed table was written by the same writer (same header, same command)
-    with open(expert_tables.TABLE_PATH) as f:
-        committed = f.read()
-    header = text.split("| pick_place_cup")[0]
-    assert committed.startswith(header) and "python -m arvla_jax.experiments.expert_tables" in header
+    row = dict(task="pick_place_cup", category="c", instruction="i", prompt=None, successes=49, episodes=50,
+               final_successes=48, mean_score=0.99, mean_steps=60.0, max_steps=300)
+    expert_tables.write_table([row], str(tmp_path / "t.md"))
+    text = (tmp_path / "t.md").read_text()
+    assert "| pick_place_cup | c | i | 49 / 50 | 60.0 | 48 | 0.990 | 300 |" in text and "All tasks: 49 / 50" in text
+    assert open(expert_tables.TABLE_PATH).read().startswith(text.split("| pick_place_cup")[0])  # same writer

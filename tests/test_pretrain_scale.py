@@ -6,12 +6,18 @@ import math
 import os
 from statistics import NormalDist
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from arvla_jax import normalize as norm_lib
+from arvla_jax import policy as policy_lib
 from arvla_jax.experiments import pretrain_scale as ps
 from arvla_jax.experiments import so101_collect as sd
 from arvla_jax.data import read_demos
+from arvla_jax.language import get_encoder
+from envs.errors import ArvlaError
 
 
 def _reference_ci(x):
@@ -53,6 +59,20 @@ def test_square_frames_letterbox():
     assert out.shape == (2, 8, 8, 3)
     assert (out[:, 0] == 0).all() and (out[:, -1] == 0).all() and (out[:, 1:7] == 200).all()
     assert np.asarray(ps.square_frames(img, 4)).shape == (2, 4, 4, 3)
+
+
+def test_evaluator_compiles_once_and_refuses_nan_actions():
+    policy_cfg = ps.policy_config(ps.PretrainScaleConfig.tiny())
+    evaluate = ps.make_evaluator("pick_place_cup", policy_cfg, get_encoder("hash", dim=policy_cfg.lang_dim), 2,
+                                 width=32, height=24)
+    params = policy_lib.init(jax.random.PRNGKey(0), policy_cfg)
+    stats = norm_lib.fit_action_stats(np.linspace(-1, 1, 24, dtype=np.float32).reshape(4, 6), passthrough=())
+    row = evaluate(params, stats)
+    assert "compile_s" in row and row["episodes"] == 2 and len(row["scores"]) == 2
+    assert all(0.0 <= s <= 1.0 for s in row["scores"]) and 1 <= row["mean_length"] <= 300
+    broken = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), params)
+    with pytest.raises(ArvlaError, match=r"NaN/inf actions in episodes \[0, 1\] of task 'pick_place_cup'"):
+        evaluate(broken, stats)
 
 
 @pytest.fixture(scope="module")
