@@ -1,8 +1,11 @@
 """Named size presets: one bundle of env, policy and training sizes per name (`--preset`).
 
 `tiny` fits a 2-core CPU in minutes; `default` is the GPU configuration. Command-line flags
-override single fields; the helpers here turn a preset (plus those overrides) into the library's
-config dataclasses, so the CLI and the benchmarks build the same configurations.
+override single fields; `policy_config` and `lora_config` turn a preset into the library's
+config dataclasses, so the CLI and the benchmarks build the same configurations. The training
+configs (`train_config`, `spin_config`) are built beside the training stages in
+`arvla_jax.experiments.pipeline`: this module stays cheap to import (the CLI's parser reads the
+preset names for its help), and the trainer pulls in the checkpoint and data libraries.
 """
 
 from __future__ import annotations
@@ -11,9 +14,6 @@ import dataclasses
 
 from arvla_jax.lora import LoRAConfig
 from arvla_jax.policy import ARVLATConfig
-from arvla_jax.regularizers import SpinVLAConfig
-from arvla_jax.spin_train import SpinTrainConfig
-from arvla_jax.train import TrainConfig
 from envs.errors import lookup
 
 
@@ -56,24 +56,6 @@ def policy_config(size: str, image_size: int) -> ARVLATConfig:
     # Spatial-softmax pooling keeps where things are in the image, which a pick-and-place policy
     # needs; global average pooling throws it away.
     return dataclasses.replace(cfg, image_size=image_size, vision_pool="spatial_softmax")
-
-
-def train_config(preset: Preset, *, steps: int | None = None, batch_size: int | None = None) -> TrainConfig:
-    """The preset's TrainConfig with its step count; `steps` (which also caps the checkpoint
-    interval, so a short run still saves) and `batch_size` override when given."""
-    cfg = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
-    cfg = dataclasses.replace(cfg, steps=preset.train_steps)
-    if steps is not None:
-        cfg = dataclasses.replace(cfg, steps=steps, ckpt_every=min(cfg.ckpt_every, steps))
-    if batch_size is not None:
-        cfg = dataclasses.replace(cfg, batch_size=batch_size)
-    return cfg
-
-
-def spin_config(preset: Preset) -> SpinTrainConfig:
-    """SpinVLA training settings; the tiny preset uses the tiny regularizer sizes."""
-    cfg = SpinTrainConfig()
-    return dataclasses.replace(cfg, reg=SpinVLAConfig.tiny()) if preset.policy == "tiny" else cfg
 
 
 def lora_config(preset: Preset) -> LoRAConfig:

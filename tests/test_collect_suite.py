@@ -14,6 +14,7 @@ import pytest
 from arvla_jax import cli
 from arvla_jax.experiments.collect import MANIFEST, collect_suite, suite_demo_path
 from arvla_jax.data import Episode, read_demos, write_demos
+from arvla_jax.runs import load_run
 from envs.errors import ArvlaError
 from envs.libero.suites import suite_tasks
 from envs.libero.tasks import get_task
@@ -132,7 +133,7 @@ def test_train_on_the_directory_is_one_multitask_run(collected, tmp_path):
     summary = _cli("train", "--demos", out, "--run-dir", run, "--steps", 2, "--batch-size", 4, "--preset", "tiny")
     assert summary["tasks"] == [t.name for t in TASKS] and np.isfinite(summary["final"]["loss"])
     # what `arvla eval --suite` loads
-    _, _, extras, policy_cfg, run_cfg = cli._load_run(str(run))
+    _, _, extras, policy_cfg, run_cfg = load_run(str(run))
     assert run_cfg["tasks"] == [t.name for t in TASKS] and policy_cfg.image_size == IMAGE
     assert extras["instructions"] == [t.instruction for t in TASKS]
 

@@ -19,6 +19,7 @@ from mujoco import mjx
 
 from arvla_jax import cli
 from arvla_jax.evaluate import format_suite_table, make_suite_rollout
+from arvla_jax.experiments import reports
 from envs.libero import scene as scene_lib
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.suites import SCENES, SUITES, build_suite_scene, get_scene, parking_slot, suite_tasks
@@ -258,7 +259,6 @@ def test_suite_tasks_per_scene_cover_the_suite():
 def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path, capsys):
     """`arvla eval --suite` after loading a run: an untrained tiny policy, 3 steps, 1 episode."""
     import dataclasses
-    import types
 
     from arvla_jax import normalize as norm_lib
     from arvla_jax import policy as policy_lib
@@ -270,10 +270,9 @@ def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path,
                                  passthrough=np.zeros(7, bool))
     from envs.libero.tasks.paraphrases import HELD_OUT
 
-    args = types.SimpleNamespace(suite="libero_goal", preset="tiny", episodes=1, backend="c", video=1,
-                                 run_dir=str(tmp_path), perturb="none,distractor,paraphrase", perturb_seed=0,
-                                 batch_worlds=None)
-    out = cli._suite_report(args, expert=False, policy=(params, stats, cfg, get_encoder("hash")), max_steps=3)
+    out = reports.suite_report(str(tmp_path), ["libero_goal"], n_episodes=1, backend="c", video_episodes=1,
+                               conditions=("none", "distractor", "paraphrase"), perturb_seed=0, batch_worlds=None,
+                               policy=(params, stats, cfg, get_encoder("hash")), max_steps=3)
     assert len(out["rows"]) == 30 and [s["condition"] for s in out["suites"]] == ["none", "distractor", "paraphrase"]
     assert all(s["compiled_programs"] == 1 and s["conditions_in_program"] == 3 for s in out["suites"])
     assert len({r["scene_compile_s"] for r in out["rows"]}) == 1   # one compile for all three conditions

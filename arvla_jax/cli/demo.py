@@ -1,0 +1,53 @@
+"""`arvla demo`: the whole pipeline on one task at the small default, with every value explicit:
+expert success, demonstrations, training, closed-loop evaluation, a summary table."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from arvla_jax.cli.common import expert_noise, given, resolve_backend
+from arvla_jax.evaluate import format_table
+from arvla_jax.experiments import pipeline, reports
+from arvla_jax.presets import get_preset
+from arvla_jax.runs import load_run, run_encoder
+from envs.fileio import write_json
+
+
+def _print_summary(summary: dict, summary_path: str) -> None:
+    expert_row, eval_row = summary["expert"], summary["eval"]
+    print(f"\nexpert success:  {100 * expert_row['success_rate']:.1f}% over {expert_row['episodes']} initial states")
+    print(f"policy success:  {100 * eval_row['success_rate']:.1f}% over {eval_row['episodes']} episodes")
+    print(f"dataset:         {summary['collect']['path']}")
+    print(f"checkpoint:      {summary['train']['checkpoint_dir']}")
+    print(f"video:           {eval_row.get('video')}")
+    print(f"results JSON:    {eval_row['json']} and {summary_path}")
+    print(f"total time:      {summary['total_wall_s']:.0f} s")
+
+
+def cmd_demo(args) -> dict:
+    """Make demos, train, evaluate, print a table: the whole pipeline on the small default."""
+    t0 = time.perf_counter()
+    preset, backend, run_dir = get_preset(args.preset), resolve_backend(args.backend), args.run_dir
+    os.makedirs(run_dir, exist_ok=True)
+    print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}, run dir {run_dir}")
+    expert_row = reports.expert_task(args.task, backend)  # every fixed initial state
+    demos = os.path.join(run_dir, "demos.hdf5")
+    collect_summary = pipeline.collect_task_demos(
+        args.task, demos, backend=backend, image_size=given(args.image_size, preset.image_size),
+        n_demos=given(args.n_demos, preset.n_demos), batch_worlds=preset.collect_batch,
+        noise_std=expert_noise(args.expert_noise), seed=0)
+    train_summary = pipeline.train_on_demos(run_dir, demos, fallback_task=args.task, preset=preset, steps=args.steps,
+                                            batch_size=args.batch_size, encoder=args.encoder)
+    run = load_run(run_dir)
+    eval_row = reports.eval_task(run, run_dir, args.task, backend=backend, encoder=run_encoder(run),
+                                 n_episodes=given(args.episodes, preset.eval_episodes),
+                                 video_episodes=given(args.video, preset.video_episodes))[0]
+    print()
+    print(format_table([expert_row, eval_row]))
+    summary = {"expert": expert_row, "collect": collect_summary, "train": train_summary, "eval": eval_row,
+               "total_wall_s": time.perf_counter() - t0}
+    summary_path = os.path.join(run_dir, "demo_summary.json")
+    write_json(summary_path, summary)
+    _print_summary(summary, summary_path)
+    return summary

@@ -1,0 +1,49 @@
+"""`arvla expert` and `arvla eval`: success rates of the scripted experts and of a trained policy,
+on one task (`--task`) or on every task of whole suites (`--suite`)."""
+
+from __future__ import annotations
+
+from arvla_jax.cli.common import given, names, resolve_backend
+from arvla_jax.experiments import reports
+from arvla_jax.presets import get_preset
+from arvla_jax.runs import load_run, run_encoder
+from envs.perturb import get_perturbation
+
+SUITE_IMAGE_SIZE = 128  # expert --suite --render: camera size when --image-size is not given
+SUITE_VIDEO_EPISODES = 1  # eval --suite: MP4 episodes per task when --video is not given
+
+
+def cmd_expert(args) -> dict:
+    """Expert success over the task's fixed initial states (no rendering needed); with `--suite`,
+    over every task of the suite, one compiled program per scene."""
+    preset = get_preset(args.preset)
+    n_episodes = given(args.episodes, preset.eval_episodes)
+    backend = resolve_backend(args.backend)
+    if not args.suite:
+        return reports.expert_task(args.task, backend, n_episodes)
+    return reports.suite_report(args.run_dir, names(args.suite), n_episodes=n_episodes, backend=backend,
+                                conditions=names(args.perturb), perturb_seed=args.perturb_seed,
+                                batch_worlds=args.batch_worlds, image_size=given(args.image_size, SUITE_IMAGE_SIZE),
+                                render=args.render)
+
+
+def cmd_eval(args) -> list[dict]:
+    """The trained policy in RUN_DIR on `--task` (a row and a JSON per perturbation, an MP4 of
+    `--video` episodes) or on every task of `--suite`."""
+    preset = get_preset(args.preset)
+    conditions = names(args.perturb)
+    for condition in conditions:
+        get_perturbation(condition)
+    run = load_run(args.run_dir)
+    encoder = run_encoder(run)
+    n_episodes = given(args.episodes, preset.eval_episodes)
+    backend = resolve_backend(args.backend)
+    if args.suite:
+        return [reports.suite_report(args.run_dir, names(args.suite), n_episodes=n_episodes, backend=backend,
+                                     policy=(run.params, run.stats, run.policy_cfg, encoder),
+                                     conditions=conditions, perturb_seed=args.perturb_seed,
+                                     batch_worlds=args.batch_worlds,
+                                     video_episodes=given(args.video, SUITE_VIDEO_EPISODES))]
+    return reports.eval_task(run, args.run_dir, args.task, backend=backend, encoder=encoder, n_episodes=n_episodes,
+                             conditions=conditions, perturb_seed=args.perturb_seed,
+                             video_episodes=given(args.video, preset.video_episodes))

@@ -1,0 +1,110 @@
+"""The flags several `arvla` commands share, each declared once here.
+
+A helper adds one flag; a command passes `help=` (and `default=`) where its wording differs.
+Counts go through `count(minimum)`, so `--episodes 0` is refused at parse time with the flag, the
+value and the valid range instead of silently meaning "the preset's value".
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from arvla_jax.presets import PRESETS, SUITE_EXPERT_NOISE, TASK_EXPERT_NOISE
+
+TASK_HELP = "task name (see envs.libero.tasks.TASKS)"
+SUITE_BATCH_WORLDS_HELP = "with --suite: run the worlds in calls of this many (bounds device memory)"
+PERTURB_SEED_HELP = "seed of the per-episode perturbation draws"
+PRESET_HELP = f"size preset: {', '.join(PRESETS)}"
+
+
+def count(minimum: int = 1):
+    """argparse type: an integer >= `minimum` (1 for counts, 0 where 0 means "none")."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+        return value
+
+    return parse
+
+
+POSITIVE = count(1)
+NON_NEGATIVE = count(0)
+
+
+def task(parser, *, help: str | None = TASK_HELP) -> None:
+    parser.add_argument("--task", default="libero_spatial/0", help=help)
+
+
+def preset(parser, *, default: str = "tiny", help: str = PRESET_HELP) -> None:
+    parser.add_argument("--preset", default=default, help=help)
+
+
+def backend(parser, *, default: str | None = "auto", help: str = "physics backend: auto, c, mjx") -> None:
+    parser.add_argument("--backend", default=default, help=help)
+
+
+def image_size(parser, *, default: int | None = None) -> None:
+    parser.add_argument("--image-size", type=POSITIVE, default=default)
+
+
+def libero(parser, *, run_dir: str = "runs/latest") -> None:
+    """The flags of every LIBERO command: task, preset, backend, run dir, image size, encoder,
+    expert noise."""
+    task(parser)
+    preset(parser)
+    backend(parser)
+    parser.add_argument("--run-dir", default=run_dir, help="where outputs go")
+    image_size(parser)
+    parser.add_argument("--encoder", default="hash", help="instruction encoder")
+    parser.add_argument("--expert-noise", type=float, default=None,
+                        help="std of the noise added to executed expert motions while collecting (labels stay "
+                             f"clean; default {TASK_EXPERT_NOISE}, with collect --suite {SUITE_EXPERT_NOISE})")
+
+
+def suite(parser, *, help: str) -> None:
+    parser.add_argument("--suite", default=None, help=help)
+
+
+def episodes(parser, *, default: int | None = None, help: str | None = None) -> None:
+    parser.add_argument("--episodes", type=POSITIVE, default=default, help=help)
+
+
+def n_demos(parser, *, default: int | None = None, help: str | None = None) -> None:
+    parser.add_argument("--n-demos", type=POSITIVE, default=default, help=help)
+
+
+def batch_worlds(parser, *, help: str = SUITE_BATCH_WORLDS_HELP) -> None:
+    parser.add_argument("--batch-worlds", type=POSITIVE, default=None, help=help)
+
+
+def steps(parser, *, help: str | None = None) -> None:
+    parser.add_argument("--steps", type=POSITIVE, default=None, help=help)
+
+
+def batch_size(parser) -> None:
+    parser.add_argument("--batch-size", type=POSITIVE, default=None)
+
+
+def video(parser, *, help: str | None = None) -> None:
+    """Episodes written to the MP4; 0 writes none."""
+    parser.add_argument("--video", type=NON_NEGATIVE, default=None, help=help)
+
+
+def perturb(parser, *, help: str) -> None:
+    parser.add_argument("--perturb", default="none", help=help)
+
+
+def perturb_seed(parser) -> None:
+    parser.add_argument("--perturb-seed", type=int, default=0, help=PERTURB_SEED_HELP)
+
+
+def seed(parser, *, default: int | None = 0, help: str | None = None) -> None:
+    parser.add_argument("--seed", type=int, default=default, help=help)
+
+
+def seeds(parser) -> None:
+    parser.add_argument("--seeds", default="0,1,2")

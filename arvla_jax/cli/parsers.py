@@ -1,0 +1,183 @@
+"""Every `arvla` command's flags, in the order `arvla --help` lists the commands.
+
+Each parser's `fn` is its command, imported from its module (`arvla_jax.cli.data`, `.evaluate`,
+`.train`, `.demo`, `.studies`, `.bench`) by name only when it runs. Those modules import the
+training, evaluation and rendering libraries (orbax, brax, OpenCV, h5py, ...) at their top;
+importing them all whenever the parser is built made `arvla --help` (and every mistyped flag)
+cost 3.1 s of CPU instead of 2.3 s, most of which is jax and MuJoCo-MJX, which `envs` needs.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from arvla_jax.cli import flags
+
+
+def command(module: str, name: str):
+    """`args -> result`: runs `arvla_jax.cli.<module>.<name>(args)`, importing the module then."""
+    def run(args):
+        return getattr(importlib.import_module(f"arvla_jax.cli.{module}"), name)(args)
+
+    run.__name__ = run.__qualname__ = name
+    return run
+
+
+def add_collect(sub) -> None:
+    sp = sub.add_parser("collect", help="collect expert demonstrations as LIBERO HDF5")
+    flags.libero(sp)
+    flags.suite(sp, help="comma list of suites to collect instead of --task (libero_spatial, libero_object, "
+                         "libero_goal, libero_10): one HDF5 per task in --out plus manifest.json, one compiled "
+                         "program per scene; rerunning skips the tasks already complete")
+    flags.n_demos(sp, help="successful demos per task (default: the preset's 50)")
+    sp.add_argument("--out", default=None,
+                    help="HDF5 path (default RUN_DIR/demos.hdf5); with --suite a directory (default RUN_DIR/demos)")
+    flags.batch_worlds(sp, help="worlds per collection sweep (default: the preset's for --task, 100 for --suite); "
+                                "each world holds both cameras' frames of every step on the device")
+    flags.seed(sp, help="seed of the expert noise and the first initial state")
+    sp.set_defaults(fn=command("data", "cmd_collect"), task=None)
+
+
+def add_expert(sub) -> None:
+    sp = sub.add_parser("expert", help="expert success rate over the task's fixed initial states")
+    flags.libero(sp)
+    flags.suite(sp, help="comma list of suites to run instead of --task: libero_spatial, libero_object, "
+                         "libero_goal, libero_10 (one compiled program per scene)")
+    flags.episodes(sp, help="initial states per task (default: the preset's 50)")
+    flags.perturb(sp, help="with --suite: comma list of perturbations to run the experts under (e.g. "
+                           "none,distractor; the experts never look, so only distractor changes what they face)")
+    flags.perturb_seed(sp)
+    sp.add_argument("--render", action="store_true",
+                    help="render both cameras every step while the experts run (--suite; for timing a full evaluation)")
+    flags.batch_worlds(sp)
+    sp.set_defaults(fn=command("evaluate", "cmd_expert"))
+
+
+def add_train(sub) -> None:
+    sp = sub.add_parser("train", help="train ARVLAT on demonstrations")
+    flags.libero(sp)
+    sp.add_argument("--demos", default=None,
+                    help="HDF5 path (default RUN_DIR/demos.hdf5), a directory of them (one task per file, e.g. "
+                         "`arvla collect --suite` output) or a comma list of files")
+    flags.steps(sp)
+    flags.batch_size(sp)
+    sp.set_defaults(fn=command("train", "cmd_train"))
+
+
+def add_eval(sub) -> None:
+    sp = sub.add_parser("eval", help="closed-loop evaluation of a trained policy (LIBERO protocol)")
+    flags.libero(sp)
+    flags.episodes(sp)
+    flags.video(sp, help="episodes to write to the MP4")
+    flags.perturb(sp, help="comma list of perturbations to evaluate under: none, light, color, camera, distractor, "
+                           "paraphrase (with --suite: all in one compiled program per scene)")
+    flags.batch_worlds(sp)
+    flags.perturb_seed(sp)
+    flags.suite(sp, help="comma list of suites to evaluate instead of --task (per-task and per-suite table, JSON, "
+                         "an MP4 per task of --video episodes, default 1)")
+    sp.set_defaults(fn=command("evaluate", "cmd_eval"))
+
+
+def add_demo(sub) -> None:
+    sp = sub.add_parser("demo", help="collect, train, evaluate and print a table on the small default")
+    flags.libero(sp, run_dir="runs/demo")
+    flags.n_demos(sp)
+    flags.steps(sp)
+    flags.batch_size(sp)
+    flags.episodes(sp)
+    flags.video(sp)
+    sp.set_defaults(fn=command("demo", "cmd_demo"))
+
+
+def add_ablation(sub) -> None:
+    sp = sub.add_parser("ablation", help="SpinVLA ablation (paper Table 2): rows x seeds, in distribution and shifted")
+    flags.libero(sp, run_dir="runs/ablation")
+    flags.n_demos(sp)
+    flags.steps(sp, help="train steps per run (default: the preset's)")
+    flags.batch_size(sp)
+    flags.episodes(sp, help="evaluation episodes per run and condition")
+    flags.seeds(sp)
+    sp.add_argument("--conditions", default="none,color,light", help="perturbations to evaluate under")
+    sp.add_argument("--rows", default=None, help="subset of: full, no_infonce, no_consist, no_temporal, no_reg")
+    sp.add_argument("--report", action="store_true", help="only tabulate the evaluations already in RUN_DIR")
+    sp.set_defaults(fn=command("studies", "cmd_ablation"))
+
+
+def add_adapt(sub) -> None:
+    sp = sub.add_parser("adapt", help="plain vs spectral LoRA adaptation to a perturbed look from few demos")
+    flags.libero(sp, run_dir="runs/ablation")
+    sp.add_argument("--base-run", default=None, help="trained run to adapt (default RUN_DIR/no_reg/seed0)")
+    sp.add_argument("--condition", default="color", help="visual perturbation to adapt to: color, light, camera")
+    sp.add_argument("--n-target-demos", type=flags.POSITIVE, default=10)
+    sp.add_argument("--adapt-steps", type=flags.POSITIVE, default=None)
+    flags.episodes(sp)
+    flags.seeds(sp)
+    sp.set_defaults(fn=command("studies", "cmd_adapt"))
+
+
+def add_joint_variance(sub) -> None:
+    sp = sub.add_parser("joint-variance", help="per-joint variance over normalised time (HeteroMotion Fig. 3)")
+    sp.add_argument("--set", action="append", default=[], help="NAME=GLOB[,GLOB]: demonstration files of one set")
+    sp.add_argument("--bins", type=flags.POSITIVE, default=100, help="points of normalised time")
+    sp.add_argument("--out", default="runs/joint_variance")
+    sp.set_defaults(fn=command("studies", "cmd_joint_variance"))
+
+
+def add_so101_collect(sub) -> None:
+    sp = sub.add_parser("so101-collect", help="SO-101 HeteroMotion expert demos, one HDF5 per task")
+    sp.add_argument("--tasks", default="all", help="all, table2, downstream or a comma list of task names")
+    flags.n_demos(sp, default=50)
+    sp.add_argument("--out", default="data/so101", help="directory; files are OUT/<task>.hdf5")
+    sp.add_argument("--width", type=flags.POSITIVE, default=128)
+    sp.add_argument("--height", type=flags.POSITIVE, default=96)
+    sp.add_argument("--no-render", action="store_true", help="skip the cameras (blank 1x1 frames; joint analysis only)")
+    sp.add_argument("--batch", type=flags.POSITIVE, default=25, help="worlds per sweep")
+    sp.add_argument("--noise", type=float, default=0.02, help="joint noise (rad) on repeat passes over the states")
+    flags.seed(sp)
+    sp.set_defaults(fn=command("data", "cmd_so101_collect"))
+
+
+def add_pretrain_scale(sub) -> None:
+    sp = sub.add_parser("pretrain-scale", help="HeteroMotion Table 1: pretraining fraction vs downstream score")
+    sp.add_argument("--demos", default="data/so101", help="directory of so101-collect files")
+    sp.add_argument("--out", default="runs/pretrain_scale")
+    flags.preset(sp, default="default", help="default or tiny")
+    sp.add_argument("--fractions", default=None, help="comma list, e.g. 0,0.1,0.25,0.5,1")
+    sp.add_argument("--downstream", default=None, help="comma list of downstream tasks")
+    sp.add_argument("--pretrain-steps", type=flags.POSITIVE, default=None,
+                    help="steps at 100 %% (scaled by the fraction)")
+    sp.add_argument("--finetune-steps", type=flags.POSITIVE, default=None)
+    flags.batch_size(sp)
+    flags.episodes(sp, help="evaluation episodes per task")
+    flags.seed(sp, default=None)
+    flags.backend(sp, default=None, help="evaluation physics: c (CPU) or mjx (GPU)")
+    sp.set_defaults(fn=command("studies", "cmd_pretrain_scale"))
+
+
+def add_init_states(sub) -> None:
+    sp = sub.add_parser("init-states", help="regenerate a task's (or a whole suite's) stored initial states")
+    flags.task(sp, help=None)
+    flags.suite(sp, help="regenerate every task of this suite instead")
+    sp.set_defaults(fn=command("data", "cmd_init_states"))
+
+
+def add_bench(sub) -> None:
+    sp = sub.add_parser("bench", help="throughput benchmarks, JSON lines")
+    flags.task(sp, help=None)
+    sp.add_argument("--what", default="physics,render,rollout,train",
+                    help="comma list of: physics, render, rollout, train, spin_train, suite_eval")
+    sp.add_argument("--suites", default="libero_spatial,libero_object,libero_goal,libero_10",
+                    help="suite_eval: the suites whose full protocol is timed")
+    flags.episodes(sp, default=50, help="suite_eval: episodes per task")
+    flags.batch_worlds(sp, help="suite_eval: worlds per call")
+    sp.add_argument("--backends", default="c,mjx")
+    sp.add_argument("--worlds", default="16,64", help="comma list of world counts")
+    flags.image_size(sp, default=128)
+    sp.add_argument("--policy", default="tiny", help="policy size for rollout/train: tiny, default")
+    sp.add_argument("--out", default="benchmarks/results.jsonl")
+    sp.set_defaults(fn=command("bench", "cmd_bench"))
+
+
+# The order of `arvla --help`.
+COMMANDS = (add_collect, add_expert, add_train, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
+            add_so101_collect, add_pretrain_scale, add_init_states, add_bench)

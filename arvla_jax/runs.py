@@ -1,0 +1,108 @@
+"""What a training run reads and leaves behind: its demonstration files and its run directory.
+
+`load_demos` turns a `--demos` spec (one HDF5, a directory of them, or a comma list) into the
+episodes, instructions and task ids `train.train` takes; `load_run` reads a trained run
+directory back (its run_config.json and latest checkpoint) for evaluation or adaptation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import NamedTuple
+
+from arvla_jax.data import read_demo_info, read_demos, resolve_demo_paths
+from arvla_jax.language import get_encoder
+from arvla_jax.policy import ARVLATConfig
+from arvla_jax.train import load_policy
+from envs.errors import ArvlaError
+from envs.libero.tasks import TASKS
+
+
+class DemoSet(NamedTuple):
+    episodes: list  # every demo of every file, file by file
+    instructions: list[str]  # one per task
+    task_ids: list[int]  # one per episode: index into instructions / task_names
+    task_names: list[str]  # one per task; these go into the run's compared config
+
+
+class TrainedRun(NamedTuple):
+    params: dict
+    stats: object  # normalize.ActionStats of the training actions
+    extras: dict  # the checkpoint's extras (action_stats, instructions)
+    policy_cfg: ARVLATConfig
+    run_cfg: dict  # run_config.json
+
+
+def load_demos(spec: str, fallback_task: str) -> DemoSet:
+    """The demos `spec` names. One file is one task, named by its problem_info's problem_name
+    (else `fallback_task`); a directory or a comma list goes through `load_demo_files`."""
+    if "," in spec or os.path.isdir(spec):
+        return load_demo_files(spec)
+    demos = read_demos(spec)
+    name = demos.problem_info.get("problem_name", fallback_task) if demos.problem_info else fallback_task
+    return DemoSet(demos.episodes, [demos.instruction], [0] * len(demos.episodes), [name])
+
+
+def _check_image_sizes(infos) -> None:
+    for info in infos[1:]:
+        if info.image_shape != infos[0].image_shape:
+            raise ArvlaError(f"demo file {str(info.path)!r} has {info.image_shape[0]}x{info.image_shape[1]} images but "
+                             f"{str(infos[0].path)!r} has {infos[0].image_shape[0]}x{infos[0].image_shape[1]}; "
+                             "one policy trains on one image size")
+
+
+def _task_name(path, info) -> str:
+    name = info.env_args.get("task")
+    if not name:
+        name = info.problem_info.get("problem_name")
+        name = name if name in TASKS else Path(path).stem
+    return name
+
+
+def load_demo_files(spec: str) -> DemoSet:
+    """The demo files `spec` names (a directory, a comma list; `data.resolve_demo_paths`). A
+    file's task is its env_args "task" (what `arvla collect` writes), else its problem_name when
+    that is a registered task, else its file stem (LIBERO's own files all share one problem_name
+    per scene); files of the same task share its id. All files must hold images of one size."""
+    paths = resolve_demo_paths(spec)
+    infos = [read_demo_info(p) for p in paths]  # cheap checks before loading every frame
+    _check_image_sizes(infos)
+    episodes, instructions, task_ids, task_names, first_file = [], [], [], [], []
+    for path, info in zip(paths, infos):
+        name = _task_name(path, info)
+        demos = read_demos(path)
+        if name in task_names:
+            k = task_names.index(name)
+            if instructions[k] != demos.instruction:
+                raise ArvlaError(f"demo files {str(first_file[k])!r} and {str(path)!r} are both task {name!r} but "
+                                 f"their instructions differ ({instructions[k]!r} vs {demos.instruction!r})")
+        else:
+            k = len(task_names)
+            task_names.append(name)
+            instructions.append(demos.instruction)
+            first_file.append(path)
+        episodes += demos.episodes
+        task_ids += [k] * len(demos.episodes)
+    print(f"training on {len(episodes)} demos of {len(task_names)} task(s) from {len(paths)} file(s): "
+          f"{', '.join(task_names)}")
+    return DemoSet(episodes, instructions, task_ids, task_names)
+
+
+def load_run(run_dir: str) -> TrainedRun:
+    """The trained run in `run_dir`; its checkpoint must match the run_config.json beside it."""
+    cfg_path = os.path.join(run_dir, "run_config.json")
+    if not os.path.exists(cfg_path):
+        raise ArvlaError(f"{run_dir} has no run_config.json: train there first (`arvla train --run-dir ...`)")
+    with open(cfg_path) as f:
+        run_cfg = json.load(f)
+    policy_cfg = ARVLATConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in run_cfg["policy"].items()})
+    expected = {k: run_cfg[k] for k in ("policy", "tasks", "encoder", "spinvla") if k in run_cfg}
+    params, stats, extras, _ = load_policy(run_dir, policy_cfg, expected_config=expected)
+    return TrainedRun(params, stats, extras, policy_cfg, run_cfg)
+
+
+def run_encoder(run: TrainedRun):
+    """The instruction encoder named in the run's config ("hash" when it names none)."""
+    return get_encoder(run.run_cfg.get("encoder", "hash"))
