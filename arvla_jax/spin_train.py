@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import augment, optim
+from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import regularizers as reg_lib
 from arvla_jax import spectral
@@ -120,6 +121,20 @@ def prepare(episode_actions: Sequence[np.ndarray], text_table, text_counts, cfg:
         text_table=jnp.asarray(text_table, jnp.int32), text_counts=jnp.asarray(text_counts, jnp.int32),
     )
     return inputs, bank
+
+
+def prepare_inputs(cfg: SpinTrainConfig, episodes, stats, instructions: Sequence[str], encoder, *, key=None,
+                   cache_dir=None) -> tuple[jax.Array, RegInputs, spectral.SpectralBank]:
+    """Host, once per run: `(text_emb [n_texts, Dl], RegInputs, bank)` for `make_spin_train_step`.
+
+    Every instruction's paraphrases are embedded once with `encoder`; the bank is built (`prepare`)
+    from the `episodes`' actions normalised with `stats`, and cached in `cache_dir`.
+    """
+    texts, table, counts = augment.paraphrase_table(instructions)
+    text_emb = jnp.asarray(encoder.encode(texts), jnp.float32)
+    actions = [np.asarray(norm_lib.normalize(stats, jnp.asarray(e.actions, jnp.float32))) for e in episodes]
+    reg, bank = prepare(actions, table, counts, cfg, key=key, cache_dir=cache_dir)
+    return text_emb, reg, bank
 
 
 def init_params(key: jax.Array, policy_cfg: policy_lib.ARVLATConfig, cfg: SpinTrainConfig) -> dict:

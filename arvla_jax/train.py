@@ -1,26 +1,36 @@
-"""Behaviour cloning of the ARVLAT policy: one jitted train step, a host loop with progress and checkpoints.
+"""Training: ONE host loop over a compiled step (`train_loop`), and behaviour cloning of the ARVLAT policy.
+
+Every training path of the project is `train_loop` with its own step function, key schedule and
+log: BC and SpinVLA (`train`), pretrain-scale pretraining and fine-tuning
+(`experiments.pretrain_scale.fit`), the vmapped stack of ablation runs
+(`experiments.ablation.train_stacked`) and LoRA fine-tuning (`experiments.ablation.fine_tune_lora`).
 
 The whole dataset sits on the device as a `WindowedDataset`; each step samples its batch inside
-the jitted function, so the host loop only launches steps (it is a Python loop on the host, by
-design: it logs, checkpoints and can be interrupted and resumed).
+the jitted function, so the host loop only launches steps. It is a Python loop on the host, by
+design: it logs, checks the loss, checkpoints, and can be interrupted and resumed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import time
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from arvla_jax import checkpoint as ckpt_lib
 from arvla_jax import normalize as norm_lib
 from arvla_jax import optim
 from arvla_jax import policy as policy_lib
-from arvla_jax.data import make_windowed_dataset
+from arvla_jax import regularizers as reg_lib
+from arvla_jax import spin_train
+from arvla_jax.data import make_windowed_dataset, sample_batch
 from envs.fileio import write_json
 
 
@@ -42,6 +52,116 @@ class TrainConfig:
         return cls(steps=600, batch_size=32, warmup_steps=50, log_every=50, ckpt_every=300)
 
 
+# ------------------------------------------------------------------------------------ the loop
+
+
+class TrainState(NamedTuple):
+    step: int  # optimizer steps already taken
+    params: Any
+    opt_state: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckpointSpec:
+    """Where `train_loop` saves (orbax steps under `directory`) and what each step carries."""
+
+    directory: str
+    config: dict  # saved with every step; a resume must agree with it (`restore`)
+    extras: dict | Callable[[dict], dict] | None = None  # JSON extras, or a function of the step's host metrics
+    every: int | None = None  # steps between saves; the last step is always saved
+    resume_message: str = "resuming from step {step} in {directory}"
+
+
+@dataclasses.dataclass(frozen=True)
+class LogSpec:
+    """What `train_loop` does at a log point: every `every` steps and at the last step."""
+
+    every: int  # steps between log points
+    path: str | None = None  # JSONL file, appended one {"step", **metrics} line per log point; None: no file
+    bar: str | None = "train"  # tqdm description; None: no progress bar
+    on_log: Callable[[int, dict], None] | None = None  # called with (step, host metrics) at each log point
+    name: str = "training"  # names the run in the divergence error
+
+
+class LoopResult(NamedTuple):
+    state: TrainState  # after the last step
+    final: dict  # host metrics of the last step run ({} when there was nothing to do)
+    compile_s: float  # ahead-of-time compile of the step (0.0 when there was nothing to do)
+    wall_s: float  # the steps themselves, compile excluded, ended with block_until_ready
+    n_steps: int  # steps this call ran
+
+    def samples_per_s(self, samples_per_step: int) -> float | None:
+        """Throughput of this call; None when it ran no step (a finished run resumed)."""
+        return self.n_steps * samples_per_step / self.wall_s if self.n_steps else None
+
+
+def host_metrics(metrics: dict) -> dict:
+    """Device metrics -> JSON-ready Python values: floats, or nested lists for stacked runs."""
+    return {k: np.asarray(v).tolist() for k, v in jax.device_get(metrics).items()}
+
+
+def restore(ckpt: CheckpointSpec, params, opt_state) -> TrainState:
+    """The latest complete checkpoint in `ckpt.directory`, or step 0 with the given (template)
+    params and optimizer state. It only reads: a checkpoint saved with another config raises
+    ArvlaError listing the differences and leaves the run as it was."""
+    if ckpt_lib.latest_step(ckpt.directory) is None:
+        return TrainState(0, params, opt_state)
+    step, params, opt_state, _, _ = ckpt_lib.load_checkpoint(
+        ckpt.directory, expected_config=ckpt.config, params_template=params, opt_state_template=opt_state)
+    print(ckpt.resume_message.format(step=step, directory=ckpt.directory))
+    return TrainState(step, params, opt_state)
+
+
+def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_for: Callable[[int], jax.Array],
+               log: LogSpec, ckpt: CheckpointSpec | None = None, progress: bool = True) -> LoopResult:
+    """Runs `step_fn` from `state.step` to `steps` (host loop; see the module doc).
+
+    `step_fn(params, opt_state, *step_args, key) -> (params, opt_state, metrics)` is a `jax.jit`
+    function, compiled here once, ahead of time; `metrics` holds at least "loss". `key_for(step)`
+    is the key of optimizer step `step` (0-based), so a resumed run takes the same steps as an
+    uninterrupted one. A non-finite loss at a log point raises FloatingPointError after the log
+    line is written. With `ckpt`, the state is saved every `ckpt.every` steps and at the last.
+    """
+    if state.step >= steps:
+        return LoopResult(state, {}, 0.0, 0.0, 0)
+    t0 = time.perf_counter()
+    compiled = step_fn.lower(state.params, state.opt_state, *step_args, key_for(state.step)).compile()
+    compile_s = time.perf_counter() - t0
+    bar = tqdm(range(state.step, steps), desc=log.bar, unit="step", disable=not progress or log.bar is None,
+               initial=state.step, total=steps, mininterval=2.0)
+    params, opt_state = state.params, state.opt_state
+    t0 = time.perf_counter()
+    with (open(log.path, "a") if log.path else contextlib.nullcontext()) as log_file:
+        for step in bar:
+            params, opt_state, metrics = compiled(params, opt_state, *step_args, key_for(step))
+            done = step + 1
+            if done % log.every == 0 or done == steps:
+                _log_point(log, bar, log_file, done, host_metrics(metrics))
+            if ckpt is not None and (done == steps or (ckpt.every and done % ckpt.every == 0)):
+                extras = ckpt.extras(host_metrics(metrics)) if callable(ckpt.extras) else ckpt.extras
+                ckpt_lib.save_checkpoint(ckpt.directory, done, params=params, opt_state=opt_state,
+                                         config=ckpt.config, extras=extras)
+    jax.block_until_ready(params)
+    wall = time.perf_counter() - t0
+    bar.close()
+    return LoopResult(TrainState(steps, params, opt_state), host_metrics(metrics), compile_s, wall,
+                      steps - state.step)
+
+
+def _log_point(log: LogSpec, bar, log_file, step: int, m: dict) -> None:
+    bar.set_postfix(loss=f"{float(np.mean(m['loss'])):.4f}")
+    if log_file is not None:
+        log_file.write(json.dumps({"step": step, **m}) + "\n")
+        log_file.flush()
+    if log.on_log is not None:
+        log.on_log(step, m)
+    if not np.all(np.isfinite(m["loss"])):
+        raise FloatingPointError(f"{log.name} diverged at step {step}: loss {m['loss']}")
+
+
+# ------------------------------------------------------------------------------------ behaviour cloning
+
+
 def action_passthrough(policy_cfg) -> tuple[int, ...]:
     """Action dims left unnormalised: LIBERO's +-1 gripper command for 7-D actions, none otherwise."""
     return norm_lib.LIBERO_PASSTHROUGH if policy_cfg.action_dim == policy_lib.ACTION_DIM else ()
@@ -55,9 +175,19 @@ def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
                        optim.adamw(schedule, weight_decay=cfg.weight_decay))
 
 
+def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None):
+    """(WindowedDataset on the device with normalised actions, ActionStats). `stats` defaults to
+    those fitted on every action of `episodes` (`action_passthrough` dims left as they are)."""
+    if stats is None:
+        stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in episodes], 0),
+                                          passthrough=action_passthrough(policy_cfg))
+    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio=proprio)
+    ds = ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions)))
+    return jax.device_put(ds), stats
+
+
 def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_size: int):
     """`train_step(params, opt_state, dataset, lang_table [n_tasks, Dl], key) -> (params, opt_state, metrics)`."""
-    from arvla_jax.data import sample_batch
 
     def train_step(params, opt_state, dataset, lang_table, key):
         batch_key, loss_key = jax.random.split(key)
@@ -87,16 +217,14 @@ def run_config(policy_cfg, task_names, encoder_name: str, spin=None) -> dict:
     return config
 
 
-def _spin_setup(spin, episodes, stats, instructions, encoder, run_dir, key):
-    """SpinVLA's extra inputs: paraphrase texts embedded once, the spectral bank (cached in run_dir)."""
-    from arvla_jax import augment
-    from arvla_jax import spin_train
-
-    texts, table, counts = augment.paraphrase_table(instructions)
-    text_emb = jnp.asarray(encoder.encode(texts), jnp.float32)
-    actions = [np.asarray(norm_lib.normalize(stats, jnp.asarray(e.actions, jnp.float32))) for e in episodes]
-    reg, bank = spin_train.prepare(actions, table, counts, spin, key=key, cache_dir=run_dir)
-    return text_emb, reg, bank
+def _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions, encoder, run_dir, key):
+    """SpinVLA's jitted step and its arguments (the spectral bank is cached in run_dir)."""
+    text_emb, reg, bank = spin_train.prepare_inputs(spin, episodes, stats, instructions, encoder, key=key,
+                                                    cache_dir=run_dir)
+    print(f"spectral bank: k*={bank.k_star} of {int(bank.eigvals.shape[0])} demos, basis rank {bank.k}, "
+          f"T={bank.T}; weights (infonce, consist, temporal) = {np.asarray(reg.weights).tolist()}")
+    step = spin_train.make_spin_train_step(policy_cfg, spin, optimizer, train_cfg.batch_size)
+    return jax.jit(step), (text_emb, reg)
 
 
 def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instructions: list[str],
@@ -105,79 +233,38 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
 
     `spin` (a `spin_train.SpinTrainConfig`) adds SpinVLA's regularizers to the same jitted step.
     `proprio` ("ee" or "joints", see `data.make_windowed_dataset`) must match `policy_cfg.proprio_dim`.
-    Returns a summary with the final loss and samples/s. The loss log is `run_dir/train_log.jsonl`.
+    A resume with another `run_config` is refused before anything in `run_dir` is written.
+    Returns a summary with the final loss and samples/s; a run already at `train_cfg.steps` returns
+    at once with `final` {}, `compile_s` and `train_wall_s` 0.0 and `samples_per_s` None. The loss
+    log is `run_dir/train_log.jsonl`.
     """
-    from tqdm import tqdm
-
     os.makedirs(run_dir, exist_ok=True)
-    ckpt_dir = os.path.join(run_dir, "checkpoints")
     config = run_config(policy_cfg, task_names, encoder.name, spin)
-    write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
-    all_actions = np.concatenate([e.actions for e in episodes], 0)
-    stats = norm_lib.fit_action_stats(all_actions, passthrough=action_passthrough(policy_cfg))
-    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio=proprio)
-    ds = ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions)))
-    ds = jax.device_put(ds)
-    lang_table = jnp.asarray(encoder.encode(instructions), jnp.float32)
-
+    ds, stats = prepare_dataset(episodes, policy_cfg, task_ids=task_ids, proprio=proprio)
     optimizer = make_optimizer(train_cfg)
-    key = jax.random.PRNGKey(train_cfg.seed)
-    key, init_key, bank_key = jax.random.split(key, 3)
+    key, init_key, bank_key = jax.random.split(jax.random.PRNGKey(train_cfg.seed), 3)
     if spin is None:
         params = policy_lib.init(init_key, policy_cfg)
-        step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
-        step_args = (ds, lang_table)
     else:
-        from arvla_jax import spin_train
-
-        text_emb, reg, bank = _spin_setup(spin, episodes, stats, instructions, encoder, run_dir, bank_key)
-        print(f"spectral bank: k*={bank.k_star} of {int(bank.eigvals.shape[0])} demos, basis rank {bank.k}, "
-              f"T={bank.T}; weights (infonce, consist, temporal) = {np.asarray(reg.weights).tolist()}")
         params = spin_train.init_params(init_key, policy_cfg, spin)
-        step = spin_train.make_spin_train_step(policy_cfg, spin, optimizer, train_cfg.batch_size)
-        step_fn = jax.jit(lambda p, o, d, t, r, k: step(p, o, d, t, r, k))
-        step_args = (ds, text_emb, reg)
-    opt_state = optimizer.init(params)
-    start = 0
-    if ckpt_lib.latest_step(ckpt_dir) is not None:
-        start, params, opt_state, _, _ = ckpt_lib.load_checkpoint(
-            ckpt_dir, expected_config=config, params_template=params, opt_state_template=opt_state)
-        print(f"resuming from step {start} in {ckpt_dir}")
-
-    t_compile = time.perf_counter()
-    compiled = step_fn.lower(params, opt_state, *step_args, key).compile()
-    compile_s = time.perf_counter() - t_compile
-
-    extras = {"action_stats": norm_lib.to_dict(stats),
-              "instructions": instructions}
-    log_path = os.path.join(run_dir, "train_log.jsonl")
-    bar = tqdm(range(start, train_cfg.steps), desc="train", unit="step", disable=not progress,
-               initial=start, total=train_cfg.steps, mininterval=2.0)
-    metrics = None
-    t0, n_timed = time.perf_counter(), 0
-    with open(log_path, "a") as log:
-        for step in bar:
-            step_key = jax.random.fold_in(key, step)
-            params, opt_state, metrics = compiled(params, opt_state, *step_args, step_key)
-            n_timed += 1
-            if (step + 1) % train_cfg.log_every == 0 or step + 1 == train_cfg.steps:
-                m = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                bar.set_postfix(loss=f"{m['loss']:.4f}")
-                log.write(json.dumps({"step": step + 1, **m}) + "\n")
-                log.flush()
-                if not np.isfinite(m["loss"]):
-                    raise FloatingPointError(f"training diverged at step {step + 1}: loss {m['loss']}")
-            if (step + 1) % train_cfg.ckpt_every == 0 or step + 1 == train_cfg.steps:
-                ckpt_lib.save_checkpoint(ckpt_dir, step + 1, params=params, opt_state=opt_state,
-                                         config=config, extras=extras)
-    jax.block_until_ready(params)
-    wall = time.perf_counter() - t0
-    bar.close()
-    final = {k: float(v) for k, v in jax.device_get(metrics).items()} if metrics is not None else {}
-    return {"run_dir": run_dir, "checkpoint_dir": ckpt_dir, "steps": train_cfg.steps, "final": final,
-            "compile_s": compile_s, "train_wall_s": wall,
-            "samples_per_s": n_timed * train_cfg.batch_size / wall if n_timed else None,
-            "n_windows": int(ds.window_idx.shape[0]), "log": log_path}
+    ckpt = CheckpointSpec(os.path.join(run_dir, "checkpoints"), config,
+                          {"action_stats": norm_lib.to_dict(stats), "instructions": instructions},
+                          every=train_cfg.ckpt_every)
+    state = restore(ckpt, params, optimizer.init(params))
+    write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
+    if spin is None:
+        step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
+        step_args = (jnp.asarray(encoder.encode(instructions), jnp.float32),)
+    else:
+        step_fn, step_args = _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions,
+                                        encoder, run_dir, bank_key)
+    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "train_log.jsonl"))
+    out = train_loop(step_fn, state, (ds, *step_args), steps=train_cfg.steps,
+                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress)
+    return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps, "final": out.final,
+            "compile_s": out.compile_s, "train_wall_s": out.wall_s,
+            "samples_per_s": out.samples_per_s(train_cfg.batch_size),
+            "n_windows": int(ds.window_idx.shape[0]), "log": log.path}
 
 
 def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None):
@@ -187,10 +274,8 @@ def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None
     spin_reg = _spin_reg_config(run_dir)
     if spin_reg is not None:
         # SpinVLA checkpoints also hold the training-only contrastive head; the policy is its own subtree
-        from arvla_jax.regularizers import contrastive_head_init
-
-        head = contrastive_head_init(jax.random.PRNGKey(0), policy_cfg.d_model, spin_reg["head_hidden"],
-                                     spin_reg["head_dim"])
+        head = reg_lib.contrastive_head_init(jax.random.PRNGKey(0), policy_cfg.d_model, spin_reg["head_hidden"],
+                                             spin_reg["head_dim"])
         template = {"policy": template, "contrastive": head}
     step, params, _, config, extras = ckpt_lib.load_checkpoint(
         ckpt_dir, expected_config=expected_config, params_template=template)

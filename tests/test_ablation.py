@@ -1,16 +1,21 @@
 """Ablation and LoRA adaptation: row configs, Table 2 numbers, spectral LoRA keeps the head in its subspace."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from arvla_jax import cli
 from arvla_jax import lora as lora_lib, spin_train
+from arvla_jax import normalize as norm_lib
 from arvla_jax.experiments import ablation
 from arvla_jax import policy as policy_lib
 from arvla_jax.policy import ARVLATConfig
+from envs.errors import ArvlaError
+from tests.test_spin_train import _episodes as _spin_episodes
 
 CFG = dataclasses.replace(ARVLATConfig.tiny(), image_size=16, conv_channels=(8, 8), vision_dim=16, d_model=32,
                           n_heads=2, n_layers=1, n_frames=2, vision_pool="spatial_softmax")
@@ -45,16 +50,12 @@ def test_table_is_mean_and_sample_std_over_seeds():
 
 
 def _episodes(n=3, T=10, seed=0):
-    from tests.test_spin_train import _episodes as make
-
-    return make(n, seed)
+    return _spin_episodes(n, seed)
 
 
 def test_spectral_lora_keeps_the_head_update_in_the_action_subspace():
     eps = _episodes()
     base = policy_lib.init(jax.random.PRNGKey(0), CFG)
-    from arvla_jax import normalize as norm_lib
-
     stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in eps]))
     lang = jnp.zeros(CFG.lang_dim)
     lora_cfg = dataclasses.replace(lora_lib.LoRAConfig.tiny(), action_head=True)
@@ -81,10 +82,6 @@ def test_spectral_lora_keeps_the_head_update_in_the_action_subspace():
 
 
 def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
-    import json
-
-    from envs.errors import ArvlaError
-
     for row, seed, cond, rate in [("full", 0, "none", 0.5), ("full", 1, "none", 0.7), ("no_reg", 0, "none", 0.3),
                                   ("full", 0, "color", 0.1)]:
         d = tmp_path / row / f"seed{seed}"
@@ -100,10 +97,6 @@ def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
 
 def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
     """The two commands as a user runs them, CPU-sized: demos, 2 rows x 1 seed, 2 conditions, LoRA."""
-    import json
-
-    from arvla_jax import cli
-
     run = str(tmp_path)
     cli.main(["ablation", "--preset", "tiny", "--run-dir", run, "--n-demos", "2", "--steps", "2", "--episodes", "2",
               "--seeds", "0", "--rows", "full,no_reg", "--conditions", "none,color"])

@@ -134,5 +134,10 @@ def test_train_with_spinvla_checkpoints_loads_and_refuses_another_config(tmp_pat
     out = policy_lib.apply(params, CFG, images, jnp.zeros((1, 2, 8)), jnp.zeros((1, CFG.lang_dim)))
     assert out.shape == (1, 7) and bool(jnp.all(jnp.isfinite(out)))
     other = dataclasses.replace(SPIN, reg=dataclasses.replace(SPIN.reg, lambda_consist=0.5))
+    run_config = (tmp_path / "run_config.json").read_text()
+    banks = sorted(p.name for p in tmp_path.glob("spectral_bank_*.npz"))
     with pytest.raises(ArvlaError, match="lambda_consist"):
         _train(tmp_path, 8, spin=other)
+    # refused before anything is written: the run's config and its bank cache are as they were
+    assert (tmp_path / "run_config.json").read_text() == run_config
+    assert sorted(p.name for p in tmp_path.glob("spectral_bank_*.npz")) == banks

@@ -1,19 +1,103 @@
-"""Training: the jitted step learns, checkpoints resume where they stopped, a changed config is refused."""
+"""Training: the one loop resumes bit-for-bit, the jitted step learns, checkpoints resume where
+they stopped, a changed config is refused and leaves the run as it was."""
 
 import dataclasses
 import json
+import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from arvla_jax import checkpoint as ckpt_lib
+from arvla_jax import optim
 from arvla_jax.data import Episode
 from envs.errors import ArvlaError
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ARVLATConfig
-from arvla_jax.train import TrainConfig, load_policy, train
+from arvla_jax.train import CheckpointSpec, LogSpec, TrainConfig, load_policy, restore, train, train_loop
 
 CFG = dataclasses.replace(ARVLATConfig.tiny(), image_size=16, conv_channels=(8, 8), vision_dim=16, d_model=32,
                           n_heads=2, n_layers=1, vision_pool="spatial_softmax")
+
+
+def _toy_step(optimizer):
+    """A pure-JAX step (no env, compiles in well under a second): noisy regression of w on a target."""
+
+    @jax.jit
+    def step(params, opt_state, target, key):
+        noise = jax.random.normal(key, target.shape)
+
+        def loss(p):
+            return jnp.mean((p["w"] - target - 0.1 * noise) ** 2)
+
+        value, grads = jax.value_and_grad(loss)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optim.apply_updates(params, updates), opt_state, {"loss": value, "grad_norm": optim.global_norm(grads)}
+
+    return step
+
+
+def _toy_run(directory, steps, config=None, target=(0.0, 1.0, 2.0)):
+    os.makedirs(directory, exist_ok=True)
+    optimizer = optim.adamw(0.1, weight_decay=0.01)
+    params = {"w": jnp.zeros(3)}
+    ckpt = CheckpointSpec(os.path.join(directory, "ckpt"), config or {"toy": 1}, {"note": "toy"}, every=2)
+    log = LogSpec(2, os.path.join(directory, "log.jsonl"), bar=None)
+    key = jax.random.PRNGKey(7)
+    state = restore(ckpt, params, optimizer.init(params))
+    return train_loop(_toy_step(optimizer), state, (jnp.asarray(target, jnp.float32),), steps=steps,
+                      key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=False)
+
+
+def _log_lines(directory):
+    return [json.loads(line) for line in open(os.path.join(directory, "log.jsonl"))]
+
+
+def _same_bits(a, b):
+    return all(jax.tree.leaves(jax.tree.map(lambda x, y: np.asarray(x).tobytes() == np.asarray(y).tobytes(), a, b)))
+
+
+def test_resumed_loop_equals_an_uninterrupted_one_bit_for_bit(tmp_path):
+    whole_dir, split_dir = str(tmp_path / "whole"), str(tmp_path / "split")
+    whole = _toy_run(whole_dir, 6)
+    assert whole.n_steps == 6 and whole.state.step == 6 and whole.compile_s > 0
+    first = _toy_run(split_dir, 3)
+    assert first.n_steps == 3 and ckpt_lib.latest_step(os.path.join(split_dir, "ckpt")) == 3  # the last step is saved
+    second = _toy_run(split_dir, 6)
+    assert second.n_steps == 3 and second.state.step == 6
+    assert _same_bits(whole.state.params, second.state.params)
+    assert _same_bits(whole.state.opt_state, second.state.opt_state)
+    assert whole.final == second.final and set(whole.final) == {"loss", "grad_norm"}
+    assert [r["step"] for r in _log_lines(whole_dir)] == [2, 4, 6]
+    assert [r["step"] for r in _log_lines(split_dir)] == [2, 3, 4, 6]
+    assert _log_lines(whole_dir)[1:] == [r for r in _log_lines(split_dir) if r["step"] in (4, 6)]
+    _, params, _, config, extras = ckpt_lib.load_checkpoint(os.path.join(split_dir, "ckpt"))
+    assert config == {"toy": 1} and extras == {"note": "toy"} and _same_bits(params, whole.state.params)
+    # Nothing left to do: no compile, no step, no file touched.
+    done = _toy_run(split_dir, 6)
+    assert (done.n_steps, done.final, done.compile_s, done.wall_s) == (0, {}, 0.0, 0.0)
+    assert done.samples_per_s(8) is None and _same_bits(done.state.params, whole.state.params)
+    assert [r["step"] for r in _log_lines(split_dir)] == [2, 3, 4, 6]
+
+
+def test_loop_refuses_another_config_before_writing(tmp_path):
+    run = str(tmp_path)
+    _toy_run(run, 4)
+    steps, log = ckpt_lib.all_steps(os.path.join(run, "ckpt")), open(os.path.join(run, "log.jsonl")).read()
+    with pytest.raises(ArvlaError, match="toy"):
+        _toy_run(run, 8, config={"toy": 2})
+    assert ckpt_lib.all_steps(os.path.join(run, "ckpt")) == steps
+    assert open(os.path.join(run, "log.jsonl")).read() == log
+
+
+def test_loop_stops_on_a_non_finite_loss_after_logging_it(tmp_path):
+    run = str(tmp_path)
+    with pytest.raises(FloatingPointError, match="training diverged at step 2"):
+        _toy_run(run, 6, target=(0.0, float("nan"), 2.0))
+    assert [r["step"] for r in _log_lines(run)] == [2] and not np.isfinite(_log_lines(run)[0]["loss"])
+    assert ckpt_lib.latest_step(os.path.join(run, "ckpt")) is None  # a diverged state is never saved
 
 
 def _episodes(n=3, T=12, seed=0):
@@ -48,12 +132,21 @@ def test_train_logs_checkpoints_and_resumes(tmp_path):
     log = [json.loads(line) for line in open(second["log"])]
     assert [r["step"] for r in log] == [5, 10, 15, 20]
     assert np.isfinite(second["final"]["loss"]) and second["samples_per_s"] > 0
+    # A finished run returns at once: no step, no compile, samples_per_s None.
+    third = _train(tmp_path, 20)
+    assert third["final"] == {} and third["samples_per_s"] is None and third["compile_s"] == 0.0
+    assert [json.loads(line)["step"] for line in open(third["log"])] == [5, 10, 15, 20]
 
 
 def test_resuming_with_another_policy_config_is_refused(tmp_path):
     _train(tmp_path, 10)
+    before = {name: open(tmp_path / name).read() for name in ("run_config.json", "train_log.jsonl")}
+    steps = ckpt_lib.all_steps(tmp_path / "checkpoints")
     with pytest.raises(ArvlaError, match="d_model"):
         _train(tmp_path, 20, dataclasses.replace(CFG, d_model=64))
+    # The refused run left everything as it was: its config file, its log, its checkpoints.
+    assert {name: open(tmp_path / name).read() for name in before} == before
+    assert ckpt_lib.all_steps(tmp_path / "checkpoints") == steps
 
 
 def test_six_joint_policy_trains_on_joint_proprio(tmp_path):

@@ -33,9 +33,12 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import spectral
-from arvla_jax.data import make_windowed_dataset, sample_batch
-from envs.errors import ArvlaError
+from arvla_jax import spin_train
+from arvla_jax.data import sample_batch
 from arvla_jax.evaluate import make_evaluator
+from arvla_jax.train import (CheckpointSpec, LogSpec, TrainState, load_policy, make_optimizer, prepare_dataset, restore,
+                             run_config, train_loop)
+from envs.errors import ArvlaError
 from envs.fileio import write_json
 
 # (key, Table 2 label, lambdas set to 0)
@@ -73,74 +76,48 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     all ablation rows and seeds in the time of a few. The stacked state checkpoints under
     `run_dir/stacked/` (interrupt and rerun to resume); at the end every run is saved as an
     ordinary SpinVLA run directory `run_dir/<row>/seed<k>/` that `arvla eval` opens."""
-    from tqdm import tqdm
-
-    from arvla_jax import spin_train
-    from arvla_jax.train import _spin_setup, action_passthrough, make_optimizer, run_config
-
     all_on = row_config(spin, ())
-    stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in episodes], 0),
-                                      passthrough=action_passthrough(policy_cfg))
-    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames)
-    ds = jax.device_put(ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions))))
-    text_emb, reg, bank = _spin_setup(all_on, episodes, stats, instructions, encoder, run_dir,
-                                      jax.random.PRNGKey(train_cfg.seed))
-    weights = jnp.asarray(np.stack([spin_train.weights_of(row_config(spin, z).reg) for _, _, z in runs]))  # [R, 3]
+    ds, stats = prepare_dataset(episodes, policy_cfg)
     seeds = [seed for _, seed, _ in runs]
     init_keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s), 3)[1] for s in seeds])  # as train() draws them
-    step_keys = jnp.stack([jax.random.PRNGKey(1000 + 7919 * i + s) for i, s in enumerate(seeds)])
+    step_keys = jnp.stack([jax.random.PRNGKey(1000 + 7919 * i + s) for i, s in enumerate(seeds)])  # [R, 2]
     optimizer = make_optimizer(train_cfg)
     params = jax.vmap(lambda k: spin_train.init_params(k, policy_cfg, all_on))(init_keys)
-    opt_state = jax.vmap(optimizer.init)(params)
     config = {"runs": [[k, s] for k, s, _ in runs], "policy": dataclasses.asdict(policy_cfg),
               "spinvla": dataclasses.asdict(spin), "task": task_name}
-    ckpt_dir = os.path.join(run_dir, "stacked")
-    start = 0
-    if ckpt_lib.latest_step(ckpt_dir) is not None:
-        start, params, opt_state, _, _ = ckpt_lib.load_checkpoint(
-            ckpt_dir, expected_config=config, params_template=params, opt_state_template=opt_state)
-        print(f"resuming the stacked ablation runs from step {start}")
+    ckpt = CheckpointSpec(os.path.join(run_dir, "stacked"), config, every=train_cfg.ckpt_every,
+                          resume_message="resuming the stacked ablation runs from step {step}")
+    state = restore(ckpt, params, jax.vmap(optimizer.init)(params))
+    text_emb, reg, bank = spin_train.prepare_inputs(all_on, episodes, stats, instructions, encoder,
+                                                    key=jax.random.PRNGKey(train_cfg.seed), cache_dir=run_dir)
+    weights = jnp.asarray(np.stack([spin_train.weights_of(row_config(spin, z).reg) for _, _, z in runs]))  # [R, 3]
     step = spin_train.make_spin_train_step(policy_cfg, all_on, optimizer, train_cfg.batch_size)
     reg_axes = reg._replace(**{f: None for f in reg._fields if f != "weights"}, weights=0)
     vstep = jax.jit(jax.vmap(step, in_axes=(0, 0, None, None, reg_axes, 0)))
-    t0 = time.perf_counter()
-    compiled = vstep.lower(params, opt_state, ds, text_emb, reg._replace(weights=weights), step_keys).compile()
-    compile_s = time.perf_counter() - t0
-    vreg = reg._replace(weights=weights)
-    log_path = os.path.join(run_dir, "stacked_train_log.jsonl")
-    bar = tqdm(range(start, train_cfg.steps), desc=f"train {len(runs)} runs", unit="step", disable=not progress,
-               initial=start, total=train_cfg.steps, mininterval=2.0)
-    t0, n_timed, metrics = time.perf_counter(), 0, None
-    with open(log_path, "a") as log:
-        for i in bar:
-            keys = jax.vmap(lambda k: jax.random.fold_in(k, i))(step_keys)
-            params, opt_state, metrics = compiled(params, opt_state, ds, text_emb, vreg, keys)
-            n_timed += 1
-            if (i + 1) % train_cfg.log_every == 0 or i + 1 == train_cfg.steps:
-                m = {k: np.asarray(v).tolist() for k, v in jax.device_get(metrics).items()}
-                if not np.all(np.isfinite(m["loss"])):
-                    raise FloatingPointError(f"training diverged at step {i + 1}: losses {m['loss']}")
-                bar.set_postfix(loss=f"{float(np.mean(m['loss'])):.4f}")
-                log.write(json.dumps({"step": i + 1, **m}) + "\n")
-                log.flush()
-            if (i + 1) % train_cfg.ckpt_every == 0 or i + 1 == train_cfg.steps:
-                ckpt_lib.save_checkpoint(ckpt_dir, i + 1, params=params, opt_state=opt_state, config=config)
-    jax.block_until_ready(params)
-    wall = time.perf_counter() - t0
-    bar.close()
+    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "stacked_train_log.jsonl"), bar=f"train {len(runs)} runs")
+    out = train_loop(vstep, state, (ds, text_emb, reg._replace(weights=weights)), steps=train_cfg.steps,
+                     key_for=lambda s: jax.vmap(lambda k: jax.random.fold_in(k, s))(step_keys), log=log, ckpt=ckpt,
+                     progress=progress)
     extras = {"action_stats": norm_lib.to_dict(stats), "instructions": list(instructions)}
+    _export_runs(run_dir, out.state, runs, spin=spin, policy_cfg=policy_cfg, train_cfg=train_cfg,
+                 task_name=task_name, encoder_name=encoder.name, extras=extras)
+    return {"runs": len(runs), "runs_order": [[k, s] for k, s, _ in runs], "steps": train_cfg.steps,
+            "compile_s": out.compile_s, "train_wall_s": out.wall_s,
+            "samples_per_s": out.samples_per_s(train_cfg.batch_size * len(runs)),
+            "bank_k_star": int(bank.k_star), "log": log.path}
+
+
+def _export_runs(run_dir: str, state: TrainState, runs, *, spin, policy_cfg, train_cfg, task_name: str,
+                 encoder_name: str, extras: dict) -> None:
+    """Every stacked run as an ordinary SpinVLA run directory `run_dir/<row>/seed<k>/`."""
     for r, (key, seed, zeroed) in enumerate(runs):
         rdir = os.path.join(run_dir, key, f"seed{seed}")
-        cfg = row_config(spin, zeroed)
-        run_cfg = run_config(policy_cfg, [task_name], encoder.name, cfg)
+        run_cfg = run_config(policy_cfg, [task_name], encoder_name, row_config(spin, zeroed))
         write_json(os.path.join(rdir, "run_config.json"),
                    {**run_cfg, "train": dataclasses.asdict(dataclasses.replace(train_cfg, seed=seed))})
-        one = jax.tree.map(lambda x: x[r], (params, opt_state))
-        ckpt_lib.save_checkpoint(os.path.join(rdir, "checkpoints"), train_cfg.steps, params=one[0],
-                                 opt_state=one[1], config=run_cfg, extras=extras)
-    return {"runs": len(runs), "runs_order": [[k, s] for k, s, _ in runs], "steps": train_cfg.steps, "compile_s": compile_s, "train_wall_s": wall,
-            "samples_per_s": n_timed * train_cfg.batch_size * len(runs) / wall if n_timed else None,
-            "bank_k_star": int(bank.k_star), "log": log_path}
+        params, opt_state = jax.tree.map(lambda x: x[r], (state.params, state.opt_state))
+        ckpt_lib.save_checkpoint(os.path.join(rdir, "checkpoints"), train_cfg.steps, params=params,
+                                 opt_state=opt_state, config=run_cfg, extras=extras)
 
 
 def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, seeds=(0, 1, 2),
@@ -148,8 +125,6 @@ def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, se
                  eval_seed: int = 0, progress: bool = True) -> dict:
     """Train (all runs stacked, `train_stacked`) and evaluate every (row, seed); returns the
     results, the Table 2 markdown and timings."""
-    from arvla_jax.train import load_policy
-
     rows = ABLATION_ROWS if rows is None else tuple(r for r in ABLATION_ROWS if r[0] in rows)
     if not rows:
         raise ArvlaError(f"no ablation rows selected; valid rows: {', '.join(r[0] for r in ABLATION_ROWS)}")
@@ -244,48 +219,49 @@ def _adapt_optimizer(cfg: AdaptConfig, projector_fn=None) -> optim.GradientTrans
     return optim.chain(*parts)
 
 
-def fine_tune_lora(base_params, stats, episodes, lang_emb, *, policy_cfg, lora_cfg, adapt_cfg: AdaptConfig,
-                   projector_fn=None, seed: int = 0):
-    """LoRA on `episodes` (BC loss, base action normalisation), frozen base: -> (lora params, losses)."""
-    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames)
-    ds = jax.device_put(ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions))))
-    key = jax.random.PRNGKey(seed)
-    key, init_key = jax.random.split(key)
-    lora_params = lora_lib.lora_init(init_key, base_params, lora_cfg)
-    tx = _adapt_optimizer(adapt_cfg, projector_fn)
-    opt_state = tx.init(lora_params)
+def _lora_step(ds, base_params, lang_emb, *, policy_cfg, lora_cfg, optimizer, batch_size: int):
+    """`step(lora_params, opt_state, key) -> (lora_params, opt_state, {"loss"})`, jitted; the frozen
+    base, the dataset and the instruction embedding are closed over."""
     loss_fn = lora_lib.make_lora_loss(policy_lib.loss_fn, lora_cfg)
 
     @jax.jit
     def step(lora_params, opt_state, key):
         k_batch, k_drop = jax.random.split(key)
-        batch = sample_batch(ds, k_batch, adapt_cfg.batch_size)
-        lang = jnp.broadcast_to(lang_emb, (adapt_cfg.batch_size, lang_emb.shape[-1]))
+        batch = sample_batch(ds, k_batch, batch_size)
+        lang = jnp.broadcast_to(lang_emb, (batch_size, lang_emb.shape[-1]))
 
         def loss(lp):
             return loss_fn(lp, base_params, policy_cfg, batch["images"], batch["proprio"], lang, batch["actions"],
                            lora_key=k_drop)
 
         (value, _), grads = jax.value_and_grad(loss, has_aux=True)(lora_params)
-        updates, opt_state = tx.update(grads, opt_state, lora_params)
-        return optim.apply_updates(lora_params, updates), opt_state, value
+        updates, opt_state = optimizer.update(grads, opt_state, lora_params)
+        return optim.apply_updates(lora_params, updates), opt_state, {"loss": value}
 
+    return step
+
+
+def fine_tune_lora(base_params, stats, episodes, lang_emb, *, policy_cfg, lora_cfg, adapt_cfg: AdaptConfig,
+                   projector_fn=None, seed: int = 0):
+    """LoRA on `episodes` (BC loss, base action normalisation), frozen base: -> (lora params, losses),
+    the loss every 50 steps and at the last."""
+    ds, _ = prepare_dataset(episodes, policy_cfg, stats=stats)
+    key, init_key = jax.random.split(jax.random.PRNGKey(seed))
+    lora_params = lora_lib.lora_init(init_key, base_params, lora_cfg)
+    tx = _adapt_optimizer(adapt_cfg, projector_fn)
+    step = _lora_step(ds, base_params, lang_emb, policy_cfg=policy_cfg, lora_cfg=lora_cfg, optimizer=tx,
+                      batch_size=adapt_cfg.batch_size)
     losses = []
-    for i in range(adapt_cfg.steps):  # host loop over one jitted step
-        lora_params, opt_state, value = step(lora_params, opt_state, jax.random.fold_in(key, i))
-        if (i + 1) % 50 == 0 or i + 1 == adapt_cfg.steps:
-            losses.append(float(value))
-            if not np.isfinite(losses[-1]):
-                raise FloatingPointError(f"LoRA fine-tuning diverged at step {i + 1}: loss {losses[-1]}")
-    return lora_params, losses
+    log = LogSpec(50, bar=None, on_log=lambda _, m: losses.append(m["loss"]), name="LoRA fine-tuning")
+    out = train_loop(step, TrainState(0, lora_params, tx.init(lora_params)), (), steps=adapt_cfg.steps,
+                     key_for=lambda i: jax.random.fold_in(key, i), log=log, progress=False)
+    return out.state.params, losses
 
 
 def run_adaptation(run_dir: str, env, base_run: str, base_episodes, target_episodes, *, policy_cfg,
                    adapt_cfg: AdaptConfig, lora_cfg, encoder, condition: str, seeds=(0, 1, 2),
                    n_episodes: int = 50, eval_seed: int = 0) -> dict:
     """Plain vs spectral LoRA from `base_run`'s policy on demos under `condition`; see the module doc."""
-    from arvla_jax.train import load_policy
-
     base_params, stats, _, _ = load_policy(base_run, policy_cfg)
     lora_cfg = dataclasses.replace(lora_cfg, action_head=True)  # both variants adapt the head; one projects it
     base_actions = [np.asarray(norm_lib.normalize(stats, jnp.asarray(e.actions, jnp.float32))) for e in base_episodes]
