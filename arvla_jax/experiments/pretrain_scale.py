@@ -39,7 +39,6 @@ import dataclasses
 import json
 import math
 import os
-import time
 
 import jax
 import jax.numpy as jnp
@@ -51,6 +50,8 @@ from arvla_jax import policy as policy_lib
 from arvla_jax.agents import policy_agent
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.experiments import so101_collect
+from arvla_jax.train import CheckpointSpec, LogSpec, TrainConfig, TrainState, make_optimizer, make_train_step
+from arvla_jax.train import prepare_dataset, train_loop
 from envs import rollout as rollout_lib
 from envs.env import camera_key
 from envs.errors import ArvlaError
@@ -188,11 +189,9 @@ def subset_indices(n: int, fraction: float, seed: int, task_index: int) -> np.nd
 
 def fit(run_dir: str, episodes, instructions, task_ids, *, policy_cfg, steps: int, cfg: PretrainScaleConfig,
         encoder, init_params=None, progress: bool = True) -> dict:
-    """Behaviour cloning on `episodes` (host loop over jitted steps), from `init_params` or a
-    random init; skipped when `run_dir` holds a checkpoint at `steps`. Returns params, stats."""
-    from arvla_jax.data import make_windowed_dataset
-    from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
-
+    """Behaviour cloning on `episodes` (`train.train_loop`), from `init_params` or a random init;
+    skipped when `run_dir` holds a checkpoint at `steps` (any other step is not resumed: the run
+    starts over). Returns params, stats."""
     ckpt_dir = os.path.join(run_dir, "checkpoints")
     config = {"policy": dataclasses.asdict(policy_cfg), "steps": steps, "encoder": encoder.name,
               "instructions": list(instructions)}
@@ -202,30 +201,21 @@ def fit(run_dir: str, episodes, instructions, task_ids, *, policy_cfg, steps: in
         return {"params": params, "stats": norm_lib.from_dict(extras["action_stats"]), "skipped": True}
     train_cfg = TrainConfig(steps=steps, batch_size=cfg.batch_size, learning_rate=cfg.learning_rate,
                             warmup_steps=min(500, max(1, steps // 10)), seed=cfg.seed)
-    actions = np.concatenate([e.actions for e in episodes], 0)
-    stats = norm_lib.fit_action_stats(actions, passthrough=())
-    ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio="joints")
-    ds = jax.device_put(ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions))))
+    ds, stats = prepare_dataset(episodes, policy_cfg, task_ids=task_ids, proprio="joints")  # 6-D: no passthrough
     lang_table = jnp.asarray(encoder.encode(list(instructions)), jnp.float32)
     optimizer = make_optimizer(train_cfg)
     params = template if init_params is None else init_params
-    opt_state = optimizer.init(params)
-    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
     key = jax.random.PRNGKey(cfg.seed + 1)
-    t0 = time.perf_counter()
-    loss = float("nan")
-    for step in range(steps):  # host loop over jitted steps (logs, interruptible)
-        params, opt_state, metrics = step_fn(params, opt_state, ds, lang_table, jax.random.fold_in(key, step))
-        if progress and ((step + 1) % 500 == 0 or step + 1 == steps):
-            loss = float(metrics["loss"])
-            print(f"  {os.path.basename(run_dir)} step {step + 1}/{steps} loss {loss:.4f}", flush=True)
-    loss = float(metrics["loss"])
-    if not np.isfinite(loss):
-        raise FloatingPointError(f"{run_dir}: training diverged (loss {loss})")
-    ckpt_lib.save_checkpoint(ckpt_dir, steps, params=params, opt_state=opt_state, config=config,
-                             extras={"action_stats": norm_lib.to_dict(stats), "final_loss": loss})
-    return {"params": params, "stats": stats, "skipped": False, "final_loss": loss,
-            "train_wall_s": time.perf_counter() - t0}
+    name = os.path.basename(run_dir)
+    log = LogSpec(500, bar=None, name=f"{run_dir}: training",
+                  on_log=(lambda s, m: print(f"  {name} step {s}/{steps} loss {m['loss']:.4f}", flush=True))
+                  if progress else None)
+    ckpt = CheckpointSpec(ckpt_dir, config, lambda m: {"action_stats": norm_lib.to_dict(stats), "final_loss": m["loss"]})
+    out = train_loop(jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size)),
+                     TrainState(0, params, optimizer.init(params)), (ds, lang_table), steps=steps,
+                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=False)
+    return {"params": out.state.params, "stats": stats, "skipped": False, "final_loss": out.final.get("loss"),
+            "train_wall_s": out.compile_s + out.wall_s}
 
 
 # ------------------------------------------------------------------------------------ rollout
