@@ -17,7 +17,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from arvla_jax import augment, spin_train
+from arvla_jax import normalize as norm_lib
+from arvla_jax import policy as policy_lib
 from arvla_jax.presets import policy_config
+from arvla_jax.data import WindowedDataset
+from arvla_jax.evaluate import evaluate_suite, make_policy_rollout
+from arvla_jax.language import get_encoder
+from arvla_jax.regularizers import SpinVLAConfig
+from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
+from envs import render as render_lib
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.rollout import constant_agent, rollout
 
 
 def device_name() -> str:
@@ -45,19 +56,22 @@ def _batched_reset(env, n_worlds: int):
     return jax.jit(jax.vmap(env.reset_to))(idx)
 
 
-def bench_physics(task: str, backend: str, n_worlds: int, n_steps: int = 20) -> dict:
-    from envs.libero.env import EnvConfig, LiberoEnv
-
-    env = LiberoEnv(EnvConfig(task=task, backend=backend, render=False))
+def _physics_program(env, n_worlds: int, n_steps: int):
+    """(fn, args): `fn(states) -> qpos [B, nq]` after `n_steps` of a constant action in every world
+    (the physics alone: a constant agent, no clipping), and the batched reset states it starts from."""
     states = _batched_reset(env, n_worlds)
-    actions = jnp.zeros((n_worlds, 7)).at[:, 0].set(0.3).at[:, 6].set(-1.0)
+    action = jnp.zeros(7).at[0].set(0.3).at[6].set(-1.0)
 
-    def run(states):
-        def body(s, _):
-            return jax.vmap(env.step)(s, actions), None
-        return jax.lax.scan(body, states, None, length=n_steps)[0].pipeline_state.qpos
+    def world(state):
+        return rollout(env, constant_agent(action), state, n_steps, sanitize=lambda a: a).final.pipeline_state.qpos
 
-    compile_s, wall = _timeit(run, states)
+    return jax.vmap(world), (states,)
+
+
+def bench_physics(task: str, backend: str, n_worlds: int, n_steps: int = 20) -> dict:
+    env = LiberoEnv(EnvConfig(task=task, backend=backend, render=False))
+    run, args = _physics_program(env, n_worlds, n_steps)
+    compile_s, wall = _timeit(run, *args)
     n_sub = env.physics.n_substeps
     return {"bench": "physics", "backend": backend, "n_worlds": n_worlds, "compile_s": compile_s,
             "physics_steps_per_s": n_worlds * n_steps * n_sub / wall,
@@ -65,8 +79,6 @@ def bench_physics(task: str, backend: str, n_worlds: int, n_steps: int = 20) -> 
 
 
 def bench_render(task: str, n_worlds: int, image_size: int) -> dict:
-    from envs import render as render_lib
-    from envs.libero.env import EnvConfig, LiberoEnv
 
     env = LiberoEnv(EnvConfig(task=task, backend="c", render=True, image_size=image_size))
     states = _batched_reset(env, n_worlds)
@@ -84,10 +96,6 @@ def bench_render(task: str, n_worlds: int, image_size: int) -> dict:
 
 
 def bench_rollout(task: str, backend: str, n_worlds: int, image_size: int, policy: str, n_steps: int = 20) -> dict:
-    from arvla_jax import normalize as norm_lib
-    from arvla_jax import policy as policy_lib
-    from arvla_jax.evaluate import make_policy_rollout
-    from envs.libero.env import EnvConfig, LiberoEnv
 
     cfg = policy_config(policy, image_size)
     env = LiberoEnv(EnvConfig(task=task, backend=backend, render=True, image_size=image_size))
@@ -111,10 +119,6 @@ def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, pol
     budgets, both cameras rendered every step) for an ARVLAT policy: compile and run, per suite
     and in all. Without `params` the policy is freshly initialised: every world runs the whole
     fixed-length scan whatever the weights, so the time is that of a trained policy of the size."""
-    from arvla_jax import normalize as norm_lib
-    from arvla_jax import policy as policy_lib
-    from arvla_jax.evaluate import evaluate_suite
-    from arvla_jax.language import get_encoder
 
     cfg = policy_config(policy, image_size)
     if params is None:
@@ -141,9 +145,6 @@ def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, pol
 
 
 def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10) -> dict:
-    from arvla_jax import policy as policy_lib
-    from arvla_jax.data import WindowedDataset
-    from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
 
     cfg = policy_config(policy, image_size)
     n_frames = 2000
@@ -181,10 +182,6 @@ def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10
 def bench_spin_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10) -> dict:
     """The SpinVLA step (BC + InfoNCE + consistency + temporal, augmentations) on the same data as
     `bench_train`: what the regularizers cost per step."""
-    from arvla_jax import augment, spin_train
-    from arvla_jax.data import WindowedDataset
-    from arvla_jax.regularizers import SpinVLAConfig
-    from arvla_jax.train import TrainConfig, make_optimizer
 
     cfg = policy_config(policy, image_size)
     spin = spin_train.SpinTrainConfig() if policy == "default" else dataclasses.replace(

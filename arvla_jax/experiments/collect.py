@@ -9,25 +9,35 @@ and complete is skipped, and a file collected with other settings is an error, n
 
 from __future__ import annotations
 
-import json
-import math
+import dataclasses
 import os
 import time
 import zlib
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
-from arvla_jax.data import Episode, read_demo_info, write_demos
+from arvla_jax.data import Episode, write_demos
+from arvla_jax.experiments.demo_dir import (MANIFEST, RESUME_SETTINGS, open_manifest, resume_plan,  # noqa: F401
+                                            suite_demo_path, write_manifest, write_task)
 from envs.errors import ArvlaError
-from envs.fileio import atomic_write
-from envs.libero.experts import expert_init, expert_step, task_expert
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.experts import expert_agent, task_expert
+from envs.libero.suites import get_suite, suite_tasks
+from envs.perturb import render_params_for
+from envs.rollout import rollout, unit_clip, with_motion_noise
 
 SUITE_BATCH_WORLDS = 100  # worlds per sweep of `collect_suite` (each holds both cameras' frames for every step)
-MANIFEST = "manifest.json"
+
+
+def _record_demo(state, action, aux, next_state) -> dict:
+    """A demo step: the observation the expert acted on, its clean action (the label) and whether
+    the goal held after the step."""
+    return {**state.obs, "actions": aux["label"], "success": next_state.info["success"]}
 
 
 def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
@@ -49,24 +59,10 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
 
     def one_world(init_index, key, render_params, task_id):
         state = env.reset_to(init_index, render_params, task_index=task_id)
-        plan = jax.tree.map(lambda x: x[task_id], plans)
-
-        def body(carry, step_key):
-            state, est, first_success, t = carry
-            action, est = expert_step(expert_cfg, plan, state.pipeline_state, est)
-            record = {k: v for k, v in state.obs.items()}
-            record["actions"] = action
-            noise = noise_std * motion * jax.random.normal(step_key, (7,))
-            state = env.step(state, jnp.clip(action + noise, -1.0, 1.0))
-            success = state.info["success"]
-            first_success = jnp.where((first_success < 0) & success, t, first_success)
-            record["success"] = success
-            return (state, est, first_success, t + 1), record
-
-        carry0 = (state, expert_init(), jnp.int32(-1), jnp.int32(0))
-        (state, _, first_success, _), traj = jax.lax.scan(body, carry0, jax.random.split(key, max_steps))
-        traj["first_success"] = first_success
-        return traj
+        agent = with_motion_noise(expert_agent(expert_cfg, jax.tree.map(lambda x: x[task_id], plans)),
+                                  noise_std, motion)
+        traj = rollout(env, agent, state, max_steps, key=key, sanitize=unit_clip, record=_record_demo)
+        return {**traj.steps, "first_success": traj.first_success}
 
     def collect(init_indices, key, render_params=None, task_ids=None):
         keys = key if jnp.ndim(key) == 2 else jax.random.split(key, init_indices.shape[0])
@@ -119,8 +115,6 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     Worlds are launched in batches over initial-state indices (cycling the table of 50); failed
     expert episodes are dropped and counted. Returns a summary (expert success rate etc.).
     """
-    from tqdm import tqdm
-
     if n_demos < 1:
         raise ArvlaError(f"n_demos must be >= 1, got {n_demos}")
     if not env.cfg.render:
@@ -143,8 +137,6 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
         key, batch_key = jax.random.split(key)
         render_params = None
         if perturbation != "none":
-            from envs.perturb import render_params_for
-
             draws = render_params_for(env, perturbation, attempts + batch_size, perturbation_seed)
             render_params = jax.tree.map(lambda x: x[attempts:], draws)
         traj = collect(jnp.asarray(idx, jnp.int32), batch_key, render_params)
@@ -172,17 +164,6 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
 # ------------------------------------------------------------------------------------------------
 # whole suites: one file per task, one compiled program per scene, resumable
 
-# env_args a resumed file must agree with (image size and demo count are read from the file itself)
-# -> the `arvla collect` flag that sets it. The backend is recorded but not compared: C and MJX
-# step the same model, and a collection may well be resumed on another machine.
-RESUME_SETTINGS = {"image_size": "--image-size", "n_demos": "--n-demos", "expert_noise_std": "--expert-noise",
-                   "seed": "--seed", "perturbation": None, "timestep": None, "control_hz": None}
-
-
-def suite_demo_path(out_dir: str | os.PathLike, task) -> Path:
-    """Where `collect_suite` keeps the demos of `task` (a TaskSpec) in `out_dir`."""
-    return Path(out_dir) / f"{task.file_stem}_demo.hdf5"
-
 
 def _world_keys(seed: int, task_names: Sequence[str], attempts: Sequence[int]) -> jax.Array:
     """One raw key [B, 2] per (task, attempt) world, from the seed, the task's name and the attempt
@@ -193,66 +174,8 @@ def _world_keys(seed: int, task_names: Sequence[str], attempts: Sequence[int]) -
         jnp.asarray(tags), jnp.asarray(np.asarray(attempts, np.uint32)))
 
 
-def _existing_demos(path: Path, task, settings: dict) -> tuple[bool, str]:
-    """(complete, note) for the file a task would be written to: complete when it is readable and
-    holds `settings["n_demos"]` demos of this task collected with `settings`; an ArvlaError naming
-    the file and the setting when it was collected differently (resuming would mix the two)."""
-    if not path.exists():
-        return False, ""
-    try:
-        info = read_demo_info(path)
-    except ArvlaError as err:
-        return False, f"{path} is not readable ({err}); collecting {task.name} again"
-    name = info.env_args.get("task", info.problem_info.get("problem_name"))
-    if name != task.name:
-        raise ArvlaError(f"{path} holds demos of task {name!r}, not {task.name!r}; move it out of the directory")
-    found = {"image_size": info.image_shape[0] if info.image_shape[0] == info.image_shape[1] else info.image_shape,
-             "n_demos": info.n_episodes}
-    found.update({k: info.env_args[k] for k in RESUME_SETTINGS if k not in found and k in info.env_args})
-    mismatched = []
-    for key, flag in RESUME_SETTINGS.items():
-        if key not in found:
-            continue
-        have, want = found[key], settings[key]
-        same = (math.isclose(float(have), float(want), rel_tol=1e-9, abs_tol=1e-12)
-                if isinstance(have, (int, float)) and isinstance(want, (int, float)) else have == want)
-        if not same:
-            mismatched.append((key, flag, have, want))
-    if mismatched:
-        flags = " ".join(f"{flag} {have}" for _, flag, have, _ in mismatched if flag)
-        how = f"pass {flags} to resume it" if flags else "collect with the file's settings to resume it"
-        raise ArvlaError(f"{path} was collected with {', '.join(f'{k}={h!r}' for k, _, h, _ in mismatched)} but this "
-                         f"run asks for {', '.join(f'{k}={w!r}' for k, _, _, w in mismatched)}; {how}, or move the "
-                         f"file away to collect {task.name} again")
-    if info.instruction != task.instruction:
-        raise ArvlaError(f"{path} has the instruction {info.instruction!r} but task {task.name} now reads "
-                         f"{task.instruction!r}; move the file away to collect it again")
-    return True, ""
-
-
-def _read_manifest(path: Path) -> dict:
-    """The directory's manifest, or a fresh one when there is none or it is unreadable (it is a
-    record of the files, which are the truth)."""
-    try:
-        with open(path) as f:
-            manifest = json.load(f)
-        if isinstance(manifest, dict) and isinstance(manifest.get("tasks"), dict):
-            return manifest
-    except (OSError, ValueError):
-        pass
-    return {"tasks": {}, "failed": {}, "runs": []}
-
-
-def _write_manifest(path: Path, manifest: dict) -> None:
-    with atomic_write(path) as tmp:
-        with open(tmp, "w") as f:
-            json.dump(manifest, f, indent=2)
-
-
 def _suite_tasks(suites: Sequence[str], only: Sequence[str] | None) -> list[tuple]:
     """[(suite, scene, [TaskSpec...])] in LIBERO's order, restricted to the task names `only`."""
-    from envs.libero.suites import get_suite, suite_tasks
-
     groups, every = [], []
     for suite in suites:
         for scene in get_suite(suite).scenes:
@@ -266,6 +189,159 @@ def _suite_tasks(suites: Sequence[str], only: Sequence[str] | None) -> list[tupl
                              f"valid tasks: {', '.join(every)}")
         groups = [(su, sc, [t for t in tasks if t.name in only]) for su, sc, tasks in groups]
     return [g for g in groups if g[2]]
+
+
+@dataclasses.dataclass
+class _TaskProgress:
+    """Host-side bookkeeping of one task during `collect_suite`."""
+
+    task: Any  # the TaskSpec
+    episodes: list = dataclasses.field(default_factory=list)  # its successful demos so far, in attempt order
+    next_attempt: int = 0  # attempts handed out to worlds
+    attempts: int = 0  # attempts run
+    successes: int = 0
+    wall_s: float = 0.0  # its share of the batches' wall time
+    state: str = "active"  # -> "done" | "failed"
+
+
+@dataclasses.dataclass
+class _SuiteRun:
+    """What one `collect_suite` call shares across its scenes: the settings, the manifest and this
+    run's record in it (`manifest["runs"][-1]`), the progress bar."""
+
+    out_dir: Path
+    n_demos: int
+    seed: int
+    settings: dict
+    manifest: dict
+    record: dict
+    device: str
+    bar: Any
+    progress: bool
+    t_start: float = dataclasses.field(default_factory=time.perf_counter)
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.out_dir / MANIFEST
+
+    def save_manifest(self) -> None:
+        write_manifest(self.manifest_path, self.manifest)
+
+
+def _parse_suites(suites: str | Sequence[str]) -> list[str]:
+    """A suite name, a comma list or a sequence -> the distinct names, in order."""
+    suites = [s.strip() for s in suites.split(",") if s.strip()] if isinstance(suites, str) else list(suites)
+    suites = list(dict.fromkeys(suites))
+    if not suites:
+        raise ArvlaError("no suite given; name one or more of: libero_spatial, libero_object, libero_goal, libero_10")
+    return suites
+
+
+def _round_worlds(progress: list[_TaskProgress], n_demos: int, budget: int, n_worlds: int) -> list[tuple[int, int]]:
+    """The (task index, attempt) worlds of one round: each active task one attempt per missing
+    demo, task-major and attempts in order (a task completes as early as it can); the last batch's
+    spare worlds go to further attempts of the active tasks, round robin, within their budget."""
+    active = [k for k, t in enumerate(progress) if t.state == "active"]
+    worlds = []
+    for k in active:
+        t = progress[k]
+        m = min(n_demos - len(t.episodes), budget - t.next_attempt)
+        worlds += [(k, t.next_attempt + j) for j in range(m)]
+        t.next_attempt += m
+    spare = -len(worlds) % n_worlds
+    while spare:
+        takers = [k for k in active if progress[k].next_attempt < budget][:spare]
+        if not takers:
+            break
+        worlds += [(k, progress[k].next_attempt) for k in takers]
+        for k in takers:
+            progress[k].next_attempt += 1
+        spare -= len(takers)
+    return worlds
+
+
+def _take_batch(traj: dict, chunk: list[tuple[int, int]], progress: list[_TaskProgress], n_demos: int,
+                share_s: float) -> int:
+    """Books a batch's worlds (host-side trajectory `traj`, world b = `chunk[b]`) into `progress`;
+    returns how many demos were kept."""
+    kept = 0
+    for b, (k, _) in enumerate(chunk):
+        ep = _world_episode(traj, b)
+        t = progress[k]
+        t.attempts += 1
+        t.wall_s += share_s
+        if ep is None:
+            continue
+        t.successes += 1
+        if t.state == "active" and len(t.episodes) < n_demos:
+            t.episodes.append(ep)
+            kept += 1
+    return kept
+
+
+def _finish_task(run: _SuiteRun, env, t: _TaskProgress, *, suite: str, max_steps: int) -> None:
+    """Writes a task's complete file, then the manifest."""
+    t.state = "done"
+    row = write_task(run.out_dir, env, t.task, t.episodes, run.settings, suite=suite, max_steps=max_steps,
+                      attempts=t.attempts, successes=t.successes, wall_s=t.wall_s, device=run.device)
+    t.episodes = []
+    run.manifest["tasks"][t.task.name] = row
+    run.manifest["failed"].pop(t.task.name, None)
+    run.record["collected"].append(t.task.name)
+    run.record["wall_s"] = time.perf_counter() - run.t_start
+    run.save_manifest()
+    if run.progress:
+        run.bar.write(f"{t.task.name}: {run.n_demos} demos (expert {t.successes}/{t.attempts}, "
+                      f"mean {row['mean_length']:.0f} steps) -> {row['file']}")
+
+
+def _fail_task(run: _SuiteRun, t: _TaskProgress, *, suite: str, scene: str) -> None:
+    t.state = "failed"
+    t.episodes = []
+    run.manifest["failed"][t.task.name] = {"suite": suite, "scene": scene, "demos": run.n_demos,
+                                           "expert_attempts": t.attempts, "expert_successes": t.successes}
+    run.record["failed"].append(t.task.name)
+    run.save_manifest()
+
+
+def _collect_scene(run: _SuiteRun, suite: str, scene: str, todo: list, *, backend: str, image_size: int,
+                   batch_worlds: int, noise_std: float, max_steps: int | None,
+                   max_attempts: int | None) -> list[_TaskProgress]:
+    """Collects the tasks `todo` of one scene with ONE compiled program (host loop over rounds and
+    batches of `n_worlds` worlds); returns their bookkeeping."""
+    n_demos, seed = run.n_demos, run.seed
+    env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in todo), backend=backend, image_size=image_size,
+                              render=True))
+    steps = max_steps or max(t.max_steps for t in todo)
+    n_init = int(env.task_init_qpos.shape[1])
+    budget = max_attempts or 4 * n_demos + n_init
+    n_worlds = min(batch_worlds, len(todo) * n_demos)
+    collect = jax.jit(make_collect_fn(env, steps, noise_std))
+    compiled = None
+    progress = [_TaskProgress(task) for task in todo]
+    while any(t.state == "active" for t in progress):
+        worlds = _round_worlds(progress, n_demos, budget, n_worlds)
+        for start in range(0, len(worlds), n_worlds):
+            chunk = worlds[start:start + n_worlds]
+            padded = chunk + [chunk[-1]] * (n_worlds - len(chunk))
+            task_ids = jnp.asarray([k for k, _ in padded], jnp.int32)
+            init_idx = jnp.asarray([(seed + a) % n_init for _, a in padded], jnp.int32)
+            keys = _world_keys(seed, [todo[k].name for k, _ in padded], [a for _, a in padded])
+            if compiled is None:
+                t0 = time.perf_counter()
+                compiled = collect.lower(init_idx, keys, None, task_ids).compile()
+                run.record["compile_s"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            traj = jax.device_get(compiled(init_idx, keys, None, task_ids))
+            run.bar.update(_take_batch(traj, chunk, progress, n_demos, (time.perf_counter() - t0) / len(chunk)))
+            del traj
+            for k in {k for k, _ in chunk}:
+                if progress[k].state == "active" and len(progress[k].episodes) == n_demos:
+                    _finish_task(run, env, progress[k], suite=suite, max_steps=steps)
+        for t in progress:
+            if t.state == "active" and t.next_attempt >= budget:
+                _fail_task(run, t, suite=suite, scene=scene)
+    return progress
 
 
 def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_demos: int = 50, *,
@@ -293,14 +369,7 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     (`RESUME_SETTINGS`, the task or its instruction) is an ArvlaError naming it and the setting.
     `tasks` restricts the run to some of the suites' task names. Returns a summary dict.
     """
-    from tqdm import tqdm
-
-    from envs.libero.env import EnvConfig, LiberoEnv
-
-    suites = [s.strip() for s in suites.split(",") if s.strip()] if isinstance(suites, str) else list(suites)
-    suites = list(dict.fromkeys(suites))
-    if not suites:
-        raise ArvlaError("no suite given; name one or more of: libero_spatial, libero_object, libero_goal, libero_10")
+    suites = _parse_suites(suites)
     if n_demos < 1:
         raise ArvlaError(f"n_demos must be >= 1, got {n_demos}")
     if batch_worlds < 1:
@@ -313,155 +382,50 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     settings = {"image_size": int(image_size), "n_demos": int(n_demos), "expert_noise_std": float(noise_std),
                 "seed": int(seed), "perturbation": "none", "timestep": defaults.timestep,
                 "control_hz": defaults.control_hz}
-
-    todo_groups, skipped = [], []
-    for suite, scene, scene_tasks in groups:  # check every existing file before collecting anything
-        todo = []
-        for task in scene_tasks:
-            complete, note = _existing_demos(suite_demo_path(out_dir, task), task, settings)
-            if note and progress:
-                print(note, flush=True)
-            (skipped if complete else todo).append(task)
-        if todo:
-            todo_groups.append((suite, scene, todo))
+    todo_groups, skipped = resume_plan(groups, out_dir, settings, progress)
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    manifest_path = out_dir / MANIFEST
-    manifest = _read_manifest(manifest_path)
-    manifest.setdefault("failed", {})
-    manifest.setdefault("runs", [])
-    manifest["settings"] = settings
-    manifest["suites"] = sorted(set(manifest.get("suites", [])) | set(suites))
-    for task in skipped:
-        if task.name not in manifest["tasks"]:  # complete file from an interrupted or older run
-            manifest["tasks"][task.name] = {"file": suite_demo_path(out_dir, task).name, "suite": task.suite,
-                                            "scene": task.scene, "instruction": task.instruction,
-                                            "n_demos": n_demos, "expert_attempts": None}
     device = str(jax.devices()[0].device_kind)
-    run = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "suites": suites, "collected": [],
-           "skipped": [t.name for t in skipped], "failed": [], "device": device, "backend": backend,
-           "batch_worlds": batch_worlds, "compile_s": 0.0, "wall_s": 0.0}
-    manifest["runs"].append(run)
-    _write_manifest(manifest_path, manifest)
+    record = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "suites": suites, "collected": [],
+              "skipped": [t.name for t in skipped], "failed": [], "device": device, "backend": backend,
+              "batch_worlds": batch_worlds, "compile_s": 0.0, "wall_s": 0.0}
+    manifest = open_manifest(out_dir, suites, settings, skipped, n_demos, record)
     if skipped and progress:
         print(f"already collected, skipped: {', '.join(t.name for t in skipped)}", flush=True)
 
-    t_start = time.perf_counter()
     n_todo = sum(len(todo) for _, _, todo in todo_groups)
     bar = tqdm(total=n_todo * n_demos, desc="collect", unit="demo", disable=not progress or not n_todo,
                mininterval=2.0)
+    run = _SuiteRun(out_dir, n_demos, seed, settings, manifest, record, device, bar, progress)
     attempts_total = successes_total = 0
     failed: list[str] = []
-    for suite, scene, todo in todo_groups:
+    for suite, scene, todo in todo_groups:  # host loop: one compiled program per scene
         bar.set_postfix_str(scene)
-        env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in todo), backend=backend, image_size=image_size,
-                                  render=True))
-        steps = max_steps or max(t.max_steps for t in todo)
-        n_init = int(env.task_init_qpos.shape[1])
-        budget = max_attempts or 4 * n_demos + n_init
-        n_worlds = min(batch_worlds, len(todo) * n_demos)
-        collect = jax.jit(make_collect_fn(env, steps, noise_std))
-        compiled = None
-        names = [t.name for t in todo]
-        episodes = [[] for _ in todo]
-        next_attempt, attempts, successes, wall = [0] * len(todo), [0] * len(todo), [0] * len(todo), [0.0] * len(todo)
-        state = ["active"] * len(todo)  # -> "done" | "failed"
-        while "active" in state:
-            active = [k for k, s in enumerate(state) if s == "active"]
-            worlds = []
-            for k in active:  # task-major, attempts in order: a task completes as early as it can
-                m = min(n_demos - len(episodes[k]), budget - next_attempt[k])
-                worlds += [(k, next_attempt[k] + j) for j in range(m)]
-                next_attempt[k] += m
-            spare = -len(worlds) % n_worlds
-            while spare:  # the last batch's spare worlds: further attempts, round robin
-                takers = [k for k in active if next_attempt[k] < budget][:spare]
-                if not takers:
-                    break
-                worlds += [(k, next_attempt[k]) for k in takers]
-                for k in takers:
-                    next_attempt[k] += 1
-                spare -= len(takers)
-            for start in range(0, len(worlds), n_worlds):
-                chunk = worlds[start:start + n_worlds]
-                padded = chunk + [chunk[-1]] * (n_worlds - len(chunk))
-                task_ids = jnp.asarray([k for k, _ in padded], jnp.int32)
-                init_idx = jnp.asarray([(seed + a) % n_init for _, a in padded], jnp.int32)
-                keys = _world_keys(seed, [names[k] for k, _ in padded], [a for _, a in padded])
-                if compiled is None:
-                    t0 = time.perf_counter()
-                    compiled = collect.lower(init_idx, keys, None, task_ids).compile()
-                    run["compile_s"] += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                traj = jax.device_get(compiled(init_idx, keys, None, task_ids))
-                share = (time.perf_counter() - t0) / len(chunk)
-                kept = 0
-                for b, (k, _) in enumerate(chunk):
-                    ep = _world_episode(traj, b)
-                    attempts[k] += 1
-                    wall[k] += share
-                    if ep is None:
-                        continue
-                    successes[k] += 1
-                    if state[k] == "active" and len(episodes[k]) < n_demos:
-                        episodes[k].append(ep)
-                        kept += 1
-                del traj
-                bar.update(kept)
-                for k in {k for k, _ in chunk}:
-                    if state[k] == "active" and len(episodes[k]) == n_demos:
-                        state[k] = "done"
-                        row = _write_task(out_dir, env, todo[k], episodes[k], settings, suite=suite,
-                                          max_steps=steps, attempts=attempts[k], successes=successes[k],
-                                          wall_s=wall[k], device=device)
-                        episodes[k] = []
-                        manifest["tasks"][todo[k].name] = row
-                        manifest["failed"].pop(todo[k].name, None)
-                        run["collected"].append(todo[k].name)
-                        run["wall_s"] = time.perf_counter() - t_start
-                        _write_manifest(manifest_path, manifest)
-                        if progress:
-                            bar.write(f"{todo[k].name}: {n_demos} demos (expert {successes[k]}/{attempts[k]}, "
-                                      f"mean {row['mean_length']:.0f} steps) -> {row['file']}")
-            for k in active:
-                if state[k] == "active" and next_attempt[k] >= budget:
-                    state[k] = "failed"
-                    failed.append(todo[k].name)
-                    episodes[k] = []
-                    manifest["failed"][todo[k].name] = {"suite": suite, "scene": scene, "demos": n_demos,
-                                                        "expert_attempts": attempts[k],
-                                                        "expert_successes": successes[k]}
-                    run["failed"].append(todo[k].name)
-                    _write_manifest(manifest_path, manifest)
-        attempts_total += sum(attempts)
-        successes_total += sum(successes)
+        done = _collect_scene(run, suite, scene, todo, backend=backend, image_size=image_size,
+                              batch_worlds=batch_worlds, noise_std=noise_std, max_steps=max_steps,
+                              max_attempts=max_attempts)
+        failed += [t.task.name for t in done if t.state == "failed"]
+        attempts_total += sum(t.attempts for t in done)
+        successes_total += sum(t.successes for t in done)
     bar.close()
-    run["wall_s"] = time.perf_counter() - t_start
-    _write_manifest(manifest_path, manifest)
-    summary = {"out_dir": str(out_dir), "manifest": str(manifest_path), "suites": suites,
-               "collected": run["collected"], "skipped": run["skipped"], "failed": failed,
-               "n_demos": n_demos, "demos_collected": n_demos * len(run["collected"]),
-               "expert_attempts": attempts_total, "expert_successes": successes_total,
-               "expert_success_rate": successes_total / attempts_total if attempts_total else None,
-               "wall_s": run["wall_s"], "compile_s": run["compile_s"], "device": device, "backend": backend}
+    record["wall_s"] = time.perf_counter() - run.t_start
+    run.save_manifest()
+    return _suite_summary(run, suites, failed, attempts_total, successes_total, backend)
+
+
+def _suite_summary(run: _SuiteRun, suites: list[str], failed: list[str], attempts: int, successes: int,
+                   backend: str) -> dict:
+    """`collect_suite`'s return value; an ArvlaError naming the tasks the expert could not finish."""
+    record, manifest = run.record, run.manifest
+    summary = {"out_dir": str(run.out_dir), "manifest": str(run.manifest_path), "suites": suites,
+               "collected": record["collected"], "skipped": record["skipped"], "failed": failed,
+               "n_demos": run.n_demos, "demos_collected": run.n_demos * len(record["collected"]),
+               "expert_attempts": attempts, "expert_successes": successes,
+               "expert_success_rate": successes / attempts if attempts else None,
+               "wall_s": record["wall_s"], "compile_s": record["compile_s"], "device": run.device, "backend": backend}
     if failed:
         rows = "; ".join(f"{name}: {manifest['failed'][name]['expert_successes']} successes in "
                          f"{manifest['failed'][name]['expert_attempts']} attempts" for name in failed)
-        raise ArvlaError(f"the expert could not reach {n_demos} demos for {len(failed)} task(s): {rows} "
-                         f"(the other tasks' files are written; see {manifest_path})")
+        raise ArvlaError(f"the expert could not reach {run.n_demos} demos for {len(failed)} task(s): {rows} "
+                         f"(the other tasks' files are written; see {run.manifest_path})")
     return summary
-
-
-def _write_task(out_dir: Path, env, task, episodes: list[Episode], settings: dict, *, suite: str, max_steps: int,
-                attempts: int, successes: int, wall_s: float, device: str) -> dict:
-    """Writes one task's demos (atomically) and returns its manifest row."""
-    path = suite_demo_path(out_dir, task)
-    env_args = {"task": task.name, "suite": suite, "scene": task.scene, "backend": env.cfg.backend,
-                **settings, "perturbation_seed": 0, "max_steps": max_steps}
-    write_demos(path, episodes, instruction=task.instruction, env_args=env_args, problem_name=task.name)
-    lengths = [e.num_steps for e in episodes]
-    return {"file": path.name, "suite": suite, "scene": task.scene, "instruction": task.instruction,
-            "n_demos": len(episodes), "expert_attempts": attempts, "expert_successes": successes,
-            "expert_success_rate": successes / attempts, "mean_length": float(np.mean(lengths)),
-            "wall_s": wall_s, "device": device, "backend": env.cfg.backend,
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
