@@ -11,28 +11,27 @@ import jax
 import numpy as np
 import pytest
 
-from envs.libero.experts import expert_init, expert_step, task_expert
 from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.experts import expert_agent, task_expert
+from envs.rollout import rollout
 
 TASK = "libero_spatial/0"
 STEPS = 90
 
 
+def _record_physics(state, action, aux, next_state):
+    return {"xpos": next_state.pipeline_state.xpos, "qpos": next_state.pipeline_state.qpos}   # after each step
+
+
 def _trajectory(backend: str):
     env = LiberoEnv(EnvConfig(tasks=(TASK,), backend=backend, render=False))
     cfg, plans = task_expert(env)
-    plan = jax.tree.map(lambda x: x[0], plans)
+    agent = expert_agent(cfg, jax.tree.map(lambda x: x[0], plans))
 
     def run(i):
-        s = env.reset_to(i, None, task_index=0)
-
-        def body(carry, _):
-            s, e = carry
-            a, e = expert_step(cfg, plan, s.pipeline_state, e)
-            s = env.step(s, a)
-            return (s, e), (s.pipeline_state.xpos, s.pipeline_state.qpos)
-
-        return jax.lax.scan(body, (s, expert_init()), None, length=STEPS)[1]
+        state = env.reset_to(i, None, task_index=0)
+        steps = rollout(env, agent, state, STEPS, sanitize=lambda a: a, record=_record_physics).steps
+        return steps["xpos"], steps["qpos"]
 
     return env, jax.device_get(jax.jit(run)(0))
 
