@@ -8,6 +8,7 @@ MuJoCo C only (MJX compiles far too slowly on a CPU for a unit test).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -18,13 +19,17 @@ import pytest
 from mujoco import mjx
 
 from arvla_jax import cli
-from arvla_jax.evaluate import format_suite_table, make_suite_rollout
+from arvla_jax import normalize as norm_lib
+from arvla_jax import policy as policy_lib
+from arvla_jax.evaluate import evaluate_suite, format_suite_table, make_suite_rollout
 from arvla_jax.experiments import reports
+from arvla_jax.language import get_encoder
 from envs.libero import scene as scene_lib
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.suites import SCENES, SUITES, build_suite_scene, get_scene, parking_slot, suite_tasks
 from envs.libero.tasks import TASKS, get_task
 from envs.libero.tasks.base import load_init_states
+from envs.libero.tasks.paraphrases import HELD_OUT
 
 SCENE_NAMES = sorted(SCENES)
 
@@ -258,18 +263,10 @@ def test_suite_tasks_per_scene_cover_the_suite():
 
 def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path, capsys):
     """`arvla eval --suite` after loading a run: an untrained tiny policy, 3 steps, 1 episode."""
-    import dataclasses
-
-    from arvla_jax import normalize as norm_lib
-    from arvla_jax import policy as policy_lib
-    from arvla_jax.language import get_encoder
-
     cfg = dataclasses.replace(policy_lib.ARVLATConfig.tiny(), image_size=32, vision_pool="spatial_softmax")
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
     stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
                                  passthrough=np.zeros(7, bool))
-    from envs.libero.tasks.paraphrases import HELD_OUT
-
     out = reports.suite_report(str(tmp_path), ["libero_goal"], n_episodes=1, backend="c", video_episodes=1,
                                conditions=("none", "distractor", "paraphrase"), perturb_seed=0, batch_worlds=None,
                                policy=(params, stats, cfg, get_encoder("hash")), max_steps=3)
@@ -290,8 +287,6 @@ def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path,
 def test_conditions_in_one_program_match_separate_runs():
     """Worlds are independent: the in-distribution episodes give the same results alone, or batched
     with distractor worlds in padded calls of 8."""
-    from arvla_jax.evaluate import evaluate_suite
-
     alone = evaluate_suite("libero_spatial", n_episodes=1, expert=True, policy_name="expert")
     both = evaluate_suite("libero_spatial", n_episodes=1, expert=True, policy_name="expert",
                           conditions=("none", "distractor"), batch_worlds=8)
