@@ -22,12 +22,9 @@ from arvla_jax.agents import LIBERO_CAMERA_KEYS, libero_frame, policy_agent
 from envs import perturb
 from envs import rollout as rollout_lib
 from envs.errors import ArvlaError
-from envs.fileio import write_json  # noqa: F401  (re-exported: the CLI writes its reports with it)
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.experts import expert_agent, task_expert
 from envs.libero.suites import get_suite, suite_tasks
-
-CAMERA_KEYS = LIBERO_CAMERA_KEYS
 
 
 # ------------------------------------------------------------------------------------------------
@@ -90,7 +87,7 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
 
 def _record_cameras(state, action, aux, next_state) -> dict:
     """The frames the agent saw before each step (frozen after success)."""
-    return {k: state.obs[k] for k in CAMERA_KEYS}
+    return {k: state.obs[k] for k in LIBERO_CAMERA_KEYS}
 
 
 def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
@@ -121,7 +118,8 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
         result = {"success": traj.success, "length": traj.length, "nan_action": traj.nan_action,
                   "task_index": jnp.asarray(task_id, jnp.int32)}
         if cameras:  # the frames before each step, then the final one: [T+1]
-            result.update({k: jnp.concatenate([traj.steps[k], traj.final.obs[k][None]], 0) for k in CAMERA_KEYS})
+            result.update({k: jnp.concatenate([traj.steps[k], traj.final.obs[k][None]], 0)
+                           for k in LIBERO_CAMERA_KEYS})
         return result
 
     def rollout(params, stats, lang_table, task_ids, init_indices, render_params=None, init_qpos=None,
