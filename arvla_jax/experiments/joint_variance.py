@@ -16,7 +16,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from arvla_jax.demos import read_demos
 from envs.errors import ArvlaError
+from envs.fileio import atomic_write
 
 
 def resample_normalised(traj: np.ndarray, n_bins: int) -> np.ndarray:
@@ -62,8 +64,6 @@ def load_joint_states(patterns: Sequence[str]) -> tuple[list[np.ndarray], list[s
 
     Joint names come from the file's env_args ("joint_names") when present, else j0, j1, ...
     """
-    from arvla_jax.data import read_demos
-
     files = sorted({f for p in patterns for f in (glob.glob(p) or [p])})
     if not files:
         raise ArvlaError(f"no demonstration files match {list(patterns)}")
@@ -86,8 +86,6 @@ def plot(curves: Mapping[str, np.ndarray], joint_names: Sequence[str], path: str
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from envs.fileio import atomic_write
 
     fig, axes = plt.subplots(1, len(curves), figsize=(5.2 * len(curves), 3.6), sharey=True, squeeze=False)
     top = max(float(v.max()) for v in curves.values()) * 1.05 or 1.0

@@ -48,13 +48,16 @@ from arvla_jax import checkpoint as ckpt_lib
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax.agents import policy_agent
+from arvla_jax.demos import read_demos
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.experiments import so101_collect
+from arvla_jax.language import get_encoder
 from arvla_jax.train import CheckpointSpec, LogSpec, TrainConfig, TrainState, make_optimizer, make_train_step
 from arvla_jax.train import prepare_dataset, train_loop
 from envs import rollout as rollout_lib
 from envs.env import camera_key
 from envs.errors import ArvlaError
+from envs.fileio import atomic_write, write_json
 from envs.so101 import tasks as hm
 
 Z_95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
@@ -165,8 +168,6 @@ def squared_episodes(episodes, size: int):
 
 
 def load_task_demos(demo_dir: str, task: str):
-    from arvla_jax.data import read_demos
-
     path = os.path.join(demo_dir, f"{task}.hdf5")
     demos = read_demos(path)
     if demos.env_args.get("robot") != "so101" or not demos.env_args.get("rendered", True):
@@ -276,10 +277,6 @@ def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: in
 def run(demo_dir: str, out_dir: str, cfg: PretrainScaleConfig = PretrainScaleConfig(), *,
         progress: bool = True) -> dict:
     """The whole study (host loop over variants and tasks); writes JSON + markdown into `out_dir`."""
-    from envs.fileio import write_json
-    from envs.fileio import atomic_write
-    from arvla_jax.language import get_encoder
-
     policy_cfg = policy_config(cfg)
     encoder = get_encoder(cfg.encoder, dim=policy_cfg.lang_dim)
     os.makedirs(os.path.join(out_dir, "eval"), exist_ok=True)
