@@ -34,6 +34,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from brax.envs.wrappers import training as brax_training
 
+from envs import render as render_lib
 from envs.errors import ArvlaError
 
 LOW_DIM_KEYS = ("proprio", "joint_states", "ee_pos", "ee_ori", "gripper_states")
@@ -103,6 +104,15 @@ class RobotEnv(Env):
     @property
     def action_size(self) -> int:
         return self.action_spec.size
+
+    def camera_images(self, phys, render_params) -> dict:
+        """{`camera_key(c)`: uint8 [H, W, 3]} for every rendered camera (`self.render_spec`), or {}
+        with rendering off."""
+        if self.render_spec is None:
+            return {}
+        frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
+                                   phys.cam_xmat, render_params)
+        return {camera_key(cam): frames.rgb[i] for i, cam in enumerate(self.cameras)}
 
     @property
     def backend(self) -> str:

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.env import ActionSpec, RobotEnv, camera_key, observation_sizes, proprio_from_obs, wrap
+from envs.env import ActionSpec, RobotEnv, observation_sizes, proprio_from_obs, wrap
 from envs.errors import ArvlaError
 from envs import physics as phys_lib
 from envs import render as render_lib
@@ -176,13 +176,7 @@ class LiberoEnv(RobotEnv):
                 "proprio": proprio_from_obs(ee_pos, ee_ori, fingers)}
 
     def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
-        obs = self.proprio_parts(phys)
-        if self.cfg.render:
-            frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
-                                       phys.cam_xmat, render_params)
-            for i, cam in enumerate(self.cameras):
-                obs[camera_key(cam)] = frames.rgb[i]
-        return obs
+        return {**self.proprio_parts(phys), **self.camera_images(phys, render_params)}
 
 
 def make_env(cfg: EnvConfig = EnvConfig(), *, batched: bool = False, episode_length: int | None = None,

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.env import ActionSpec, RobotEnv, camera_key, observation_sizes, wrap
+from envs.env import ActionSpec, RobotEnv, observation_sizes, wrap
 from envs.errors import ArvlaError
 from envs.geometry import mat_to_quat, wxyz_to_xyzw
 from envs import physics as phys_lib
@@ -193,12 +193,7 @@ class So101Env(RobotEnv):
         obs = {"proprio": self.joint_state(phys), "joint_states": phys.qpos[jnp.asarray(self.scene.robot_qpos_adr)],
                "ee_pos": phys.site_xpos[site], "ee_ori": wxyz_to_xyzw(mat_to_quat(phys.site_xmat[site])),
                "gripper_states": jnp.stack([phys.qpos[jaw_qpos], phys.ctrl[jaw_servo]])}
-        if self.cfg.render:
-            frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
-                                       phys.cam_xmat, render_params)
-            for i, cam in enumerate(self.cameras):
-                obs[camera_key(cam)] = frames.rgb[i]
-        return obs
+        return {**obs, **self.camera_images(phys, render_params)}
 
 
 def make_so101_env(cfg: So101EnvConfig = So101EnvConfig(), *, batched: bool = False,
