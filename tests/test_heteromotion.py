@@ -1,4 +1,4 @@
-"""HeteroMotion on the SO-101 (envs/so101/scene.py, envs/so101/tasks.py, envs/so101/env.py,
+"""HeteroMotion on the SO-101 (envs/so101/scene.py, envs/so101/tasks/, envs/so101/env.py,
 envs/so101/experts.py): the shared scene, the task registry with the paper's instructions, the seeded
 initial states, every success predicate and the paper's partial-credit scorers on hand-built states
 on both sides of their thresholds, the env's action modes, and the scripted experts on a few initial

@@ -47,7 +47,7 @@ def write_table(rows: list[dict], path: str) -> None:
         "# HeteroMotion scripted experts on the SO-101 (measured)",
         "",
         "`python -m arvla_jax.experiments.expert_tables` regenerates this file: every task's expert from",
-        "each of its 50 initial states (envs/so101/tasks.py), MuJoCo C physics at 300 Hz, 30 Hz control, no",
+        "each of its 50 initial states (envs/so101/tasks/initial_states.py), MuJoCo C physics at 300 Hz, 30 Hz control, no",
         "rendering. An episode succeeds when the task's success predicate holds at some step within",
         "its step budget (the env's `done`); *steps* is the mean number of control steps to that first",
         "success over the successful episodes (30 steps = 1 s). *at end* counts episodes whose goal",
