@@ -1,20 +1,33 @@
-"""CLI: user mistakes give one clear message with the valid choices, not a traceback.
+"""CLI: user mistakes give one clear message with the valid choices, not a traceback, before
+anything slow is imported or run.
 
-Most tests stop at the parser (no env, no compile): count flags, defaults, the lazy command
-modules, the presets the commands resolve their values from.
+Most tests stop at the parser or the checks (no env, no compile): count flags, names, paths,
+defaults, the lazy command modules, the presets the commands resolve their values from, and the
+light name lists the parser checks against, compared with the registries.
 """
 
 import argparse
 import importlib
+import inspect
+import re
 import subprocess
 import sys
 
 import pytest
 
 from arvla_jax import cli
+from arvla_jax import language
+from arvla_jax import presets
+from arvla_jax.cli import names as known
+from arvla_jax.cli.studies import PRETRAIN_SCALE_PRESETS
+from arvla_jax.experiments import ablation, bench, so101_collect
 from arvla_jax.experiments.pipeline import throughput, train_config
 from arvla_jax.presets import PRESETS, get_preset
+from envs import perturb, physics
 from envs.errors import ArvlaError
+from envs.libero.scenes import SUITES
+from envs.libero.tasks import TASKS
+from envs.so101 import tasks as so101_tasks
 
 COMMANDS = ("collect", "expert", "train", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
             "pretrain-scale", "init-states", "bench")
@@ -67,12 +80,12 @@ def test_unknown_pretrain_scale_preset_is_refused(capsys):
 
 def test_unknown_backend_lists_valid_backends(capsys):
     code, err = _run(capsys, "expert", "--backend", "warp")
-    assert code == 2 and "valid backends: c, mjx" in err
+    assert code == 2 and "unknown backend 'warp'; valid backends: auto, c, mjx" in err
 
 
 def test_eval_without_training_says_what_to_do(capsys, tmp_path):
     code, err = _run(capsys, "eval", "--run-dir", str(tmp_path))
-    assert code == 2 and "train there first" in err
+    assert code == 2 and "has no run_config.json: train there first" in err
 
 
 def test_train_on_corrupt_demo_file_names_the_file(capsys, tmp_path):
@@ -152,7 +165,7 @@ def test_every_command_has_help_and_a_command_function(capsys):
 def test_help_does_not_import_the_command_modules():
     code = ("import sys; from arvla_jax import cli; cli.build_parser().format_help(); "
             "print(sorted(m for m in sys.modules if m.startswith('arvla_jax.cli.') and m not in "
-            "('arvla_jax.cli.parsers', 'arvla_jax.cli.flags')))")
+            "('arvla_jax.cli.parsers', 'arvla_jax.cli.flags', 'arvla_jax.cli.checks', 'arvla_jax.cli.names')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
@@ -171,3 +184,98 @@ def test_train_config_takes_explicit_values_and_caps_checkpoints():
                                                 (0.0, "already finished")])
 def test_throughput_of_a_finished_run_does_not_crash(samples_per_s, text):
     assert text in throughput(samples_per_s)
+
+
+# A wrong name in one flag: refused while parsing, naming the flag, the value and the valid ones.
+UNKNOWN_NAMES = [
+    (("bench", "--what", "physics,nonsense"), "--what", "unknown benchmark 'nonsense'; valid benchmarks: physics, "
+                                                        "render, rollout, spin_train, suite_eval, train"),
+    (("demo", "--preset", "nope"), "--preset", "unknown preset 'nope'; valid presets: default, tiny"),
+    (("eval", "--task", "nope"), "--task", "unknown task 'nope'; valid tasks: libero_10/0"),
+    (("eval", "--perturb", "none,fog"), "--perturb", "unknown perturbation 'fog'"),
+    (("expert", "--suite", "libero_90"), "--suite", "unknown suite 'libero_90'"),
+    (("collect", "--encoder", "bert"), "--encoder",
+     "unknown instruction encoder 'bert'; valid instruction encoders: hash"),
+    (("ablation", "--rows", "full,nope"), "--rows", "unknown ablation row 'nope'"),
+    (("ablation", "--conditions", "blur"), "--conditions", "unknown perturbation 'blur'"),
+    (("ablation", "--seeds", "0,x"), "--seeds", "expected a comma list of integers >= 0, got '0,x'"),
+    (("adapt", "--condition", "distractor"), "--condition", "unknown visual perturbation 'distractor'; valid visual "
+                                                            "perturbations: camera, color, light"),
+    (("so101-collect", "--tasks", "cond_bowl,nope"), "--tasks", "unknown HeteroMotion task 'nope'"),
+    (("pretrain-scale", "--fractions", "0,2"), "--fractions", "expected a comma list of numbers in [0, 1], got '0,2'"),
+    (("pretrain-scale", "--downstream", "nope"), "--downstream", "unknown HeteroMotion task 'nope'"),
+    (("pretrain-scale", "--backend", "auto"), "--backend", "unknown backend 'auto'; valid backends: c, mjx"),
+    (("init-states", "--suite", ","), "--suite", "expected a comma list of suites, got ','"),
+    (("bench", "--worlds", "16,0"), "--worlds", "expected a comma list of integers >= 1, got '16,0'"),
+    (("bench", "--backends", "c,warp"), "--backends", "unknown backend 'warp'"),
+    (("bench", "--suites", "libero_90"), "--suites", "unknown suite 'libero_90'"),
+    (("bench", "--policy", "huge"), "--policy", "unknown policy size 'huge'"),
+    (("joint-variance", "--set", "a="), "--set", "expected NAME=GLOB[,GLOB...], got 'a='"),
+]
+
+
+@pytest.mark.parametrize("argv,flag,message", UNKNOWN_NAMES, ids=[" ".join(argv) for argv, _, _ in UNKNOWN_NAMES])
+def test_unknown_names_are_refused_while_parsing(capsys, argv, flag, message):
+    with pytest.raises(SystemExit) as exit_info:
+        _parse(*argv)
+    assert exit_info.value.code == 2
+    assert f"argument {flag}: {message}" in capsys.readouterr().err
+
+
+def test_missing_paths_and_clashing_flags_are_refused_before_the_command_runs(capsys, tmp_path):
+    missing = str(tmp_path / "missing")
+    cases = [
+        (("eval", "--run-dir", missing), f"run directory {missing!r} does not exist: train there first"),
+        (("train", "--demos", f"{missing}.hdf5"), f"demo file '{missing}.hdf5' does not exist"),
+        (("train", "--run-dir", missing), f"demo file '{missing}/demos.hdf5' does not exist"),
+        (("adapt", "--run-dir", missing), f"run directory '{missing}/no_reg/seed0' does not exist"),
+        (("joint-variance", "--set", f"a={missing}/*.hdf5"), f"no file matches '{missing}/*.hdf5'"),
+        (("joint-variance",), "give at least one --set NAME=GLOB"),
+        (("pretrain-scale", "--demos", missing), f"demo directory {missing!r} does not exist"),
+        (("collect", "--suite", "libero_goal", "--task", "libero_goal/0"), "not both"),
+    ]
+    for argv, message in cases:
+        code, err = _run(capsys, *argv)
+        assert code == 2 and err.startswith(f"arvla {argv[0]}: error: ") and message in err, (argv, err)
+    assert not (tmp_path / "missing").exists()
+
+
+def test_mistakes_are_reported_before_jax_or_mujoco_is_imported():
+    """In a fresh interpreter: a wrong name or a missing path exits 2 with its message, and neither
+    JAX, MuJoCo, brax, OpenCV nor a command module has been imported (they take seconds)."""
+    argvs = [["eval", "--task", "nope", "--run-dir", "/nonexistent"], ["eval", "--run-dir", "/nonexistent"],
+             ["demo", "--preset", "nope"], ["bench", "--what", "nonsense"], ["train", "--demos", "/nonexistent.hdf5"]]
+    code = ("import sys\nfrom arvla_jax import cli\n"
+            f"for argv in {argvs!r}:\n"
+            "    try:\n        cli.main(argv)\n    except SystemExit as e:\n        print(e.code)\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'mujoco', 'brax', 'cv2', 'orbax') "
+            "or m in ('arvla_jax.cli.evaluate', 'arvla_jax.cli.demo', 'arvla_jax.cli.bench', 'arvla_jax.cli.train')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["2"] * len(argvs) + ["[]"]
+    for message in ("argument --task: unknown task 'nope'", "run directory '/nonexistent' does not exist",
+                    "argument --preset: unknown preset 'nope'", "argument --what: unknown benchmark 'nonsense'",
+                    "demo file '/nonexistent.hdf5' does not exist"):
+        assert message in proc.stderr
+
+
+def test_light_names_match_the_registries():
+    """cli/names.py copies the registries' names so that flags are checked without importing JAX;
+    each copy equals its registry."""
+    assert known.LIBERO_SUITES == tuple(SUITES)
+    assert known.LIBERO_TASKS == tuple(TASKS)
+    assert known.PRESETS == tuple(PRESETS)
+    assert (known.TASK_EXPERT_NOISE, known.SUITE_EXPERT_NOISE) == (presets.TASK_EXPERT_NOISE,
+                                                                   presets.SUITE_EXPERT_NOISE)
+    assert known.PRETRAIN_SCALE_PRESETS == tuple(PRETRAIN_SCALE_PRESETS)
+    assert known.PHYSICS_BACKENDS == tuple(physics.BACKENDS)
+    assert known.PERTURBATIONS == tuple(perturb.PERTURBATIONS)
+    assert known.RENDER_PERTURBATIONS == tuple(n for n, p in perturb.PERTURBATIONS.items() if p.kind == "render")
+    assert known.ENCODERS == tuple(language.ENCODERS)
+    assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
+    assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))
+    assert set(known.POLICY_SIZES) == {p.policy for p in PRESETS.values()}
+    assert known.SO101_TASKS == tuple(so101_tasks.HETERO_TASKS)
+    assert (known.SO101_TABLE2_TASKS, known.SO101_DOWNSTREAM_TASKS) == (so101_tasks.TABLE2_TASKS,
+                                                                       so101_tasks.DOWNSTREAM_TASKS)
+    assert known.SO101_TASK_SETS == tuple(so101_collect.TASK_SETS)

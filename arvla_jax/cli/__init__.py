@@ -13,8 +13,6 @@ import argparse
 import os
 import sys
 
-import jax
-
 from arvla_jax.cli.parsers import COMMANDS
 from envs.errors import ArvlaError
 
@@ -28,14 +26,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def setup_jax() -> None:
-    """XLA's persistent compilation cache, so a rerun skips the compiles (ARVLA_JAX_CACHE moves it)."""
+    """XLA's persistent compilation cache, so a rerun skips the compiles (ARVLA_JAX_CACHE moves it).
+
+    Set through JAX's environment variables, which JAX reads when it is imported: the command line
+    imports JAX only after it has checked its arguments. A caller that imported JAX already (a
+    test, a notebook) gets JAX's config updated instead.
+    """
     cache = os.environ.get("ARVLA_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "arvla_jax", "xla"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax = sys.modules.get("jax")
+    for name, value in (("jax_compilation_cache_dir", cache), ("jax_persistent_cache_min_compile_time_secs", 1.0)):
+        if jax is None:
+            os.environ[name.upper()] = str(value)
+        else:
+            jax.config.update(name, value)
 
 
 def main(argv=None) -> None:
-    """Runs one command; a mistake the user can fix (ArvlaError) exits 2 with its message."""
+    """Runs one command; a mistake the user can fix (ArvlaError, or a flag argparse refuses) exits 2
+    with its message, before anything slow is imported or run."""
     args = build_parser().parse_args(argv)
     setup_jax()
     try:

@@ -9,7 +9,6 @@ from arvla_jax.experiments import pipeline
 from arvla_jax.experiments import so101_collect
 from arvla_jax.experiments.collect import SUITE_BATCH_WORLDS
 from arvla_jax.presets import SUITE_EXPERT_NOISE, get_preset
-from envs.errors import ArvlaError
 from envs.libero.suites import suite_tasks
 from envs.libero.tasks import get_task
 from envs.libero.tasks.init_states import generate_and_save
@@ -18,14 +17,11 @@ from envs.libero.tasks.init_states import generate_and_save
 def cmd_collect(args) -> dict:
     """Expert demos of one task into one HDF5 (`--task`, the default libero_spatial/0), or of every
     task of whole suites into a directory, one HDF5 per task plus manifest.json (`--suite`; a rerun
-    skips the tasks already collected). Naming both is an error."""
+    skips the tasks already collected). Naming both is refused by `checks.collect`."""
     preset = get_preset(args.preset)
     n_demos = given(args.n_demos, preset.n_demos)
     image_size = given(args.image_size, preset.image_size)
     if args.suite:
-        if args.task:
-            raise ArvlaError(f"give either --suite ({args.suite!r}: every task of the suite, one file each) or "
-                             f"--task ({args.task!r}: one task, one file), not both")
         return pipeline.collect_suite_demos(
             args.suite, given(args.out, os.path.join(args.run_dir, "demos")), backend=resolve_backend(args.backend),
             image_size=image_size, n_demos=n_demos, batch_worlds=given(args.batch_worlds, SUITE_BATCH_WORLDS),

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 
-from arvla_jax.presets import PRESETS, SUITE_EXPERT_NOISE, TASK_EXPERT_NOISE
+from arvla_jax.cli import checks
+from arvla_jax.cli.names import (BACKENDS, ENCODERS, LIBERO_SUITES, LIBERO_TASKS, PERTURBATIONS, PRESETS,
+                                  SUITE_EXPERT_NOISE, TASK_EXPERT_NOISE)
 
 TASK_HELP = "task name (see envs.libero.tasks.TASKS)"
 SUITE_BATCH_WORLDS_HELP = "with --suite: run the worlds in calls of this many (bounds device memory)"
@@ -36,15 +38,16 @@ NON_NEGATIVE = count(0)
 
 
 def task(parser, *, help: str | None = TASK_HELP) -> None:
-    parser.add_argument("--task", default="libero_spatial/0", help=help)
+    parser.add_argument("--task", default="libero_spatial/0", type=checks.one_of(LIBERO_TASKS, "task"), help=help)
 
 
-def preset(parser, *, default: str = "tiny", help: str = PRESET_HELP) -> None:
-    parser.add_argument("--preset", default=default, help=help)
+def preset(parser, *, default: str = "tiny", help: str = PRESET_HELP, valid=PRESETS) -> None:
+    parser.add_argument("--preset", default=default, type=checks.one_of(valid, "preset"), help=help)
 
 
-def backend(parser, *, default: str | None = "auto", help: str = "physics backend: auto, c, mjx") -> None:
-    parser.add_argument("--backend", default=default, help=help)
+def backend(parser, *, default: str | None = "auto", help: str = "physics backend: auto, c, mjx",
+            valid=BACKENDS) -> None:
+    parser.add_argument("--backend", default=default, type=checks.one_of(valid, "backend"), help=help)
 
 
 def image_size(parser, *, default: int | None = None) -> None:
@@ -59,14 +62,15 @@ def libero(parser, *, run_dir: str = "runs/latest") -> None:
     backend(parser)
     parser.add_argument("--run-dir", default=run_dir, help="where outputs go")
     image_size(parser)
-    parser.add_argument("--encoder", default="hash", help="instruction encoder")
+    parser.add_argument("--encoder", default="hash", type=checks.one_of(ENCODERS, "instruction encoder"),
+                        help="instruction encoder")
     parser.add_argument("--expert-noise", type=float, default=None,
                         help="std of the noise added to executed expert motions while collecting (labels stay "
                              f"clean; default {TASK_EXPERT_NOISE}, with collect --suite {SUITE_EXPERT_NOISE})")
 
 
 def suite(parser, *, help: str) -> None:
-    parser.add_argument("--suite", default=None, help=help)
+    parser.add_argument("--suite", default=None, type=checks.list_of(LIBERO_SUITES, "suite"), help=help)
 
 
 def episodes(parser, *, default: int | None = None, help: str | None = None) -> None:
@@ -95,7 +99,7 @@ def video(parser, *, help: str | None = None) -> None:
 
 
 def perturb(parser, *, help: str) -> None:
-    parser.add_argument("--perturb", default="none", help=help)
+    parser.add_argument("--perturb", default="none", type=checks.list_of(PERTURBATIONS, "perturbation"), help=help)
 
 
 def perturb_seed(parser) -> None:
@@ -107,4 +111,4 @@ def seed(parser, *, default: int | None = 0, help: str | None = None) -> None:
 
 
 def seeds(parser) -> None:
-    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--seeds", default="0,1,2", type=checks.int_list(0))

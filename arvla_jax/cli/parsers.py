@@ -1,22 +1,24 @@
 """Every `arvla` command's flags, in the order `arvla --help` lists the commands.
 
-Each parser's `fn` is its command, imported from its module (`arvla_jax.cli.data`, `.evaluate`,
-`.train`, `.demo`, `.studies`, `.bench`) by name only when it runs. Those modules import the
-training, evaluation and rendering libraries (orbax, brax, OpenCV, h5py, ...) at their top;
-importing them all whenever the parser is built made `arvla --help` (and every mistyped flag)
-cost 3.1 s of CPU instead of 2.3 s, most of which is jax and MuJoCo-MJX, which `envs` needs.
+Each parser's `fn` is its command: it checks the arguments (`arvla_jax.cli.checks`), then imports
+the command's module (`arvla_jax.cli.data`, `.evaluate`, `.train`, `.demo`, `.studies`, `.bench`)
+by name and runs it. Those modules import the training, evaluation and rendering libraries (JAX,
+MuJoCo-MJX, orbax, brax, OpenCV, ...) at their top, which takes seconds; the parser, its types
+and the checks import none of them, so `arvla --help` and a mistyped name or path answer at once.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from arvla_jax.cli import flags
+from arvla_jax.cli import checks, flags
+from arvla_jax.cli import names as known
 
 
-def command(module: str, name: str):
-    """`args -> result`: runs `arvla_jax.cli.<module>.<name>(args)`, importing the module then."""
+def command(module: str, name: str, check=checks.nothing):
+    """`args -> result`: `check(args)`, then `arvla_jax.cli.<module>.<name>(args)`, importing the module then."""
     def run(args):
+        check(args)
         return getattr(importlib.import_module(f"arvla_jax.cli.{module}"), name)(args)
 
     run.__name__ = run.__qualname__ = name
@@ -35,7 +37,7 @@ def add_collect(sub) -> None:
     flags.batch_worlds(sp, help="worlds per collection sweep (default: the preset's for --task, 100 for --suite); "
                                 "each world holds both cameras' frames of every step on the device")
     flags.seed(sp, help="seed of the expert noise and the first initial state")
-    sp.set_defaults(fn=command("data", "cmd_collect"), task=None)
+    sp.set_defaults(fn=command("data", "cmd_collect", checks.collect), task=None)
 
 
 def add_expert(sub) -> None:
@@ -61,7 +63,7 @@ def add_train(sub) -> None:
                          "`arvla collect --suite` output) or a comma list of files")
     flags.steps(sp)
     flags.batch_size(sp)
-    sp.set_defaults(fn=command("train", "cmd_train"))
+    sp.set_defaults(fn=command("train", "cmd_train", checks.train))
 
 
 def add_eval(sub) -> None:
@@ -75,7 +77,7 @@ def add_eval(sub) -> None:
     flags.perturb_seed(sp)
     flags.suite(sp, help="comma list of suites to evaluate instead of --task (per-task and per-suite table, JSON, "
                          "an MP4 per task of --video episodes, default 1)")
-    sp.set_defaults(fn=command("evaluate", "cmd_eval"))
+    sp.set_defaults(fn=command("evaluate", "cmd_eval", checks.evaluate))
 
 
 def add_demo(sub) -> None:
@@ -97,8 +99,11 @@ def add_ablation(sub) -> None:
     flags.batch_size(sp)
     flags.episodes(sp, help="evaluation episodes per run and condition")
     flags.seeds(sp)
-    sp.add_argument("--conditions", default="none,color,light", help="perturbations to evaluate under")
-    sp.add_argument("--rows", default=None, help="subset of: full, no_infonce, no_consist, no_temporal, no_reg")
+    sp.add_argument("--conditions", default="none,color,light",
+                    type=checks.list_of(known.PERTURBATIONS, "perturbation"),
+                    help="perturbations to evaluate under")
+    sp.add_argument("--rows", default=None, type=checks.list_of(known.ABLATION_ROWS, "ablation row"),
+                    help=f"subset of: {', '.join(known.ABLATION_ROWS)}")
     sp.add_argument("--report", action="store_true", help="only tabulate the evaluations already in RUN_DIR")
     sp.set_defaults(fn=command("studies", "cmd_ablation"))
 
@@ -107,25 +112,29 @@ def add_adapt(sub) -> None:
     sp = sub.add_parser("adapt", help="plain vs spectral LoRA adaptation to a perturbed look from few demos")
     flags.libero(sp, run_dir="runs/ablation")
     sp.add_argument("--base-run", default=None, help="trained run to adapt (default RUN_DIR/no_reg/seed0)")
-    sp.add_argument("--condition", default="color", help="visual perturbation to adapt to: color, light, camera")
+    sp.add_argument("--condition", default="color",
+                    type=checks.one_of(known.RENDER_PERTURBATIONS[1:], "visual perturbation"),
+                    help="visual perturbation to adapt to: color, light, camera")
     sp.add_argument("--n-target-demos", type=flags.POSITIVE, default=10)
     sp.add_argument("--adapt-steps", type=flags.POSITIVE, default=None)
     flags.episodes(sp)
     flags.seeds(sp)
-    sp.set_defaults(fn=command("studies", "cmd_adapt"))
+    sp.set_defaults(fn=command("studies", "cmd_adapt", checks.adapt))
 
 
 def add_joint_variance(sub) -> None:
     sp = sub.add_parser("joint-variance", help="per-joint variance over normalised time (HeteroMotion Fig. 3)")
-    sp.add_argument("--set", action="append", default=[], help="NAME=GLOB[,GLOB]: demonstration files of one set")
+    sp.add_argument("--set", action="append", default=[], type=checks.named_globs,
+                    help="NAME=GLOB[,GLOB]: demonstration files of one set")
     sp.add_argument("--bins", type=flags.POSITIVE, default=100, help="points of normalised time")
     sp.add_argument("--out", default="runs/joint_variance")
-    sp.set_defaults(fn=command("studies", "cmd_joint_variance"))
+    sp.set_defaults(fn=command("studies", "cmd_joint_variance", checks.joint_variance))
 
 
 def add_so101_collect(sub) -> None:
     sp = sub.add_parser("so101-collect", help="SO-101 HeteroMotion expert demos, one HDF5 per task")
-    sp.add_argument("--tasks", default="all", help="all, table2, downstream or a comma list of task names")
+    sp.add_argument("--tasks", default="all", type=checks.so101_tasks,
+                    help="all, table2, downstream or a comma list of task names")
     flags.n_demos(sp, default=50)
     sp.add_argument("--out", default="data/so101", help="directory; files are OUT/<task>.hdf5")
     sp.add_argument("--width", type=flags.POSITIVE, default=128)
@@ -141,17 +150,18 @@ def add_pretrain_scale(sub) -> None:
     sp = sub.add_parser("pretrain-scale", help="HeteroMotion Table 1: pretraining fraction vs downstream score")
     sp.add_argument("--demos", default="data/so101", help="directory of so101-collect files")
     sp.add_argument("--out", default="runs/pretrain_scale")
-    flags.preset(sp, default="default", help="default or tiny")
-    sp.add_argument("--fractions", default=None, help="comma list, e.g. 0,0.1,0.25,0.5,1")
-    sp.add_argument("--downstream", default=None, help="comma list of downstream tasks")
+    flags.preset(sp, default="default", help="default or tiny", valid=known.PRETRAIN_SCALE_PRESETS)
+    sp.add_argument("--fractions", default=None, type=checks.fraction_list, help="comma list, e.g. 0,0.1,0.25,0.5,1")
+    sp.add_argument("--downstream", default=None, type=checks.list_of(known.SO101_TASKS, "HeteroMotion task"),
+                    help=f"comma list of downstream tasks (default: {', '.join(known.SO101_DOWNSTREAM_TASKS)})")
     sp.add_argument("--pretrain-steps", type=flags.POSITIVE, default=None,
                     help="steps at 100 %% (scaled by the fraction)")
     sp.add_argument("--finetune-steps", type=flags.POSITIVE, default=None)
     flags.batch_size(sp)
     flags.episodes(sp, help="evaluation episodes per task")
     flags.seed(sp, default=None)
-    flags.backend(sp, default=None, help="evaluation physics: c (CPU) or mjx (GPU)")
-    sp.set_defaults(fn=command("studies", "cmd_pretrain_scale"))
+    flags.backend(sp, default=None, help="evaluation physics: c (CPU) or mjx (GPU)", valid=known.PHYSICS_BACKENDS)
+    sp.set_defaults(fn=command("studies", "cmd_pretrain_scale", checks.pretrain_scale))
 
 
 def add_init_states(sub) -> None:
@@ -165,15 +175,18 @@ def add_bench(sub) -> None:
     sp = sub.add_parser("bench", help="throughput benchmarks, JSON lines")
     flags.task(sp, help=None)
     sp.add_argument("--what", default="physics,render,rollout,train",
-                    help="comma list of: physics, render, rollout, train, spin_train, suite_eval")
-    sp.add_argument("--suites", default="libero_spatial,libero_object,libero_goal,libero_10",
+                    type=checks.list_of(known.BENCH_ITEMS, "benchmark"),
+                    help=f"comma list of: {', '.join(known.BENCH_ITEMS)}")
+    sp.add_argument("--suites", default=",".join(known.LIBERO_SUITES),
+                    type=checks.list_of(known.LIBERO_SUITES, "suite"),
                     help="suite_eval: the suites whose full protocol is timed")
     flags.episodes(sp, default=50, help="suite_eval: episodes per task")
     flags.batch_worlds(sp, help="suite_eval: worlds per call")
-    sp.add_argument("--backends", default="c,mjx")
-    sp.add_argument("--worlds", default="16,64", help="comma list of world counts")
+    sp.add_argument("--backends", default="c,mjx", type=checks.list_of(known.PHYSICS_BACKENDS, "backend"))
+    sp.add_argument("--worlds", default="16,64", type=checks.int_list(1), help="comma list of world counts")
     flags.image_size(sp, default=128)
-    sp.add_argument("--policy", default="tiny", help="policy size for rollout/train: tiny, default")
+    sp.add_argument("--policy", default="tiny", type=checks.one_of(known.POLICY_SIZES, "policy size"),
+                    help="policy size for rollout/train: tiny, default")
     sp.add_argument("--out", default="benchmarks/results.jsonl")
     sp.set_defaults(fn=command("bench", "cmd_bench"))
 
