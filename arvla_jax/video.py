@@ -1,9 +1,18 @@
-"""Rollout videos: camera tiling, episode grids with captions, and MP4 files (OpenCV, host side)."""
+"""Rollout videos: camera tiling, episode grids with captions, and MP4 files (OpenCV, host side).
+
+MP4s are H.264 ("avc1") where the installed OpenCV can encode it, else VP9 ("vp09"), else MPEG-4
+Part 2 ("mp4v"). Browsers play the first two; few play mp4v. The pip wheels of OpenCV carry no
+H.264 encoder (its licence), so there VP9 it is, said once per process on stderr.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import os
+import sys
+import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -14,6 +23,45 @@ from envs.fileio import atomic_write
 from envs.errors import ArvlaError
 
 CAPTION_HEIGHT = 14  # px of caption strip above each tile at scale 1
+CODECS = ("avc1", "vp09", "mp4v")  # MP4 codecs (FourCC) in order of preference
+CODEC_NAMES = {"avc1": "H.264", "vp09": "VP9", "mp4v": "MPEG-4 Part 2"}
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silences the C-level stderr (FFmpeg and OpenCV log there) while a codec is probed."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _can_write(fourcc: str) -> bool:
+    with tempfile.TemporaryDirectory() as tmp, _quiet_stderr():
+        writer = cv2.VideoWriter(os.path.join(tmp, "probe.mp4"), cv2.VideoWriter_fourcc(*fourcc), 20.0, (16, 16))
+        ok = writer.isOpened()
+        if ok:
+            writer.write(np.zeros((16, 16, 3), np.uint8))
+        writer.release()
+    return ok
+
+
+@functools.cache
+def mp4_codec() -> str:
+    """The first of CODECS this OpenCV can write (probed once per process); a one-line notice on
+    stderr when it is not H.264."""
+    codec = next((c for c in CODECS if _can_write(c)), None)
+    if codec is None:
+        raise ArvlaError(f"this OpenCV ({cv2.__version__}) can write none of the MP4 codecs {', '.join(CODECS)}")
+    if codec != CODECS[0]:
+        print(f"note: this OpenCV ({cv2.__version__}) has no H.264 encoder; videos are {CODEC_NAMES[codec]} "
+              f"({codec}) MP4s", file=sys.stderr, flush=True)
+    return codec
 
 
 def _check_frames(frames, name: str) -> np.ndarray:
@@ -26,7 +74,8 @@ def _check_frames(frames, name: str) -> np.ndarray:
 
 
 def write_mp4(path: str | os.PathLike, frames, fps: int = 20, scale: int = 1) -> Path:
-    """Write RGB `frames` uint8 [T, H, W, 3] to an MP4 (mp4v) at `path`, atomically; returns the path.
+    """Write RGB `frames` uint8 [T, H, W, 3] to an MP4 (codec `mp4_codec()`) at `path`, atomically;
+    returns the path.
 
     `scale` enlarges each pixel to scale x scale (nearest neighbour). Odd sizes are padded by one
     black row/column, as the codec needs even dimensions.
@@ -47,10 +96,11 @@ def write_mp4(path: str | os.PathLike, frames, fps: int = 20, scale: int = 1) ->
         frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)))
         h, w = h + h % 2, w + w % 2
 
+    codec = mp4_codec()
     with atomic_write(path, suffix=".tmp.mp4") as tmp_name:
-        writer = cv2.VideoWriter(tmp_name, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+        writer = cv2.VideoWriter(tmp_name, cv2.VideoWriter_fourcc(*codec), float(fps), (w, h))
         if not writer.isOpened():
-            raise ArvlaError(f"OpenCV cannot open an mp4v writer for {str(path)!r} ({w}x{h} at {fps} fps)")
+            raise ArvlaError(f"OpenCV cannot open a {codec} writer for {str(path)!r} ({w}x{h} at {fps} fps)")
         try:
             for frame in frames:  # host loop over frames
                 writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))

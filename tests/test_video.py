@@ -1,4 +1,5 @@
-"""Videos: MP4 round trip through OpenCV (lossy, so means at a tolerance), tiling and grids."""
+"""Videos: MP4 round trip through OpenCV (lossy, so means at a tolerance), the codec choice,
+tiling and grids."""
 
 import cv2
 import numpy as np
@@ -102,3 +103,38 @@ def test_grid_validates():
         video.grid([np.zeros((2, 8, 8, 3), np.uint8), np.zeros((2, 8, 9, 3), np.uint8)])
     with pytest.raises(ArvlaError, match="captions"):
         video.grid([np.zeros((2, 8, 8, 3), np.uint8)], captions=["a", "b"])
+
+
+# The FourCC OpenCV reports when it reads back a file written with each of video.CODECS.
+READ_BACK_FOURCC = {"avc1": ("avc1", "h264"), "vp09": ("vp90", "vp09"), "mp4v": ("fmp4", "mp4v")}
+
+
+def test_codec_is_the_first_this_opencv_writes_and_the_file_decodes_whole(tmp_path):
+    """H.264, else VP9, else mp4v: the first this OpenCV can write (the pip wheel has no H.264
+    encoder but a VP9 one, so browsers play the videos); the file reads back in that codec with
+    every frame."""
+    writable = [c for c in video.CODECS if video._can_write(c)]
+    assert writable and video.mp4_codec() == writable[0]
+    path = video.write_mp4(tmp_path / "c.mp4", moving_square(13, 16, 32))
+    cap = cv2.VideoCapture(str(path))
+    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode().lower()
+    frame_count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert fourcc in READ_BACK_FOURCC[video.mp4_codec()]
+    assert frame_count == 13 and read_back(path)[0].shape == (13, 16, 32, 3)
+
+
+def test_codec_probe_is_silent_but_for_one_notice(capfd):
+    """Probing the codecs leaves none of FFmpeg's or OpenCV's errors on stderr; when the codec is
+    not H.264 one line says which it is."""
+    video.mp4_codec.cache_clear()
+    try:
+        codec = video.mp4_codec()
+        video.mp4_codec()  # cached: no second notice
+    finally:
+        video.mp4_codec.cache_clear()
+    err = capfd.readouterr().err
+    if codec == "avc1":
+        assert err == ""
+    else:
+        assert err.count("\n") == 1 and f"no H.264 encoder; videos are {video.CODEC_NAMES[codec]} ({codec})" in err
