@@ -25,24 +25,44 @@ def _print_summary(summary: dict, summary_path: str) -> None:
     print(f"total time:      {summary['total_wall_s']:.0f} s")
 
 
+def _stage(number: int, text: str) -> float:
+    """Prints the stage's line before it starts (some stages compile for a minute first); returns its start."""
+    print(f"\n[{number}/4] {text}", flush=True)
+    return time.perf_counter()
+
+
+def _stage_done(t_start: float) -> None:
+    print(f"      done in {time.perf_counter() - t_start:.0f} s", flush=True)
+
+
 def cmd_demo(args) -> dict:
     """Make demos, train, evaluate, print a table: the whole pipeline on the small default."""
     t0 = time.perf_counter()
     preset, backend, run_dir = get_preset(args.preset), resolve_backend(args.backend), args.run_dir
+    n_demos, steps = given(args.n_demos, preset.n_demos), given(args.steps, preset.train_steps)
+    n_episodes = given(args.episodes, preset.eval_episodes)
     os.makedirs(run_dir, exist_ok=True)
-    print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}, run dir {run_dir}")
-    expert_row = reports.expert_task(args.task, backend)  # every fixed initial state
+    print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}; outputs go to {run_dir}/")
+    t = _stage(1, "expert: the scripted expert on every fixed initial state of the task (one compiled rollout, "
+                  "no progress bar: about 1.5 min on a 2-core CPU)")
+    expert_row = reports.expert_task(args.task, backend)
+    _stage_done(t)
+    t = _stage(2, f"collect: {n_demos} successful expert demonstrations with camera images")
     demos = os.path.join(run_dir, "demos.hdf5")
     collect_summary = pipeline.collect_task_demos(
         args.task, demos, backend=backend, image_size=given(args.image_size, preset.image_size),
-        n_demos=given(args.n_demos, preset.n_demos), batch_worlds=preset.collect_batch,
-        noise_std=expert_noise(args.expert_noise), seed=0)
+        n_demos=n_demos, batch_worlds=preset.collect_batch, noise_std=expert_noise(args.expert_noise), seed=0)
+    _stage_done(t)
+    t = _stage(3, f"train: {steps} steps of the ARVLAT policy (the step compiles first, then a progress bar)")
     train_summary = pipeline.train_on_demos(run_dir, demos, fallback_task=args.task, preset=preset, steps=args.steps,
                                             batch_size=args.batch_size, encoder=args.encoder)
+    _stage_done(t)
+    t = _stage(4, f"evaluate: {n_episodes} closed-loop episodes of the trained policy")
     run = load_run(run_dir)
     eval_row = reports.eval_task(run, run_dir, args.task, backend=backend, encoder=run_encoder(run),
-                                 n_episodes=given(args.episodes, preset.eval_episodes),
-                                 video_episodes=given(args.video, preset.video_episodes))[0]
+                                 n_episodes=n_episodes, video_episodes=given(args.video, preset.video_episodes),
+                                 print_table=False)[0]
+    _stage_done(t)
     print()
     print(format_table([expert_row, eval_row]))
     summary = {"expert": expert_row, "collect": collect_summary, "train": train_summary, "eval": eval_row,

@@ -50,9 +50,11 @@ def expert_task(task: str, backend: str, n_episodes: int | None = None) -> dict:
 
 
 def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder, n_episodes: int,
-              conditions: Sequence[str] = ("none",), perturb_seed: int = 0, video_episodes: int = 0) -> list[dict]:
+              conditions: Sequence[str] = ("none",), perturb_seed: int = 0, video_episodes: int = 0,
+              print_table: bool = True) -> list[dict]:
     """The trained policy `run` on `task` under each condition: a row each, written to
-    RUN_DIR/eval_<task>[_<condition>].json, with an MP4 of the first `video_episodes` episodes."""
+    RUN_DIR/eval_<task>[_<condition>].json, with an MP4 of the first `video_episodes` episodes.
+    Prints the rows' table unless `print_table` is off (a caller that prints them in its own)."""
     env = libero_env(task, backend, run.policy_cfg.image_size)
     if env.task.instruction not in run.extras["instructions"]:
         print(f"note: task {env.task.name!r} was not in the training set {run.extras['instructions']}")
@@ -73,7 +75,8 @@ def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder
         write_json(json_path, row)
         row["json"] = json_path
         rows.append(row)
-    print(format_table(rows))
+    if print_table:
+        print(format_table(rows))
     return rows
 
 
