@@ -2,7 +2,8 @@
 """Bootstrap: `python3 dev.py demo` or `python3 dev.py test` on a machine with only Python 3.11+.
 
 Creates `.venv/` beside this file (once), installs the project into it, then runs the end-to-end
-demo (`arvla demo`) or the test suite. Extra arguments are passed on (`python3 dev.py demo --help`).
+demo (`arvla demo`), the test suite, or any `arvla` command (`python3 dev.py arvla eval --help`).
+Extra arguments are passed on (`python3 dev.py demo --help`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ ROOT = os.path.dirname(os.path.abspath(__file__))
 VENV = os.path.join(ROOT, ".venv")
 PY = os.path.join(VENV, "bin", "python")
 STAMP = os.path.join(VENV, ".installed")
+COMMANDS = ("demo", "test", "arvla")
+USAGE = ("usage: python3 dev.py demo [arvla demo options] | python3 dev.py test [pytest options] | "
+         "python3 dev.py arvla COMMAND [options]")
 
 
 def run(cmd, **kw):
@@ -34,6 +38,8 @@ def ensure_venv() -> None:
         run([PY, "-m", "pip", "install", "-q", "-e", f"{ROOT}[test]"])
         with open(STAMP, "w") as f:
             f.write("ok\n")
+        print(f"installed into {VENV}; `source .venv/bin/activate` puts `arvla` on PATH "
+              "(or run `python3 dev.py arvla ...`)", flush=True)
 
 
 def ensure_osmesa() -> None:
@@ -51,13 +57,13 @@ def ensure_osmesa() -> None:
 
 
 def main() -> None:
-    if len(sys.argv) < 2 or sys.argv[1] not in ("demo", "test"):
-        sys.exit("usage: python3 dev.py demo [arvla demo options] | python3 dev.py test [pytest options]")
+    if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
+        sys.exit(USAGE)
     what, rest = sys.argv[1], sys.argv[2:]
     ensure_venv()
     env = dict(os.environ)
-    if what == "demo":
-        os.execve(PY, [PY, "-m", "arvla_jax.cli", "demo", *rest], env)
+    if what in ("demo", "arvla"):
+        os.execve(PY, [PY, "-m", "arvla_jax.cli", *(["demo"] if what == "demo" else []), *rest], env)
     ensure_osmesa()
     env.setdefault("MUJOCO_GL", "osmesa")
     env.setdefault("JAX_PLATFORMS", "cpu")
