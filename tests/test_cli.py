@@ -229,6 +229,7 @@ def test_missing_paths_and_clashing_flags_are_refused_before_the_command_runs(ca
         (("train", "--demos", f"{missing}.hdf5"), f"demo file '{missing}.hdf5' does not exist"),
         (("train", "--run-dir", missing), f"demo file '{missing}/demos.hdf5' does not exist"),
         (("adapt", "--run-dir", missing), f"run directory '{missing}/no_reg/seed0' does not exist"),
+        (("ablation", "--report", "--run-dir", missing), f"run directory {missing!r} does not exist: --report"),
         (("joint-variance", "--set", f"a={missing}/*.hdf5"), f"no file matches '{missing}/*.hdf5'"),
         (("joint-variance",), "give at least one --set NAME=GLOB"),
         (("pretrain-scale", "--demos", missing), f"demo directory {missing!r} does not exist"),

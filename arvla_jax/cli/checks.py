@@ -127,6 +127,12 @@ def evaluate(args) -> None:
     trained_run(args.run_dir)
 
 
+def ablation(args) -> None:
+    if args.report and not os.path.isdir(args.run_dir):
+        raise ArvlaError(f"run directory {args.run_dir!r} does not exist: --report tabulates the evaluations an "
+                         f"earlier `arvla ablation --run-dir {args.run_dir}` left there")
+
+
 def adapt(args) -> None:
     trained_run(args.base_run if args.base_run is not None else os.path.join(args.run_dir, "no_reg", "seed0"))
 

@@ -105,7 +105,7 @@ def add_ablation(sub) -> None:
     sp.add_argument("--rows", default=None, type=checks.list_of(known.ABLATION_ROWS, "ablation row"),
                     help=f"subset of: {', '.join(known.ABLATION_ROWS)}")
     sp.add_argument("--report", action="store_true", help="only tabulate the evaluations already in RUN_DIR")
-    sp.set_defaults(fn=command("studies", "cmd_ablation"))
+    sp.set_defaults(fn=command("studies", "cmd_ablation", checks.ablation))
 
 
 def add_adapt(sub) -> None:
