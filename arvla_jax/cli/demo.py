@@ -42,12 +42,14 @@ def cmd_demo(args) -> dict:
     n_demos, steps = given(args.n_demos, preset.n_demos), given(args.steps, preset.train_steps)
     n_episodes = given(args.episodes, preset.eval_episodes)
     os.makedirs(run_dir, exist_ok=True)
-    print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}; outputs go to {run_dir}/")
+    print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}; outputs go to {run_dir}/ "
+          "(with the tiny preset about 11 min on a 2-core CPU)")
     t = _stage(1, "expert: the scripted expert on every fixed initial state of the task (one compiled rollout, "
                   "no progress bar: about 1.5 min on a 2-core CPU)")
     expert_row = reports.expert_task(args.task, backend)
     _stage_done(t)
-    t = _stage(2, f"collect: {n_demos} successful expert demonstrations with camera images")
+    t = _stage(2, f"collect: {n_demos} successful expert demonstrations with camera images (the collection "
+                  "rollout compiles first, then a progress bar)")
     demos = os.path.join(run_dir, "demos.hdf5")
     collect_summary = pipeline.collect_task_demos(
         args.task, demos, backend=backend, image_size=given(args.image_size, preset.image_size),
@@ -57,7 +59,8 @@ def cmd_demo(args) -> dict:
     train_summary = pipeline.train_on_demos(run_dir, demos, fallback_task=args.task, preset=preset, steps=args.steps,
                                             batch_size=args.batch_size, encoder=args.encoder)
     _stage_done(t)
-    t = _stage(4, f"evaluate: {n_episodes} closed-loop episodes of the trained policy")
+    t = _stage(4, f"evaluate: {n_episodes} closed-loop episodes of the trained policy (the policy rollout "
+                  "compiles first)")
     run = load_run(run_dir)
     eval_row = reports.eval_task(run, run_dir, args.task, backend=backend, encoder=run_encoder(run),
                                  n_episodes=n_episodes, video_episodes=given(args.video, preset.video_episodes),
