@@ -20,6 +20,8 @@ Observation layout, the same keys for every robot (robosuite's names):
   ee_ori          float32 [4] the TCP's orientation, quaternion (x, y, z, w)
   gripper_states  float32 [2] the gripper (LIBERO: finger joint positions; SO-101: jaw joint
                   position and jaw servo target, rad)
+  state           float32 [S], only with the config's `state_obs` on: the flat vector brax's
+                  trainers read (`flat_state`; each robot's docstring lists its joints and bodies)
 `state.info` holds at least `INFO_KEYS`; `state.reward` and `state.done` are the success as float32.
 """
 
@@ -36,6 +38,7 @@ from brax.envs.wrappers import training as brax_training
 
 from envs import render as render_lib
 from envs.errors import ArvlaError
+from envs.geometry import wxyz_to_xyzw
 
 LOW_DIM_KEYS = ("proprio", "joint_states", "ee_pos", "ee_ori", "gripper_states")
 INFO_KEYS = ("success", "init_index", "task_index", "render_params")
@@ -61,13 +64,29 @@ class ActionSpec:
                              f"{len(self.high)}")
 
 
-def observation_sizes(cameras, image_hw: tuple[int, int], *, proprio: int, joints: int) -> dict:
-    """`observation_size` of the common layout: {key: shape}."""
+def observation_sizes(cameras, image_hw: tuple[int, int], *, proprio: int, joints: int, state: int = 0) -> dict:
+    """`observation_size` of the common layout: {key: shape}; `state` > 0 adds the flat `state`."""
     sizes = {"proprio": (proprio,), "joint_states": (joints,), "ee_pos": (3,), "ee_ori": (4,),
              "gripper_states": (2,)}
+    if state:
+        sizes["state"] = (state,)
     for cam in cameras:
         sizes[camera_key(cam)] = (*image_hw, 3)
     return sizes
+
+
+def flat_state(joint_pos, joint_vel, ee_pos, ee_ori, body_xpos, body_xquat) -> jax.Array:
+    """The flat `state` observation, float32 [2 J + 7 + 7 B], world frame, in this order: joint
+    positions [J] (rad or m), joint velocities [J], TCP position [3] (m) and orientation [4]
+    (x, y, z, w), then for each of the B bodies its position [3] and orientation [4] (x, y, z, w).
+    `body_xpos` [B, 3], `body_xquat` [B, 4] in MuJoCo's (w, x, y, z)."""
+    poses = jnp.concatenate([body_xpos, wxyz_to_xyzw(body_xquat)], axis=-1).reshape(-1)  # [7 B]
+    return jnp.concatenate([joint_pos, joint_vel, ee_pos, ee_ori, poses]).astype(jnp.float32)
+
+
+def flat_state_size(n_joints: int, n_bodies: int) -> int:
+    """The length of `flat_state` for `n_joints` joints and `n_bodies` bodies."""
+    return 2 * n_joints + 7 + 7 * n_bodies
 
 
 def proprio_from_obs(ee_pos, ee_ori, gripper_states):

@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import queue
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
@@ -180,6 +181,10 @@ class _CStepper:
         self._pool = ThreadPoolExecutor(self.n_threads) if self.n_threads > 1 else None
         self._rollout = None
         self._rollout_datas = None
+        # XLA calls the callback from several threads at once when the worlds are split over
+        # devices (one call per device under jax.pmap / shard_map, as brax's PPO does); the one
+        # Rollout and its MjData serve one call at a time (sharing them crashed in mujoco.rollout).
+        self._rollout_lock = threading.Lock()
         m = mj_model
         self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.nstate = mujoco.mj_stateSize(m, self.spec)
@@ -211,12 +216,13 @@ class _CStepper:
         state0[:, self.slices["mjSTATE_TIME"]] = time[:, None]
         state0[:, self.slices["mjSTATE_QPOS"]] = qpos
         state0[:, self.slices["mjSTATE_QVEL"]] = qvel
-        if self._rollout is None:
-            self._rollout = mujoco.rollout.Rollout(nthread=self.n_threads)
-            self._rollout_datas = [mujoco.MjData(self.model) for _ in range(self.n_threads)]
         control = np.repeat(ctrl[:, None, :], self.n_substeps, 1)
-        states, _ = self._rollout.rollout(self.model, self._rollout_datas, state0, control,
-                                          nstep=self.n_substeps)
+        with self._rollout_lock:
+            if self._rollout is None:
+                self._rollout = mujoco.rollout.Rollout(nthread=self.n_threads)
+                self._rollout_datas = [mujoco.MjData(self.model) for _ in range(self.n_threads)]
+            states, _ = self._rollout.rollout(self.model, self._rollout_datas, state0, control,
+                                              nstep=self.n_substeps)
         last = states[:, -1]
         return (last[:, self.slices["mjSTATE_TIME"]][:, 0], last[:, self.slices["mjSTATE_QPOS"]],
                 last[:, self.slices["mjSTATE_QVEL"]])

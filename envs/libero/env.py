@@ -13,6 +13,11 @@ Observation (envs.env's layout, images rendered in pure JAX each step):
   agentview_rgb, eye_in_hand_rgb  uint8 [S, S, 3] (cameras "agentview", "eye_in_hand")
   ee_pos [3], ee_ori [4] (x, y, z, w as robosuite's robot0_eef_quat), gripper_states [2] (finger
   joints), joint_states [7], proprio [8] = ee_pos + ee_ori + gripper width
+  state [S]       float32, with `EnvConfig.state_obs` only: `envs.env.flat_state` of the 9 joints
+                  (joint1..7, finger_joint1, finger_joint2: positions, then velocities), the TCP
+                  pose, and the pose of every movable object (free joint) in `scene.object_names`
+                  order (`state_bodies`): the flat vector brax's trainers read
+`state.metrics` keeps the keys that brax's wrappers add; `step` sets only its own.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.env import ActionSpec, RobotEnv, observation_sizes, proprio_from_obs, wrap
+from envs.env import (ActionSpec, RobotEnv, flat_state, flat_state_size, observation_sizes, proprio_from_obs,
+                      wrap)
 from envs.errors import ArvlaError
 from envs import physics as phys_lib
 from envs import render as render_lib
@@ -53,6 +59,7 @@ class EnvConfig:
     control_hz: float = 20.0  # policy rate (LIBERO: 20 Hz)
     n_threads: int | None = None  # C backend thread pool size (default: all cores, at most 16)
     tasks: tuple[str, ...] | None = None  # several tasks of ONE scene in one env (overrides `task`)
+    state_obs: bool = False  # add the flat `state` vector (module docstring) to the observation
 
 
 class LiberoEnv(RobotEnv):
@@ -87,6 +94,10 @@ class LiberoEnv(RobotEnv):
             q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos),
             max_step_rad=tuple(v / cfg.control_hz for v in PANDA_DQ_MAX_RAD_S))
         self.controller = ControllerConfig()
+        finger_joints = [int(np.where(mj_model.jnt_qposadr == a)[0][0]) for a in info.finger_qpos_adr]
+        self.state_qpos_adr = (*info.arm_qpos_adr, *info.finger_qpos_adr)  # the flat state's joints
+        self.state_dof_adr = (*info.arm_dof_adr, *(int(mj_model.jnt_dofadr[j]) for j in finger_joints))
+        self.state_bodies = tuple(b for b, adr in zip(info.object_body, info.object_qpos_adr) if adr >= 0)
         self.goals = tuple(resolve_goal(mj_model, t.goal) for t in self.tasks)
         self.goal = self.goals[0]  # static-id form (envs.libero.predicates.goal_holds) of the first task
         self.goal_table = jax.tree.map(jnp.asarray, goal_lib.stack([goal_lib.build(mj_model, g)
@@ -106,7 +117,8 @@ class LiberoEnv(RobotEnv):
     @property
     def observation_size(self):
         s = self.cfg.image_size
-        return observation_sizes(self.cameras, (s, s), proprio=8, joints=7)
+        state = flat_state_size(len(self.state_qpos_adr), len(self.state_bodies)) if self.cfg.state_obs else 0
+        return observation_sizes(self.cameras, (s, s), proprio=8, joints=7, state=state)
 
     @property
     def action_spec(self) -> ActionSpec:
@@ -154,7 +166,7 @@ class LiberoEnv(RobotEnv):
         info = dict(state.info, success=success)
         reward = success.astype(jnp.float32)  # LIBERO's sparse reward
         return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
-                             done=reward, metrics={"success": reward}, info=info)
+                             done=reward, metrics={**state.metrics, "success": reward}, info=info)
 
     def goal_holds(self, phys: phys_lib.PhysState, task_index: jax.Array) -> jax.Array:
         """bool []: the goal of task `task_index` (traced) holds in `phys`."""
@@ -176,7 +188,13 @@ class LiberoEnv(RobotEnv):
                 "proprio": proprio_from_obs(ee_pos, ee_ori, fingers)}
 
     def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
-        return {**self.proprio_parts(phys), **self.camera_images(phys, render_params)}
+        obs = {**self.proprio_parts(phys), **self.camera_images(phys, render_params)}
+        if self.cfg.state_obs:
+            bodies = jnp.asarray(self.state_bodies)
+            obs["state"] = flat_state(phys.qpos[jnp.asarray(self.state_qpos_adr)],
+                                      phys.qvel[jnp.asarray(self.state_dof_adr)], obs["ee_pos"], obs["ee_ori"],
+                                      phys.xpos[bodies], phys.xquat[bodies])
+        return obs
 
 
 def make_env(cfg: EnvConfig = EnvConfig(), *, batched: bool = False, episode_length: int | None = None,

@@ -17,6 +17,11 @@ Observation (envs.env's layout, the same keys as LIBERO's):
   joint_states    float32 [6] joint positions (rad), motor order
   ee_pos [3], ee_ori [4] (x, y, z, w)   the TCP site ("gripperframe"), world frame
   gripper_states  float32 [2] (jaw joint position, jaw servo target), rad
+  state [S]       float32, with `So101EnvConfig.state_obs` only: `envs.env.flat_state` of the 6
+                  motors' joints (motor order: positions, then velocities, rad), the TCP pose, then
+                  the pose of every free-jointed object of the scene (`scene.object_names`, parked
+                  ones included) and last the human hand's body (`state_bodies`): the flat vector
+                  brax's trainers read
 LeRobot's key names (`observation.state`, `observation.images.<camera>`) belong to the data
 written for LeRobot users, not to the env. The task's instruction is `env.instruction` (a
 string, not part of the pytree).
@@ -38,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.env import ActionSpec, RobotEnv, observation_sizes, wrap
+from envs.env import ActionSpec, RobotEnv, flat_state, flat_state_size, observation_sizes, wrap
 from envs.errors import ArvlaError
 from envs.geometry import mat_to_quat, wxyz_to_xyzw
 from envs import physics as phys_lib
@@ -63,6 +68,7 @@ class So101EnvConfig:
     timestep: float = 1.0 / 300.0  # physics step (s): ten per control period
     control_hz: float = 30.0  # LeRobot's recording rate
     n_threads: int | None = None  # C backend thread pool size (default: all cores, at most 16)
+    state_obs: bool = False  # add the flat `state` vector (module docstring) to the observation
 
 
 class So101Env(RobotEnv):
@@ -83,6 +89,7 @@ class So101Env(RobotEnv):
         self.init_qpos = jnp.asarray(states.qpos, jnp.float32)
         self.init_goal = jnp.asarray(states.goal, jnp.float32)
         self.ik = so101.IKConfig()
+        self.state_bodies = (*self.scene.object_body, self.scene.hand_body)  # the flat state's bodies
         ctrl_range = self.mj_model.actuator_ctrlrange[list(self.scene.robot_actuators)]  # [6, 2] rad
         self._ctrl_range = tuple(tuple(float(x) for x in ctrl_range[:, i]) for i in (0, 1))
         self._ctrl_lo = jnp.asarray(ctrl_range[:, 0], jnp.float32)
@@ -101,7 +108,9 @@ class So101Env(RobotEnv):
 
     @property
     def observation_size(self):
-        return observation_sizes(self.cameras, (self.cfg.image_height, self.cfg.image_width), proprio=6, joints=6)
+        state = flat_state_size(6, len(self.state_bodies)) if self.cfg.state_obs else 0
+        return observation_sizes(self.cameras, (self.cfg.image_height, self.cfg.image_width), proprio=6, joints=6,
+                                 state=state)
 
     @property
     def action_spec(self) -> ActionSpec:
@@ -153,7 +162,7 @@ class So101Env(RobotEnv):
         info = dict(state.info, success=success, score=score)
         reward = success.astype(jnp.float32)
         return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
-                             done=reward, metrics={"success": reward, "score": score}, info=info)
+                             done=reward, metrics={**state.metrics, "success": reward, "score": score}, info=info)
 
     # ------------------------------------------------------------------------------- internals
     def robot_targets(self, phys: phys_lib.PhysState, action: jax.Array) -> jax.Array:
@@ -193,6 +202,10 @@ class So101Env(RobotEnv):
         obs = {"proprio": self.joint_state(phys), "joint_states": phys.qpos[jnp.asarray(self.scene.robot_qpos_adr)],
                "ee_pos": phys.site_xpos[site], "ee_ori": wxyz_to_xyzw(mat_to_quat(phys.site_xmat[site])),
                "gripper_states": jnp.stack([phys.qpos[jaw_qpos], phys.ctrl[jaw_servo]])}
+        if self.cfg.state_obs:
+            bodies = jnp.asarray(self.state_bodies)
+            obs["state"] = flat_state(obs["joint_states"], phys.qvel[jnp.asarray(self.scene.robot_dof_adr)],
+                                      obs["ee_pos"], obs["ee_ori"], phys.xpos[bodies], phys.xquat[bodies])
         return {**obs, **self.camera_images(phys, render_params)}
 
 
