@@ -12,7 +12,9 @@ orbax writes each step to `<step>.orbax-checkpoint-tmp-*` and renames it into pl
 everything is on disk, so a run killed mid-save leaves a temp directory, never a half-written
 `<step>`. `latest_step` and `load_checkpoint` go further and only count step directories that
 carry orbax's metadata file and all four items, so a partial copy (e.g. an interrupted rsync)
-is skipped too.
+is skipped too. A finalised step whose files do not read back (a truncated array file, an emptied
+`_METADATA`) is skipped by `load_checkpoint` with a warning naming it, and the next older step is
+used; a resumed run sets such a step aside (`set_aside`) before it saves again.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import dataclasses
 import json
 import logging
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -261,13 +264,86 @@ def _default_template(saved_meta):
     return jax.tree.map(leaf, saved_meta, is_leaf=_is_meta)
 
 
+class DamagedCheckpointWarning(UserWarning):
+    """A finalised step did not read back (truncated or emptied file) and an older step was used."""
+
+
+class _Unreadable(Exception):
+    """A step's files do not read back: what went wrong, for the message naming the step."""
+
+
+def _read(what: str, fn):
+    """`fn()`, with any failure other than our own ArvlaError reported as an unreadable `what`."""
+    try:
+        return fn()
+    except ArvlaError:
+        raise
+    except Exception as err:  # orbax/TensorStore/JSON surface damage as many types
+        first_line = str(err).splitlines()[0][:200] if str(err) else ""
+        raise _Unreadable(f"{what}: {type(err).__name__}: {first_line}") from err
+
+
+def _check_saved(where: str, expected_config, config, expected_extras, extras) -> None:
+    if expected_config is not None:
+        diffs = _flat_diff(_to_json(expected_config, "expected_config"), config)
+        if diffs:
+            raise ArvlaError(f"{where} was saved with a different config:\n  " + "\n  ".join(diffs))
+    if expected_extras is not None:
+        expected = {k: v for k, v in _to_json(expected_extras, "expected_extras").items() if k in extras}
+        diffs = _flat_diff(expected, {k: extras[k] for k in expected})
+        if diffs:
+            raise ArvlaError(f"{where} was trained on other data than this run gives it (resume with the demos it "
+                             f"started with, or train in a new run directory):\n  " + "\n  ".join(diffs))
+
+
+def _restore_targets(item_trees: dict, templates: dict, where: str) -> tuple[dict, dict]:
+    """(restore targets, items saved as the empty marker -> what to return for them)."""
+    targets, empty = {}, {}
+    for item, template in templates.items():
+        saved_meta = item_trees[item]
+        if _is_empty_marker(saved_meta):
+            if template is not None and jax.tree.leaves(template):
+                _check_template(item, template, {}, where)
+            empty[item] = {} if template is None else template
+            targets[item] = _default_template(saved_meta)
+        elif template is None:
+            targets[item] = _default_template(saved_meta)
+        else:
+            _check_template(item, template, saved_meta, where)
+            targets[item] = template
+    return targets, empty
+
+
+def _load_step(manager, directory: Path, step: int, templates: dict, expected_config, expected_extras):
+    """(step, params, opt_state or None, config, extras) of one step; `_Unreadable` if its files are damaged."""
+    where = f"checkpoint {str(directory / str(step))!r}"
+    head = _read("config/extras", lambda: manager.restore(
+        step, args=ocp.args.Composite(config=ocp.args.JsonRestore(), extras=ocp.args.JsonRestore())))
+    config, extras = head.config, head.extras
+    if not isinstance(config, dict) or not isinstance(extras, dict):
+        raise _Unreadable(f"config/extras: not JSON objects ({type(config).__name__}, {type(extras).__name__})")
+    _check_saved(where, expected_config, config, expected_extras, extras)
+    handlers = _handlers()  # per item, so that a damaged item not asked for is never read
+    trees = {item: _read(f"{item} metadata",
+                         lambda item=item: handlers[item].metadata(directory / str(step) / item).tree)
+             for item in templates}
+    targets, empty = _restore_targets(trees, templates, where)
+    body = _read(", ".join(templates), lambda: manager.restore(
+        step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(t) for item, t in targets.items()})))
+    params = empty.get("params", body.params)
+    opt_state = empty.get("opt_state", body.opt_state) if "opt_state" in templates else None
+    return step, params, opt_state, config, extras
+
+
 def load_checkpoint(
     directory: str | os.PathLike,
     *,
     expected_config: dict | None = None,
+    expected_extras: dict | None = None,
     step: int | None = None,
     params_template: Any = None,
     opt_state_template: Any = None,
+    with_opt_state: bool = True,
 ):
     """Load `step` (default: the latest finalised one) -> (step, params, opt_state, config, extras).
 
@@ -275,7 +351,14 @@ def load_checkpoint(
     structure, dtypes and placement; pass them to get NamedTuple optimizer states back and to
     restore sharded. Without one, a pytree comes back as nested dicts with every array on the
     default device. If `expected_config` is given and differs from the saved config, ArvlaError
-    lists each differing key with both values.
+    lists each differing key with both values; so does `expected_extras` for the extras keys it
+    names that the checkpoint holds. `with_opt_state=False` reads the parameters only (opt_state
+    is then None), so evaluation does not depend on the optimizer state's files.
+
+    Without `step`, a finalised step whose files do not read back (truncated, emptied metadata) is
+    skipped with a `DamagedCheckpointWarning` naming it and the next older step is used; an
+    ArvlaError lists every step when none reads back. A damaged `step` asked for by number is an
+    ArvlaError naming it.
     """
     directory = Path(directory).absolute()
     if not directory.is_dir():
@@ -286,48 +369,44 @@ def load_checkpoint(
             f"checkpoint directory {str(directory)!r} holds no complete checkpoint "
             f"(entries: {sorted(os.listdir(directory))[:20]})"
         )
-    if step is None:
-        step = max(steps)
-    elif int(step) not in steps:
+    if step is not None and int(step) not in steps:
         raise ArvlaError(f"step {step} is not in {str(directory)!r}; saved steps: {sorted(steps)}")
-    step = int(step)
-    where = f"checkpoint {str(directory / str(step))!r}"
-
+    candidates = [int(step)] if step is not None else sorted(steps, reverse=True)
+    templates = {"params": params_template}
+    if with_opt_state:
+        templates["opt_state"] = opt_state_template
+    damaged, loaded = [], None
     with _quiet():
         manager = _manager(directory, read_only=True)
         try:
-            head = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore(), extras=ocp.args.JsonRestore()))
-            config, extras = head.config, head.extras
-            if expected_config is not None:
-                diffs = _flat_diff(_to_json(expected_config, "expected_config"), config)
-                if diffs:
-                    raise ArvlaError(f"{where} was saved with a different config:\n  " + "\n  ".join(diffs))
-            meta = manager.item_metadata(step)
-            targets, empty = {}, {}
-            for item, template in (("params", params_template), ("opt_state", opt_state_template)):
-                saved_meta = meta[item].tree
-                if _is_empty_marker(saved_meta):
-                    if template is not None and jax.tree.leaves(template):
-                        _check_template(item, template, {}, where)
-                    empty[item] = {} if template is None else template
-                    targets[item] = _default_template(saved_meta)
-                elif template is None:
-                    targets[item] = _default_template(saved_meta)
-                else:
-                    _check_template(item, template, saved_meta, where)
-                    targets[item] = template
-            try:
-                body = manager.restore(
-                    step,
-                    args=ocp.args.Composite(
-                        params=ocp.args.StandardRestore(targets["params"]),
-                        opt_state=ocp.args.StandardRestore(targets["opt_state"]),
-                    ),
-                )
-            except (ValueError, KeyError, TypeError) as err:
-                raise ArvlaError(f"{where}: cannot restore into the given templates: {err}") from err
+            for candidate in candidates:
+                try:
+                    loaded = _load_step(manager, directory, candidate, templates, expected_config, expected_extras)
+                    break
+                except _Unreadable as err:
+                    damaged.append(f"step {candidate} ({err})")
         finally:
             manager.close()
-    params = empty.get("params", body.params)
-    opt_state = empty.get("opt_state", body.opt_state)
-    return step, params, opt_state, config, extras
+    if loaded is None:
+        raise ArvlaError(f"checkpoint directory {str(directory)!r}: no step could be read back (damaged or "
+                         f"truncated files?): " + "; ".join(damaged))
+    for note in damaged:
+        warnings.warn(f"checkpoint directory {str(directory)!r}: {note} could not be read back (damaged or truncated "
+                      f"files?); using step {loaded[0]}, the newest step that reads back", DamagedCheckpointWarning,
+                      stacklevel=2)
+    return loaded
+
+
+def set_aside(directory: str | os.PathLike, steps) -> list[Path]:
+    """Renames the step directories `steps` to `<step>.damaged` (then `<step>.damaged-1`, ...), which
+    no step listing counts, so a resumed run can save those steps again; returns the new paths."""
+    moved = []
+    for step in steps:
+        src = Path(directory) / str(int(step))
+        dst, n = src.with_name(f"{src.name}.damaged"), 0
+        while dst.exists():
+            n += 1
+            dst = src.with_name(f"{src.name}.damaged-{n}")
+        os.replace(src, dst)
+        moved.append(dst)
+    return moved

@@ -8,6 +8,7 @@ importable from here too.
 
 from __future__ import annotations
 
+import hashlib
 from typing import NamedTuple, Sequence
 
 import jax
@@ -16,7 +17,7 @@ import numpy as np
 
 from arvla_jax.demos import (  # noqa: F401  (re-exported: the HDF5 side's public names)
     FORMAT_VERSION, IMAGE_GZIP_LEVEL, DemoFile, DemoFileInfo, Episode, read_demo_info, read_demos,
-    resolve_demo_paths, write_demos,
+    remove_stale_writes, resolve_demo_paths, write_demos,
 )
 from envs.env import proprio_from_obs
 from envs.errors import ArvlaError
@@ -90,6 +91,26 @@ def make_windowed_dataset(
         window_idx=np.concatenate(windows).astype(np.int32),
         task_id=np.concatenate(tasks),
     )
+
+
+_DIGEST_FIELDS = ("actions", "agentview_rgb", "eye_in_hand_rgb", "ee_pos", "ee_ori", "gripper_states", "joint_states")
+
+
+def demo_set_digest(episodes: Sequence[Episode], task_ids: Sequence[int] | None = None) -> dict:
+    """What identifies the demos a run trains on: {"n_episodes", "n_frames", "blake2b"}, the hash
+    over every episode's arrays (actions, both cameras, proprioception), shapes and task id, in
+    order. A resumed run compares it with its checkpoint's (`train.CheckpointSpec.resume_checks`)."""
+    if task_ids is None:
+        task_ids = [0] * len(episodes)
+    h = hashlib.blake2b(digest_size=16)
+    for ep, task in zip(episodes, task_ids):
+        h.update(np.int64(task).tobytes())
+        for name in _DIGEST_FIELDS:
+            arr = np.ascontiguousarray(getattr(ep, name))
+            h.update(f"{name}{arr.shape}{arr.dtype}".encode())
+            h.update(arr.tobytes())
+    return {"n_episodes": len(episodes), "n_frames": int(sum(ep.num_steps for ep in episodes)),
+            "blake2b": h.hexdigest()}
 
 
 def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:

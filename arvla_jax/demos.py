@@ -25,6 +25,7 @@ On the device they become a windowed dataset: `arvla_jax.data`.
 from __future__ import annotations
 
 import dataclasses
+import glob
 import json
 import os
 from pathlib import Path
@@ -136,6 +137,17 @@ def _episode_arrays(ep: Episode) -> dict[str, np.ndarray]:
 # Writing
 
 
+def remove_stale_writes(path: str | os.PathLike) -> list[Path]:
+    """Removes the temporary files (`envs.fileio.atomic_write`'s `.<name>.*.tmp`) that writes of
+    `path` killed mid-way left beside it; returns them. Call it only where no other process is
+    writing `path`."""
+    path = Path(path)
+    stale = sorted(path.parent.glob(f".{glob.escape(path.name)}.*.tmp"))
+    for tmp in stale:
+        tmp.unlink(missing_ok=True)
+    return stale
+
+
 def write_demos(
     path: str | os.PathLike,
     episodes: Sequence[Episode],
@@ -148,7 +160,8 @@ def write_demos(
     """Write `episodes` to one HDF5 shard at `path`, atomically.
 
     The file is written to a temporary name in the same directory, fsynced and renamed over
-    `path`, so a reader (or a crash) never sees a half-written shard. Returns the path.
+    `path`, so a reader (or a crash) never sees a half-written shard. A process killed mid-write
+    cannot remove its temporary file; the next write of `path` does. Returns the path.
     """
     path = Path(path)
     if not episodes:
@@ -165,6 +178,7 @@ def write_demos(
     except TypeError as err:
         raise ArvlaError(f"write_demos: env_args must be JSON-serialisable: {err}") from None
 
+    remove_stale_writes(path)
     with atomic_write(path) as tmp_name:
         with h5py.File(tmp_name, "w") as f:
             data = f.create_group("data")
@@ -334,11 +348,14 @@ class DemoFileInfo:
     instruction: str
     env_args: dict
     problem_info: dict
+    action_dim: int  # width of the first demo's actions (7 for LIBERO's Franka, 6 for the SO-101)
+    joint_dim: int  # width of the first demo's obs/joint_states
 
 
 def read_demo_info(path: str | os.PathLike) -> DemoFileInfo:
-    """The episode count, lengths, image size, instruction and attributes of one shard, cheaply
-    (for checking many large files before loading them, or before resuming a collection).
+    """The episode count, lengths, image size, action and joint widths, instruction and attributes
+    of one shard, cheaply (for checking many large files before loading them, or before resuming a
+    collection).
 
     Raises ArvlaError naming the file when it is missing, not HDF5, or has no demos; the arrays
     themselves are not read, so a file whose data is corrupt past its metadata still passes.
@@ -360,17 +377,22 @@ def read_demo_info(path: str | os.PathLike) -> DemoFileInfo:
                 instruction = instruction.decode()
             lengths = []
             for n in names:
-                if "actions" not in data[n] or "obs/agentview_rgb" not in data[n]:
-                    raise ArvlaError(f"{where}, data/{n} has no 'actions' or 'obs/agentview_rgb'; expected keys: "
-                                     f"{_EXPECTED}")
+                if any(k not in data[n] for k in ("actions", "obs/agentview_rgb", "obs/joint_states")):
+                    raise ArvlaError(f"{where}, data/{n} has no 'actions', 'obs/agentview_rgb' or "
+                                     f"'obs/joint_states'; expected keys: {_EXPECTED}")
                 lengths.append(int(data[n]["actions"].shape[0]))
             image = data[names[0]]["obs/agentview_rgb"].shape
+            widths = {key: data[names[0]][key].shape for key in ("actions", "obs/joint_states")}
         except (OSError, RuntimeError, KeyError) as err:
             raise ArvlaError(f"{where} is corrupt or truncated: {err}") from None
     if len(image) != 4:
         raise ArvlaError(f"{where}, data/{names[0]}: 'obs/agentview_rgb' has shape {image}; expected [T, H, W, 3]")
+    for key, shape in widths.items():
+        if len(shape) != 2:
+            raise ArvlaError(f"{where}, data/{names[0]}: '{key}' has shape {shape}; expected [T, D]")
     return DemoFileInfo(path=path, n_episodes=len(names), lengths=lengths, image_shape=(int(image[1]), int(image[2])),
-                        instruction=str(instruction), env_args=env_args, problem_info=problem_info)
+                        instruction=str(instruction), env_args=env_args, problem_info=problem_info,
+                        action_dim=int(widths["actions"][1]), joint_dim=int(widths["obs/joint_states"][1]))
 
 
 def resolve_demo_paths(spec: str | os.PathLike) -> list[Path]:

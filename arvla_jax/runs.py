@@ -35,11 +35,18 @@ class TrainedRun(NamedTuple):
     run_cfg: dict  # run_config.json
 
 
-def load_demos(spec: str, fallback_task: str) -> DemoSet:
+# env_args the files of one demo set must agree on (what `arvla collect` records; LIBERO's own
+# files record none of them) -> the `arvla collect` flag that sets it, where there is one
+RECORDING_SETTINGS = {"backend": "--backend", "timestep": None, "control_hz": None, "expert_noise_std": "--expert-noise"}
+
+
+def load_demos(spec: str, fallback_task: str, *, action_dim: int | None = None) -> DemoSet:
     """The demos `spec` names. One file is one task, named by its problem_info's problem_name
-    (else `fallback_task`); a directory or a comma list goes through `load_demo_files`."""
+    (else `fallback_task`); a directory or a comma list goes through `load_demo_files`. With
+    `action_dim`, files of another action width are refused by name (`check_demo_set`)."""
     if "," in spec or os.path.isdir(spec):
-        return load_demo_files(spec)
+        return load_demo_files(spec, action_dim=action_dim)
+    check_demo_set([read_demo_info(spec)], action_dim=action_dim)
     demos = read_demos(spec)
     name = demos.problem_info.get("problem_name", fallback_task) if demos.problem_info else fallback_task
     return DemoSet(demos.episodes, [demos.instruction], [0] * len(demos.episodes), [name])
@@ -53,6 +60,34 @@ def _check_image_sizes(infos) -> None:
                              "one policy trains on one image size")
 
 
+def _by_value(infos, value_of) -> dict[str, list[str]]:
+    """{shown value: [file, ...]} in file order; a setting the file does not record shows as such."""
+    groups: dict[str, list[str]] = {}
+    for info in infos:
+        value = value_of(info)
+        groups.setdefault("not recorded" if value is None else repr(value), []).append(str(info.path))
+    return groups
+
+
+def check_demo_set(infos, *, action_dim: int | None = None) -> None:
+    """ArvlaError naming the files and the setting when the files of one demo set (`DemoFileInfo`s)
+    were recorded differently: image size, action or joint width, or one of `RECORDING_SETTINGS`;
+    with `action_dim`, also when their actions are not that wide (the policy's action size)."""
+    _check_image_sizes(infos)
+    checks = [("action width", lambda i: i.action_dim, None), ("joint width", lambda i: i.joint_dim, None)]
+    checks += [(key, lambda i, key=key: i.env_args.get(key), flag) for key, flag in RECORDING_SETTINGS.items()]
+    for what, value_of, flag in checks:
+        groups = _by_value(infos, value_of)
+        if len(groups) > 1:
+            rows = "; ".join(f"{value} in {', '.join(files)}" for value, files in groups.items())
+            how = f" (`arvla collect {flag}`)" if flag else ""
+            raise ArvlaError(f"the demo files differ in {what}{how}: {rows}; one demo set is recorded with one "
+                             f"setting: move the odd files out or collect them again")
+    if action_dim is not None and infos[0].action_dim != action_dim:
+        raise ArvlaError(f"demo file(s) {', '.join(str(i.path) for i in infos)} hold {infos[0].action_dim}-wide "
+                         f"actions but this policy outputs {action_dim}-wide ones (another robot's demos?)")
+
+
 def _task_name(path, info) -> str:
     name = info.env_args.get("task")
     if not name:
@@ -61,14 +96,15 @@ def _task_name(path, info) -> str:
     return name
 
 
-def load_demo_files(spec: str) -> DemoSet:
+def load_demo_files(spec: str, *, action_dim: int | None = None) -> DemoSet:
     """The demo files `spec` names (a directory, a comma list; `data.resolve_demo_paths`). A
     file's task is its env_args "task" (what `arvla collect` writes), else its problem_name when
     that is a registered task, else its file stem (LIBERO's own files all share one problem_name
-    per scene); files of the same task share its id. All files must hold images of one size."""
+    per scene); files of the same task share its id. The files must be recorded alike
+    (`check_demo_set`: image size, action and joint widths, `RECORDING_SETTINGS`)."""
     paths = resolve_demo_paths(spec)
     infos = [read_demo_info(p) for p in paths]  # cheap checks before loading every frame
-    _check_image_sizes(infos)
+    check_demo_set(infos, action_dim=action_dim)
     episodes, instructions, task_ids, task_names, first_file = [], [], [], [], []
     for path, info in zip(paths, infos):
         name = _task_name(path, info)
@@ -91,7 +127,8 @@ def load_demo_files(spec: str) -> DemoSet:
 
 
 def load_run(run_dir: str) -> TrainedRun:
-    """The trained run in `run_dir`; its checkpoint must match the run_config.json beside it."""
+    """The trained run in `run_dir`; its checkpoint must match the run_config.json beside it. Its
+    newest checkpoint step that reads back is used (`train.load_policy`)."""
     cfg_path = os.path.join(run_dir, "run_config.json")
     if not os.path.exists(cfg_path):
         raise ArvlaError(f"{run_dir} has no run_config.json: train there first (`arvla train --run-dir ...`)")
@@ -99,7 +136,7 @@ def load_run(run_dir: str) -> TrainedRun:
         run_cfg = json.load(f)
     policy_cfg = ARVLATConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in run_cfg["policy"].items()})
     expected = {k: run_cfg[k] for k in ("policy", "tasks", "encoder", "spinvla") if k in run_cfg}
-    params, stats, extras, _ = load_policy(run_dir, policy_cfg, expected_config=expected)
+    params, stats, extras, _ = load_policy(run_dir, policy_cfg, expected_config=expected)  # parameters only
     return TrainedRun(params, stats, extras, policy_cfg, run_cfg)
 
 

@@ -30,8 +30,9 @@ from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import regularizers as reg_lib
 from arvla_jax import spin_train
-from arvla_jax.data import make_windowed_dataset, sample_batch
-from envs.fileio import write_json
+from arvla_jax.data import demo_set_digest, make_windowed_dataset, sample_batch
+from envs.errors import ArvlaError
+from envs.fileio import atomic_write, write_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +71,7 @@ class CheckpointSpec:
     extras: dict | Callable[[dict], dict] | None = None  # JSON extras, or a function of the step's host metrics
     every: int | None = None  # steps between saves; the last step is always saved
     resume_message: str = "resuming from step {step} in {directory}"
+    resume_checks: tuple[str, ...] = ()  # keys of a dict `extras` a resume must find unchanged (demo set, stats)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,14 +104,44 @@ def host_metrics(metrics: dict) -> dict:
 
 def restore(ckpt: CheckpointSpec, params, opt_state) -> TrainState:
     """The latest complete checkpoint in `ckpt.directory`, or step 0 with the given (template)
-    params and optimizer state. It only reads: a checkpoint saved with another config raises
-    ArvlaError listing the differences and leaves the run as it was."""
+    params and optimizer state. A checkpoint saved with another config, or whose extras named in
+    `ckpt.resume_checks` (the demo set, its action statistics) differ from this run's, raises
+    ArvlaError listing the differences before anything is written: the run is left as it was.
+    Newer steps that do not read back are named in a `checkpoint.DamagedCheckpointWarning`, the
+    run resumes from the newest step that does, and the damaged ones are set aside
+    (`<step>.damaged`) so that the resumed run can save those steps again."""
     if ckpt_lib.latest_step(ckpt.directory) is None:
         return TrainState(0, params, opt_state)
+    expected_extras = {key: ckpt.extras[key] for key in ckpt.resume_checks} if ckpt.resume_checks else None
     step, params, opt_state, _, _ = ckpt_lib.load_checkpoint(
-        ckpt.directory, expected_config=ckpt.config, params_template=params, opt_state_template=opt_state)
+        ckpt.directory, expected_config=ckpt.config, expected_extras=expected_extras, params_template=params,
+        opt_state_template=opt_state)
+    damaged = [s for s in ckpt_lib.all_steps(ckpt.directory) if s > step]
+    for path in ckpt_lib.set_aside(ckpt.directory, damaged):
+        print(f"set the unreadable checkpoint step aside as {path}")
     print(ckpt.resume_message.format(step=step, directory=ckpt.directory))
     return TrainState(step, params, opt_state)
+
+
+def _drop_log_rows_after(path: str | None, step: int) -> None:
+    """Removes the rows of a JSONL log past `step` (and a torn last line): a run killed after a log
+    point but before its next checkpoint wrote them, and the resumed run logs those steps again."""
+    if not path or not os.path.exists(path):
+        return
+    with open(path) as f:
+        lines = f.readlines()
+    keep = []
+    for line in lines:
+        try:
+            row_step = json.loads(line)["step"]
+        except (ValueError, KeyError, TypeError):
+            continue
+        if row_step <= step:
+            keep.append(line if line.endswith("\n") else line + "\n")
+    if keep != lines:
+        with atomic_write(path) as tmp:
+            with open(tmp, "w") as f:
+                f.writelines(keep)
 
 
 def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_for: Callable[[int], jax.Array],
@@ -121,9 +153,12 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     is the key of optimizer step `step` (0-based), so a resumed run takes the same steps as an
     uninterrupted one. A non-finite loss at a log point raises FloatingPointError after the log
     line is written. With `ckpt`, the state is saved every `ckpt.every` steps and at the last.
+    Log rows past `state.step` (left by a run killed before its next checkpoint) are dropped
+    before the steps are redone, so every step appears in the log once.
     """
     if state.step >= steps:
         return LoopResult(state, {}, 0.0, 0.0, 0)
+    _drop_log_rows_after(log.path, state.step)
     t0 = time.perf_counter()
     compiled = step_fn.lower(state.params, state.opt_state, *step_args, key_for(state.step)).compile()
     compile_s = time.perf_counter() - t0
@@ -178,10 +213,12 @@ def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
 def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None):
     """(WindowedDataset on the device with normalised actions, ActionStats). `stats` defaults to
     those fitted on every action of `episodes` (`action_passthrough` dims left as they are)."""
-    if stats is None:
-        stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in episodes], 0),
-                                          passthrough=action_passthrough(policy_cfg))
     ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio=proprio)
+    if ds.actions.shape[1] != policy_cfg.action_dim:
+        raise ArvlaError(f"the demos have {ds.actions.shape[1]}-wide actions but the policy outputs "
+                         f"action_dim={policy_cfg.action_dim}; train a policy of their robot's action size")
+    if stats is None:  # ds.actions: every action of `episodes`, in order
+        stats = norm_lib.fit_action_stats(ds.actions, passthrough=action_passthrough(policy_cfg))
     ds = ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions)))
     return jax.device_put(ds), stats
 
@@ -233,10 +270,11 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
 
     `spin` (a `spin_train.SpinTrainConfig`) adds SpinVLA's regularizers to the same jitted step.
     `proprio` ("ee" or "joints", see `data.make_windowed_dataset`) must match `policy_cfg.proprio_dim`.
-    A resume with another `run_config` is refused before anything in `run_dir` is written.
-    Returns a summary with the final loss and samples/s; a run already at `train_cfg.steps` returns
-    at once with `final` {}, `compile_s` and `train_wall_s` 0.0 and `samples_per_s` None. The loss
-    log is `run_dir/train_log.jsonl`.
+    A resume with another `run_config`, other demos (`data.demo_set_digest`) or other action
+    statistics is refused before anything in `run_dir` is written.
+    Returns a summary with the final loss, samples/s and `steps_run` (the steps this call ran, from
+    `start_step`); a run already at `train_cfg.steps` returns at once with `final` {}, `compile_s`
+    and `train_wall_s` 0.0 and `samples_per_s` None. The loss log is `run_dir/train_log.jsonl`.
     """
     os.makedirs(run_dir, exist_ok=True)
     config = run_config(policy_cfg, task_names, encoder.name, spin)
@@ -247,9 +285,10 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
         params = policy_lib.init(init_key, policy_cfg)
     else:
         params = spin_train.init_params(init_key, policy_cfg, spin)
-    ckpt = CheckpointSpec(os.path.join(run_dir, "checkpoints"), config,
-                          {"action_stats": norm_lib.to_dict(stats), "instructions": instructions},
-                          every=train_cfg.ckpt_every)
+    extras = {"action_stats": norm_lib.to_dict(stats), "instructions": instructions,
+              "demo_set": demo_set_digest(episodes, task_ids)}
+    ckpt = CheckpointSpec(os.path.join(run_dir, "checkpoints"), config, extras, every=train_cfg.ckpt_every,
+                          resume_checks=("demo_set", "action_stats"))
     state = restore(ckpt, params, optimizer.init(params))
     write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
     if spin is None:
@@ -261,14 +300,16 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "train_log.jsonl"))
     out = train_loop(step_fn, state, (ds, *step_args), steps=train_cfg.steps,
                      key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress)
-    return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps, "final": out.final,
+    return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps,
+            "start_step": state.step, "steps_run": out.n_steps, "final": out.final,
             "compile_s": out.compile_s, "train_wall_s": out.wall_s,
             "samples_per_s": out.samples_per_s(train_cfg.batch_size),
             "n_windows": int(ds.window_idx.shape[0]), "log": log.path}
 
 
 def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None):
-    """(params, ActionStats, extras, config) from a run's latest checkpoint."""
+    """(params, ActionStats, extras, config) from a run's latest checkpoint that reads back; only the
+    parameters are restored (evaluation needs no optimizer state)."""
     ckpt_dir = os.path.join(run_dir, "checkpoints")
     template = policy_lib.init(jax.random.PRNGKey(0), policy_cfg)
     spin_reg = _spin_reg_config(run_dir)
@@ -278,7 +319,7 @@ def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None
                                              spin_reg["head_dim"])
         template = {"policy": template, "contrastive": head}
     step, params, _, config, extras = ckpt_lib.load_checkpoint(
-        ckpt_dir, expected_config=expected_config, params_template=template)
+        ckpt_dir, expected_config=expected_config, params_template=template, with_opt_state=False)
     if "spinvla" in config:
         params = params["policy"]
     stats = norm_lib.from_dict(extras["action_stats"])

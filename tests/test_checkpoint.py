@@ -5,6 +5,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -227,3 +228,62 @@ def test_leafless_optimizer_state(tmp_path):
     assert_trees_equal(p, params)
     _, _, o, _, _ = ckpt.load_checkpoint(tmp_path)
     assert o == {}
+
+
+def _damage(step_dir: Path, how: str) -> None:
+    """What a bad disk or an interrupted copy does to a finalised step."""
+    item = "opt_state" if how.startswith("opt_state") else "params"
+    if how.endswith("emptied _METADATA"):
+        (step_dir / item / "_METADATA").write_text("")
+        return
+    arrays = [p for p in (step_dir / item).rglob("*") if p.is_file() and p.parent.name == "d"]  # OCDBT data
+    biggest = max(arrays, key=lambda p: p.stat().st_size)
+    with open(biggest, "r+b") as f:
+        f.truncate(biggest.stat().st_size // 2)
+
+
+def _two_steps(directory: Path):
+    params = {**make_params(), "big": jax.random.normal(jax.random.key(3), (64, 64))}  # an array file of its own
+    for step in (10, 20):
+        scaled = jax.tree.map(lambda x: x * step, params)
+        opt_state = AdamState(step, mu=scaled, nu=jax.tree.map(lambda x: x * x, scaled))  # incompressible, like Adam's
+        ckpt.save_checkpoint(directory, step, params=scaled, opt_state=opt_state, config=CONFIG)
+    return params
+
+
+@pytest.mark.parametrize("how", ["params truncated", "params emptied _METADATA", "opt_state truncated"])
+def test_a_damaged_latest_step_is_named_and_the_previous_one_used(tmp_path, how):
+    params = _two_steps(tmp_path)
+    _damage(tmp_path / "20", how)
+    assert ckpt.latest_step(tmp_path) == 20  # finalised on disk; only reading it shows the damage
+    with pytest.warns(ckpt.DamagedCheckpointWarning, match=r"step 20 .*could not be read back.*using step 10"):
+        step, p, o, config, _ = ckpt.load_checkpoint(tmp_path, expected_config=CONFIG, params_template=params,
+                                                     opt_state_template=make_opt_state(params, 0))
+    assert step == 10 and o.count == 10
+    np.testing.assert_array_equal(np.asarray(p["layers"][1]), 10.0)
+    # parameters only (evaluation): a damaged optimizer state does not matter
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        step, p, o, _, _ = ckpt.load_checkpoint(tmp_path, params_template=params, with_opt_state=False)
+    damaged = [w for w in record if issubclass(w.category, ckpt.DamagedCheckpointWarning)]
+    assert o is None and (step, len(damaged)) == ((10, 1) if how.startswith("params") else (20, 0))
+    np.testing.assert_array_equal(np.asarray(p["layers"][1]), float(step))
+    with pytest.raises(ArvlaError, match=r"step 20 \(.*\)"):
+        ckpt.load_checkpoint(tmp_path, step=20, params_template=params, opt_state_template=make_opt_state(params))
+
+
+def test_no_readable_step_lists_every_step(tmp_path):
+    params = _two_steps(tmp_path)
+    for step in ("10", "20"):
+        _damage(tmp_path / step, "params emptied _METADATA")
+    with pytest.raises(ArvlaError, match=r"no step could be read back.*step 20 \(params metadata.*step 10 \("):
+        ckpt.load_checkpoint(tmp_path, params_template=params)
+
+
+def test_set_aside_steps_are_no_longer_listed(tmp_path):
+    params = _two_steps(tmp_path)
+    moved = ckpt.set_aside(tmp_path, [20])
+    assert moved == [tmp_path / "20.damaged"] and ckpt.all_steps(tmp_path) == [10]
+    ckpt.save_checkpoint(tmp_path, 20, params=params, opt_state={}, config={})  # the step can be saved again
+    assert ckpt.all_steps(tmp_path) == [10, 20] and (tmp_path / "20.damaged").is_dir()
+    assert ckpt.set_aside(tmp_path, [20]) == [tmp_path / "20.damaged-1"]

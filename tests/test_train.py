@@ -16,7 +16,10 @@ from arvla_jax.data import Episode
 from envs.errors import ArvlaError
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ARVLATConfig
-from arvla_jax.train import CheckpointSpec, LogSpec, TrainConfig, load_policy, restore, train, train_loop
+from arvla_jax import policy as policy_lib
+from arvla_jax.runs import load_run
+from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, load_policy, restore, run_config, train,
+                             train_loop)
 
 CFG = dataclasses.replace(ARVLATConfig.tiny(), image_size=16, conv_channels=(8, 8), vision_dim=16, d_model=32,
                           n_heads=2, n_layers=1, vision_pool="spatial_softmax")
@@ -82,6 +85,25 @@ def test_resumed_loop_equals_an_uninterrupted_one_bit_for_bit(tmp_path):
     assert [r["step"] for r in _log_lines(split_dir)] == [2, 3, 4, 6]
 
 
+def _empty_metadata(step_dir, item="params"):
+    (step_dir / item / "_METADATA").write_text("")  # what a bad disk or a partial copy leaves
+
+
+def test_resume_past_a_damaged_step_logs_each_step_once(tmp_path):
+    whole = _toy_run(str(tmp_path / "whole"), 6)
+    run = tmp_path / "split"
+    _toy_run(str(run), 4)
+    _empty_metadata(run / "ckpt" / "4")
+    with open(run / "log.jsonl", "a") as f:
+        f.write('{"step": 5, "lo')  # a kill mid-write
+    with pytest.warns(ckpt_lib.DamagedCheckpointWarning, match=r"step 4 .*could not be read back.*using step 2"):
+        resumed = _toy_run(str(run), 6)
+    assert resumed.n_steps == 4 and _same_bits(resumed.state.params, whole.state.params)
+    assert ckpt_lib.all_steps(run / "ckpt") == [2, 4, 6] and (run / "ckpt" / "4.damaged").is_dir()
+    # steps 3-4 were redone: their rows replace the first run's, one row per step
+    assert _log_lines(str(run)) == _log_lines(str(tmp_path / "whole"))
+
+
 def test_loop_refuses_another_config_before_writing(tmp_path):
     run = str(tmp_path)
     _toy_run(run, 4)
@@ -115,10 +137,11 @@ def _episodes(n=3, T=12, seed=0):
     return eps
 
 
-def _train(run_dir, steps, policy_cfg=CFG):
+def _train(run_dir, steps, policy_cfg=CFG, episodes=None):
+    episodes = _episodes() if episodes is None else episodes
     tcfg = TrainConfig(steps=steps, batch_size=8, warmup_steps=5, log_every=5, ckpt_every=10)
-    return train(str(run_dir), _episodes(), policy_cfg=policy_cfg, train_cfg=tcfg, instructions=["do it"],
-                 task_ids=[0, 0, 0], task_names=["t"], encoder=get_encoder("hash"), progress=False)
+    return train(str(run_dir), episodes, policy_cfg=policy_cfg, train_cfg=tcfg, instructions=["do it"],
+                 task_ids=[0] * len(episodes), task_names=["t"], encoder=get_encoder("hash"), progress=False)
 
 
 def test_train_logs_checkpoints_and_resumes(tmp_path):
@@ -131,20 +154,28 @@ def test_train_logs_checkpoints_and_resumes(tmp_path):
     second = _train(tmp_path, 20)
     log = [json.loads(line) for line in open(second["log"])]
     assert [r["step"] for r in log] == [5, 10, 15, 20]
+    assert (first["start_step"], first["steps_run"], second["start_step"], second["steps_run"]) == (0, 10, 10, 10)
     assert np.isfinite(second["final"]["loss"]) and second["samples_per_s"] > 0
     # A finished run returns at once: no step, no compile, samples_per_s None.
     third = _train(tmp_path, 20)
     assert third["final"] == {} and third["samples_per_s"] is None and third["compile_s"] == 0.0
+    assert (third["start_step"], third["steps_run"]) == (20, 0)
     assert [json.loads(line)["step"] for line in open(third["log"])] == [5, 10, 15, 20]
 
 
-def test_resuming_with_another_policy_config_is_refused(tmp_path):
+def test_resuming_with_another_policy_config_or_demo_set_is_refused(tmp_path):
     _train(tmp_path, 10)
     before = {name: open(tmp_path / name).read() for name in ("run_config.json", "train_log.jsonl")}
     steps = ckpt_lib.all_steps(tmp_path / "checkpoints")
     with pytest.raises(ArvlaError, match="d_model"):
         _train(tmp_path, 20, dataclasses.replace(CFG, d_model=64))
-    # The refused run left everything as it was: its config file, its log, its checkpoints.
+    # Other demos (here: one episode fewer, so other action statistics) are refused too, naming both.
+    with pytest.raises(ArvlaError, match="trained on other data") as err:
+        _train(tmp_path, 20, episodes=_episodes()[:2])
+    msg = str(err.value)
+    assert "action_stats.p01: expected [" in msg and "action_stats.passthrough" not in msg
+    assert "demo_set.n_episodes: expected 2, checkpoint has 3" in msg and "demo_set.blake2b" in msg
+    # The refused runs left everything as it was: its config file, its log, its checkpoints.
     assert {name: open(tmp_path / name).read() for name in before} == before
     assert ckpt_lib.all_steps(tmp_path / "checkpoints") == steps
 
@@ -163,3 +194,32 @@ def test_six_joint_policy_trains_on_joint_proprio(tmp_path):
     assert np.isfinite(summary["final"]["loss"])
     params, stats, _, _ = load_policy(str(tmp_path), cfg)
     assert params["head_act"]["w"].shape[-1] == 6 and not bool(np.any(np.asarray(stats.passthrough)))
+
+
+def _saved_policy_run(run_dir):
+    """A run directory with checkpoints at steps 1 and 2 (no training: saved from the initial params)."""
+    from_init = policy_lib.init(jax.random.PRNGKey(0), CFG)
+    config = run_config(CFG, ["t"], "hash")
+    stats = {"p01": [-1.0] * 7, "p99": [1.0] * 7, "passthrough": [6]}
+    for step in (1, 2):
+        params = jax.tree.map(lambda x: x + step, from_init)
+        ckpt_lib.save_checkpoint(run_dir / "checkpoints", step, params=params, opt_state={"mu": params}, config=config,
+                                 extras={"action_stats": stats, "instructions": ["do it"]})
+    with open(run_dir / "run_config.json", "w") as f:
+        json.dump(config, f)
+    return from_init
+
+
+def test_eval_reads_params_only_and_falls_back_past_damaged_params(tmp_path):
+    from_init = _saved_policy_run(tmp_path)
+
+    def offset(params):  # which step's parameters these are: the initial ones plus the step
+        return float(np.mean(np.asarray(jax.tree.leaves(params)[0]) - np.asarray(jax.tree.leaves(from_init)[0])))
+
+    _empty_metadata(tmp_path / "checkpoints" / "2", "opt_state")
+    run = load_run(str(tmp_path))  # the optimizer state is not read
+    assert run.extras["instructions"] == ["do it"] and offset(run.params) == pytest.approx(2.0)
+    _empty_metadata(tmp_path / "checkpoints" / "2", "params")
+    with pytest.warns(ckpt_lib.DamagedCheckpointWarning, match=r"step 2 .*using step 1"):
+        params, _, _, _ = load_policy(str(tmp_path), CFG)
+    assert offset(params) == pytest.approx(1.0)

@@ -8,6 +8,7 @@ value and the valid range instead of silently meaning "the preset's value".
 from __future__ import annotations
 
 import argparse
+import math
 
 from arvla_jax.cli import checks
 from arvla_jax.cli.names import (BACKENDS, ENCODERS, LIBERO_SUITES, LIBERO_TASKS, PERTURBATIONS, PRESETS,
@@ -37,6 +38,17 @@ POSITIVE = count(1)
 NON_NEGATIVE = count(0)
 
 
+def std(text: str) -> float:
+    """argparse type: a finite float >= 0 (a noise standard deviation; "nan" and "inf" are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
 def task(parser, *, help: str | None = TASK_HELP) -> None:
     parser.add_argument("--task", default="libero_spatial/0", type=checks.one_of(LIBERO_TASKS, "task"), help=help)
 
@@ -64,7 +76,7 @@ def libero(parser, *, run_dir: str = "runs/latest") -> None:
     image_size(parser)
     parser.add_argument("--encoder", default="hash", type=checks.one_of(ENCODERS, "instruction encoder"),
                         help="instruction encoder")
-    parser.add_argument("--expert-noise", type=float, default=None,
+    parser.add_argument("--expert-noise", type=std, default=None,
                         help="std of the noise added to executed expert motions while collecting (labels stay "
                              f"clean; default {TASK_EXPERT_NOISE}, with collect --suite {SUITE_EXPERT_NOISE})")
 

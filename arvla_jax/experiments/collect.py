@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from arvla_jax.data import Episode, write_demos
+from arvla_jax.data import Episode, read_demos, remove_stale_writes, write_demos
 from arvla_jax.experiments.demo_dir import (MANIFEST, RESUME_SETTINGS, open_manifest, resume_plan,  # noqa: F401
                                             suite_demo_path, write_manifest, write_task)
 from envs.errors import ArvlaError
@@ -104,6 +104,31 @@ def _world_episode(traj: dict, b: int, keep_failures: bool = False) -> Episode |
         rewards=rewards, dones=dones, success=t_succ >= 0)
 
 
+def partial_path(out_path: str | os.PathLike) -> Path:
+    """Where `collect_demos` keeps the demos of an unfinished call (not `*.hdf5`: no demo set
+    picks it up)."""
+    return Path(f"{out_path}.partial")
+
+
+def _resume_partial(path: Path, settings: dict) -> tuple[list[Episode], int, int]:
+    """(demos, attempts, expert successes) an interrupted `collect_demos` left in `path`, or
+    ([], 0, 0) when there is none or it was collected with other `settings` (then it starts over)."""
+    if not path.exists():
+        return [], 0, 0
+    try:
+        saved = read_demos(path)
+    except ArvlaError as err:
+        print(f"{path} is not readable ({err}); collecting from the start", flush=True)
+        return [], 0, 0
+    other = {k: saved.env_args.get(k) for k in settings if saved.env_args.get(k) != settings[k]}
+    if other:
+        print(f"{path} was collected with {other}, not {({k: settings[k] for k in other})}; collecting from the "
+              f"start", flush=True)
+        return [], 0, 0
+    print(f"resuming from {path}: {len(saved.episodes)} demos in {saved.env_args['attempts']} attempts", flush=True)
+    return saved.episodes, int(saved.env_args["attempts"]), int(saved.env_args["successes"])
+
+
 def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = None, batch_size: int = 50,
                   seed: int = 0, noise_std: float = 0.05, progress: bool = True, perturbation: str = "none",
                   perturbation_seed: int = 0) -> dict:
@@ -114,47 +139,61 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
 
     Worlds are launched in batches over initial-state indices (cycling the table of 50); failed
     expert episodes are dropped and counted. Returns a summary (expert success rate etc.).
+
+    The file is written once, atomically, when every demo is in. Until then the demos of the
+    batches run so far are kept beside it (`partial_path`, rewritten after each batch that adds
+    some): an interrupted call is resumed by the next one with the same settings, which replays the
+    same keys and initial states from the next batch on (the demos are those of an uninterrupted
+    call), and temporary files of a killed write are removed.
     """
     if n_demos < 1:
         raise ArvlaError(f"n_demos must be >= 1, got {n_demos}")
     if not env.cfg.render:
         raise ArvlaError("demonstrations need camera images: build the env with render=True")
     max_steps = max_steps or env.task.max_steps
+    env_args = {"task": env.task.name, "backend": env.cfg.backend, "image_size": env.cfg.image_size,
+                "expert_noise_std": noise_std, "perturbation": perturbation,
+                "perturbation_seed": perturbation_seed,
+                "timestep": env.cfg.timestep, "control_hz": env.cfg.control_hz}
+    partial = partial_path(out_path)
+    for stale in remove_stale_writes(out_path) + remove_stale_writes(partial):
+        print(f"removed {stale}, left by an interrupted write", flush=True)
+    settings = {**env_args, "seed": seed, "batch_size": batch_size, "max_steps": max_steps}
+    episodes, attempts, successes = _resume_partial(partial, settings)
     collect = jax.jit(make_collect_fn(env, max_steps, noise_std))
     key = jax.random.PRNGKey(seed)
+    for _ in range(attempts // batch_size):  # the keys the interrupted call used
+        key, _ = jax.random.split(key)
     n_init = int(env.init_qpos.shape[0])
-    episodes: list[Episode] = []
-    attempts = successes = 0
     t0 = time.perf_counter()
-    next_index = seed % n_init
-    bar = tqdm(total=n_demos, desc="collect", unit="demo", disable=not progress, mininterval=2.0)
+    bar = tqdm(total=n_demos, initial=min(len(episodes), n_demos), desc="collect", unit="demo",
+               disable=not progress, mininterval=2.0)
     while len(episodes) < n_demos:
         if attempts >= 4 * n_demos + batch_size:
             raise ArvlaError(f"the expert succeeded in only {successes} of {attempts} episodes; "
                              f"cannot collect {n_demos} demonstrations")
-        idx = (next_index + np.arange(batch_size)) % n_init
-        next_index = int(idx[-1] + 1) % n_init
+        idx = (seed + attempts + np.arange(batch_size)) % n_init
         key, batch_key = jax.random.split(key)
         render_params = None
         if perturbation != "none":
             draws = render_params_for(env, perturbation, attempts + batch_size, perturbation_seed)
             render_params = jax.tree.map(lambda x: x[attempts:], draws)
-        traj = collect(jnp.asarray(idx, jnp.int32), batch_key, render_params)
-        batch = trajectories_to_episodes(traj)
+        batch = trajectories_to_episodes(collect(jnp.asarray(idx, jnp.int32), batch_key, render_params))
         attempts += batch_size
         successes += len(batch)
         take = batch[: n_demos - len(episodes)]
         episodes.extend(take)
         bar.update(len(take))
+        if take and len(episodes) < n_demos:
+            write_demos(partial, episodes, instruction=env.task.instruction, problem_name=env.task.name,
+                        env_args={**settings, "attempts": attempts, "successes": successes})
     bar.close()
     wall = time.perf_counter() - t0
-    env_args = {"task": env.task.name, "backend": env.cfg.backend, "image_size": env.cfg.image_size,
-                "expert_noise_std": noise_std, "perturbation": perturbation,
-                "perturbation_seed": perturbation_seed,
-                "timestep": env.cfg.timestep, "control_hz": env.cfg.control_hz}
+    episodes = episodes[:n_demos]
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     write_demos(out_path, episodes, instruction=env.task.instruction, env_args=env_args,
                 problem_name=env.task.name)
+    partial.unlink(missing_ok=True)
     lengths = [len(e.actions) for e in episodes]
     return {"path": out_path, "n_demos": len(episodes), "expert_attempts": attempts,
             "expert_successes": successes, "expert_success_rate": successes / attempts,

@@ -15,6 +15,7 @@ from typing import Sequence
 from arvla_jax.data import DemoFile, read_demos
 from arvla_jax.experiments.collect import collect_demos, collect_suite
 from arvla_jax.language import get_encoder
+from arvla_jax.policy import ACTION_DIM
 from arvla_jax.presets import Preset, policy_config
 from arvla_jax.regularizers import SpinVLAConfig
 from arvla_jax.runs import load_demos
@@ -91,13 +92,17 @@ def train_on_demos(run_dir: str, demos: str, *, fallback_task: str, preset: Pres
                    batch_size: int | None, encoder: str) -> dict:
     """Train the preset's policy on the demo files `demos` names (`runs.load_demos`); the image
     size is the demos'. `steps` and `batch_size` override the preset's when given."""
-    demo_set = load_demos(demos, fallback_task)
+    demo_set = load_demos(demos, fallback_task, action_dim=ACTION_DIM)
     image_size = demo_set.episodes[0].agentview_rgb.shape[1]
     summary = train(run_dir, demo_set.episodes, policy_cfg=policy_config(preset.policy, image_size),
                     train_cfg=train_config(preset, steps=steps, batch_size=batch_size),
                     instructions=demo_set.instructions, task_ids=demo_set.task_ids,
                     task_names=demo_set.task_names, encoder=get_encoder(encoder))
     summary["tasks"] = list(demo_set.task_names)
-    print(f"trained {summary['steps']} steps: final loss {summary['final'].get('loss', float('nan')):.4f}, "
-          f"{throughput(summary['samples_per_s'])} -> {summary['checkpoint_dir']}")
+    if summary["steps_run"]:
+        print(f"trained {summary['steps_run']} steps (step {summary['start_step']} -> {summary['steps']}): final "
+              f"loss {summary['final']['loss']:.4f}, {throughput(summary['samples_per_s'])} -> "
+              f"{summary['checkpoint_dir']}")
+    else:
+        print(f"trained 0 steps: {throughput(None)} at step {summary['steps']} -> {summary['checkpoint_dir']}")
     return summary
