@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from brax.envs.base import State
 
-from envs.rollout import Agent, constant_agent, rollout, unit_clip, with_motion_noise
+from envs import physics as phys_lib
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.rollout import Agent, constant_agent, physics_healthy, rollout, unit_clip, with_motion_noise
 
 GOAL = 3.0
 STEPS = 6
@@ -132,3 +134,127 @@ def test_vmapped_over_worlds():
     np.testing.assert_array_equal(tr.length, [3, 1, STEPS])
     np.testing.assert_array_equal(tr.success, [True, True, False])
     np.testing.assert_array_equal(tr.final.pipeline_state, [3.0, 3.5, -4.0])
+
+
+# ------------------------------------------------------------------------------------------------
+# world health: a non-finite action is replaced by the env's hold action, broken physics is flagged
+
+
+class HoldLineEnv(LineEnv):
+    """LineEnv with a hold-still action ([0, 7]: no motion, 7 marks it) and physics that break
+    (x becomes NaN) past x = 100."""
+
+    def hold_action(self, state):
+        return jnp.array([0.0, 7.0])
+
+    def step(self, state, action):
+        nxt = super().step(state, action)
+        x = jnp.where(nxt.pipeline_state > 100.0, jnp.nan, nxt.pipeline_state)
+        return nxt.replace(pipeline_state=x, obs={"x": x})
+
+
+def _run_in(env, agent, n_steps=STEPS, **kw):
+    return jax.jit(lambda s: rollout(env, agent, s, n_steps, **kw))(env.reset())
+
+
+def test_nan_action_is_replaced_by_the_hold_action_and_the_world_flagged():
+    tr = _run_in(HoldLineEnv(), _nan_at(1), record=_record_x)
+    np.testing.assert_array_equal(tr.steps["action"][1], [0.0, 7.0])   # the hold action, not NaN
+    np.testing.assert_array_equal(tr.steps["next_x"], [1, 1, 2, 3, 4, 5])  # held still for that step
+    assert bool(tr.nan_action) and not bool(tr.healthy) and int(tr.unhealthy_step) == 1
+    clean = _run_in(HoldLineEnv(), _nan_at(99))
+    assert bool(clean.healthy) and int(clean.unhealthy_step) == -1 and not bool(clean.nan_action)
+    # an env without a hold action gets `sanitize`'s action, and is flagged all the same
+    plain = _run(_nan_at(2), record=_record_x)
+    np.testing.assert_array_equal(plain.steps["action"][2], [0.0, 0.0])
+    assert not bool(plain.healthy) and int(plain.unhealthy_step) == 2
+
+
+def test_broken_physics_is_flagged_at_its_first_step():
+    tr = _run_in(HoldLineEnv(goal=1e9), _nan_at(2, 1000.0), record=_record_x)   # a finite action breaks it
+    assert np.isnan(tr.steps["next_x"][2]) and not bool(tr.nan_action)
+    assert not bool(tr.healthy) and int(tr.unhealthy_step) == 2
+    # the plain env (no hold action, no bound): NaN/inf anywhere in its pipeline state
+    inf = _run(constant_agent(jnp.array([2e38, 0.0])))   # x overflows float32 at the second step
+    assert not bool(inf.nan_action) and not bool(inf.healthy) and int(inf.unhealthy_step) == 1
+
+
+def test_health_counts_the_steps_up_to_the_first_success_with_stop():
+    late = _run_in(HoldLineEnv(), _nan_at(5), stop_on_success=True)   # success after step 3, NaN at 5
+    assert bool(late.success) and bool(late.nan_action) and bool(late.healthy) and int(late.unhealthy_step) == -1
+    early = _run_in(HoldLineEnv(), _nan_at(1), stop_on_success=True)
+    assert bool(early.success) and int(early.length) == 4 and not bool(early.healthy)
+    assert int(early.unhealthy_step) == 1
+    worlds = jax.jit(jax.vmap(lambda x0: rollout(HoldLineEnv(), _nan_at(1), HoldLineEnv().reset(x0), STEPS,
+                                                 stop_on_success=True)))(jnp.array([0.0, 2.5]))
+    np.testing.assert_array_equal(worlds.healthy, [False, True])   # the second succeeded before the NaN
+    np.testing.assert_array_equal(worlds.unhealthy_step, [1, -1])
+
+
+# ------------------------------------------------------------------------------------------------
+# world health on the Franka (MuJoCo C, render off)
+
+HOLD_STEPS = 5
+NOOP = [0.0] * 6 + [-1.0]
+
+
+@pytest.fixture(scope="module")
+def franka():
+    """libero_spatial/0 and one jitted, vmapped rollout of worlds replaying action tables [W, T, 7]
+    from their own initial states; records the arm's joints and the controls after each step."""
+    env = LiberoEnv(EnvConfig(render=False))
+    dof = jnp.asarray(env.joint_speed_bound.dof_adr)
+
+    def world(actions, state):
+        agent = Agent(lambda s: jnp.int32(0), lambda t, s, key: (actions[t], t + 1, {}))
+        record = lambda s, a, aux, s1: {"qpos": s1.pipeline_state.qpos, "arm_qvel": s1.pipeline_state.qvel[dof],
+                                        "ctrl": s1.pipeline_state.ctrl, "action": a}
+        return rollout(env, agent, state, HOLD_STEPS, sanitize=unit_clip, record=record)
+
+    return env, jax.jit(jax.vmap(world)), jax.jit(env.reset_to)(0)
+
+
+def test_franka_nan_action_holds_still_and_a_blown_up_world_is_flagged(franka):
+    env, run, state = franka
+    nan = float("nan")
+    actions = jnp.asarray([[NOOP] * HOLD_STEPS,                      # 0: healthy, holds still
+                           [NOOP[:6] + [nan]] * HOLD_STEPS,          # 1: NaN in the gripper only
+                           [[nan] + NOOP[1:]] * HOLD_STEPS,          # 2: NaN in the arm
+                           [NOOP] * HOLD_STEPS,                      # 3: NaN joint velocity: diverges
+                           [NOOP] * HOLD_STEPS], jnp.float32)        # 4: a huge finite joint velocity
+    states = jax.tree.map(lambda x: jnp.stack([x] * 5), state)
+    qvel = states.pipeline_state.qvel
+    dof0 = env.joint_speed_bound.dof_adr[0]
+    qvel = qvel.at[3, dof0].set(jnp.nan).at[4, dof0].set(1e6)
+    states = states.replace(pipeline_state=states.pipeline_state.replace(qvel=qvel))
+    tr = jax.device_get(run(actions, states))
+    np.testing.assert_array_equal(tr.healthy, [True, False, False, False, False])
+    np.testing.assert_array_equal(tr.unhealthy_step, [-1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(tr.nan_action, [False, True, True, False, False])
+    # the NaN worlds were sent the hold action (no motion, gripper command kept: open), so they
+    # replay the healthy no-op world exactly: no lurch toward q = 0
+    np.testing.assert_array_equal(tr.steps["action"][1], tr.steps["action"][0])
+    np.testing.assert_array_equal(tr.steps["action"][2], tr.steps["action"][0])
+    for w in (1, 2):
+        np.testing.assert_array_equal(tr.steps["qpos"][w], tr.steps["qpos"][0])
+        np.testing.assert_array_equal(tr.steps["ctrl"][w], tr.steps["ctrl"][0])
+    bound = np.asarray(env.joint_speed_bound.max_rad_s)
+    assert np.all(np.abs(tr.steps["arm_qvel"][:3]) < bound)
+    assert np.all(np.isfinite(tr.steps["ctrl"][:3]))
+    # MuJoCo C resets a diverged world to a finite state and runs on: only the flag tells
+    assert np.all(np.isfinite(tr.final.pipeline_state.qpos[3]))
+
+
+def test_the_speed_bound_catches_the_lurch_of_zeroed_controls(franka):
+    """What a NaN control used to do: MuJoCo zeroes every control and the servos drive to q = 0."""
+    env, _, state = franka
+    bound, dt = env.joint_speed_bound, env.physics.control_dt
+    phys, flags, speeds = state.pipeline_state, [], []
+    for _ in range(HOLD_STEPS):
+        nxt = phys_lib.step(env.physics, phys, jnp.zeros(env.mj_model.nu))
+        flags.append(bool(physics_healthy(bound, dt, phys, nxt)))
+        speeds.append(np.abs(np.asarray(nxt.qvel)[list(bound.dof_adr)]))
+        phys = nxt
+    assert np.max(speeds) > max(bound.max_rad_s) and not all(flags), (np.max(speeds, axis=1), flags)
+    assert not bool(physics_healthy(bound, dt, phys, phys))   # the clock did not advance
+    assert "franka_ros" in bound.source

@@ -41,8 +41,13 @@ from envs.libero.suites import build_suite_scene, get_scene
 from envs.libero.tasks import get_task
 from envs.libero.tasks import goal_table as goal_lib
 from envs.libero.tasks.base import load_init_states
+from envs.rollout import JointSpeedBound
 
 PANDA_DQ_MAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # franka_ros joint_limits.yaml (facts B.3)
+# A world whose arm joint moves faster than this is broken (envs.rollout.physics_healthy): the
+# controller keeps each period's target step within dq_max, and the scripted experts and random
+# +-1 actions stay under 0.4 dq_max (MuJoCo C, libero_spatial); zeroed controls reach ~8 dq_max.
+HEALTH_DQ_FACTOR = 2.0
 SETTLE_STEPS = 10  # LIBERO/OpenVLA num_steps_wait: no-op steps before the policy acts
 ACTION_SPEC = ActionSpec(7, (-1.0,) * 7, (1.0,) * 7,
                          "delta end effector per step: dx dy dz (1 = 5 cm), axis-angle (1 = 0.5 rad), gripper "
@@ -93,6 +98,9 @@ class LiberoEnv(RobotEnv):
             nu=mj_model.nu, q_min=tuple(float(jr[j, 0]) for j in arm_joints),
             q_max=tuple(float(jr[j, 1]) for j in arm_joints), home_qpos=tuple(info.home_qpos),
             max_step_rad=tuple(v / cfg.control_hz for v in PANDA_DQ_MAX_RAD_S))
+        self.joint_speed_bound = JointSpeedBound(
+            tuple(info.arm_qpos_adr), tuple(info.arm_dof_adr), tuple(HEALTH_DQ_FACTOR * v for v in PANDA_DQ_MAX_RAD_S),
+            f"{HEALTH_DQ_FACTOR} x franka_ros joint_limits.yaml dq_max (facts B.3)")
         self.controller = ControllerConfig()
         finger_joints = [int(np.where(mj_model.jnt_qposadr == a)[0][0]) for a in info.finger_qpos_adr]
         self.state_qpos_adr = (*info.arm_qpos_adr, *info.finger_qpos_adr)  # the flat state's joints
@@ -167,6 +175,14 @@ class LiberoEnv(RobotEnv):
         reward = success.astype(jnp.float32)  # LIBERO's sparse reward
         return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
                              done=reward, metrics={**state.metrics, "success": reward}, info=info)
+
+    def hold_action(self, state: State) -> jax.Array:
+        """The hold-still action [7]: no motion, the gripper command of the last control unchanged
+        (what envs.rollout sends in place of a non-finite action)."""
+        c = self.controller
+        opening = state.pipeline_state.ctrl[self.arm.gripper_actuator]
+        grip = 2.0 * (opening - c.gripper_open_m) / (c.gripper_closed_m - c.gripper_open_m) - 1.0
+        return jnp.zeros(7, jnp.float32).at[6].set(grip)
 
     def goal_holds(self, phys: phys_lib.PhysState, task_index: jax.Array) -> jax.Array:
         """bool []: the goal of task `task_index` (traced) holds in `phys`."""

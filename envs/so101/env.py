@@ -48,12 +48,18 @@ from envs.errors import ArvlaError
 from envs.geometry import mat_to_quat, wxyz_to_xyzw
 from envs import physics as phys_lib
 from envs import render as render_lib
+from envs.rollout import JointSpeedBound
 from envs.so101 import robot as so101
 from envs.so101.scene import DEFAULT_RENDER_SIZE, build_so101_scene
 from envs.so101 import tasks as hm
 
 ACTION_MODES = ("joint", "joint_normalized", "ee_delta")
 STATE_NAMES = tuple(f"{name}.pos" for name in so101.JOINT_NAMES)
+# A world whose joint moves faster than this is broken (envs.rollout.physics_healthy): the STS3215's
+# no-load speed, ~0.16 s / 60 deg at 12 V (facts A.6, secondary source), is 6.5 rad/s; servo targets
+# jumping across the whole ctrlrange reach 6.4 rad/s in this model (MuJoCo C).
+STS3215_NO_LOAD_RAD_S = 6.5
+HEALTH_DQ_FACTOR = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +100,10 @@ class So101Env(RobotEnv):
         self._ctrl_range = tuple(tuple(float(x) for x in ctrl_range[:, i]) for i in (0, 1))
         self._ctrl_lo = jnp.asarray(ctrl_range[:, 0], jnp.float32)
         self._ctrl_hi = jnp.asarray(ctrl_range[:, 1], jnp.float32)
+        self.joint_speed_bound = JointSpeedBound(
+            tuple(self.scene.robot_qpos_adr), tuple(self.scene.robot_dof_adr),
+            (HEALTH_DQ_FACTOR * STS3215_NO_LOAD_RAD_S,) * 6,
+            f"{HEALTH_DQ_FACTOR} x the STS3215's no-load speed {STS3215_NO_LOAD_RAD_S} rad/s (facts A.6)")
         if cfg.render:
             self.render_spec = render_lib.make_render_spec(self.mj_model, cfg.cameras, cfg.image_height,
                                                            cfg.image_width)
@@ -163,6 +173,17 @@ class So101Env(RobotEnv):
         reward = success.astype(jnp.float32)
         return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
                              done=reward, metrics={**state.metrics, "success": reward, "score": score}, info=info)
+
+    def hold_action(self, state: State) -> jax.Array:
+        """The hold-still action [6] in the configured mode: the servos' current targets (in
+        "ee_delta", no motion and the jaw's target); what envs.rollout sends in place of a
+        non-finite action."""
+        target = state.pipeline_state.ctrl[jnp.asarray(self.scene.robot_actuators)]
+        if self.cfg.action_mode == "joint":
+            return target
+        if self.cfg.action_mode == "joint_normalized":
+            return so101.rad_to_normalized(target)
+        return jnp.concatenate([jnp.zeros(5, jnp.float32), target[5:]])
 
     # ------------------------------------------------------------------------------- internals
     def robot_targets(self, phys: phys_lib.PhysState, action: jax.Array) -> jax.Array:
