@@ -2,8 +2,13 @@
 
 The evaluator core is env-agnostic: `compile_rollout` wraps any batched rollout (built on
 `envs.rollout.rollout`, any env, any agent) into a function that compiles once, times every call
-and refuses NaN actions. The LIBERO evaluators below (`make_evaluator` for one task,
+and, when asked, refuses NaN actions. The LIBERO evaluators below (`make_evaluator` for one task,
 `evaluate_suite` for whole suites) and the SO-101 studies use it.
+
+World health (envs.rollout): a world whose policy sent a NaN/inf action (replaced by the env's
+hold-still action) or whose physics broke is unhealthy. Rows and summaries count such worlds
+apart (`unhealthy`, `unhealthy_episodes`) and never average them into success: `success_rate`
+is successes among the healthy worlds over the healthy worlds (None when there is none).
 
 LIBERO protocol (facts C.6): the env's reset already ran the 10 no-op settle steps; then at most
 `max_steps` policy steps; an episode succeeds as soon as the goal holds, and stops there.
@@ -17,7 +22,9 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
+from arvla_jax import scene_records
 from arvla_jax.agents import LIBERO_CAMERA_KEYS, libero_frame, policy_agent
 from envs import perturb
 from envs import rollout as rollout_lib
@@ -61,8 +68,9 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
     so one compile serves every checkpoint, instruction and perturbation (they are all arguments).
 
     With `nan_context` (what ran, e.g. "task 'libero_spatial/0'"), a NaN/inf action in any world
-    raises an ArvlaError naming the worlds (`check_actions_finite`); without it the caller checks
-    (e.g. per task, on its slice of the worlds). `result` stays on the device.
+    raises an ArvlaError naming the worlds (`check_actions_finite`); without it such worlds come
+    back as reported by the rollout (e.g. `healthy` False, for `summarize`). `result` stays on the
+    device.
     """
     jitted = jax.jit(rollout)
     program = {}
@@ -84,6 +92,8 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
 # ------------------------------------------------------------------------------------------------
 # LIBERO rollouts
 
+_RESULT_KEYS = ("success", "length", "nan_action", "healthy", "unhealthy_step")  # per world, what a row reads
+
 
 def _record_cameras(state, action, aux, next_state) -> dict:
     """The frames the agent saw before each step (frozen after success)."""
@@ -100,8 +110,9 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
     `lang_table[lang_ids[b]]` (default `lang_ids = task_ids`; other rows hold e.g. paraphrases),
     with the task's goal row (and, with `expert=True`, the scripted expert's plan row) gathered
     per world. Returns success [B] bool, length [B] (policy
-    steps until success, or max_steps), nan_action [B] bool, task_index [B], and with `record`
-    the camera frames [B, T+1, ...] (the reset frame first). The expert ignores params, stats
+    steps until success, or max_steps), nan_action [B] bool, healthy [B] bool, unhealthy_step [B]
+    (envs.rollout's world health), task_index [B], and with `record` the camera frames [B, T+1, ...]
+    (the reset frame first). The expert ignores params, stats
     and lang_table.
     """
     expert_cfg, expert_plans = task_expert(env) if expert else (None, None)
@@ -116,6 +127,7 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
         traj = rollout_lib.rollout(env, agent, state, max_steps, stop_on_success=True,
                                    sanitize=rollout_lib.unit_clip, record=_record_cameras if cameras else None)
         result = {"success": traj.success, "length": traj.length, "nan_action": traj.nan_action,
+                  "healthy": traj.healthy, "unhealthy_step": traj.unhealthy_step,
                   "task_index": jnp.asarray(task_id, jnp.int32)}
         if cameras:  # the frames before each step, then the final one: [T+1]
             result.update({k: jnp.concatenate([traj.steps[k], traj.final.obs[k][None]], 0)
@@ -140,9 +152,9 @@ def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False
     """`rollout(params, stats, lang_emb [Dl], init_indices [B], render_params=None, init_qpos=None) -> dict`.
 
     The single-task form of `make_suite_rollout` (every world runs `env.task`): returns success
-    [B] bool, length [B] (policy steps until success, or max_steps), nan_action [B] bool, and with
-    `record` the camera frames [B, T+1, ...]. With `expert=True` the scripted expert acts instead
-    of the policy (same loop, same protocol).
+    [B] bool, length [B] (policy steps until success, or max_steps), nan_action [B] bool, healthy
+    [B] bool, unhealthy_step [B], and with `record` the camera frames [B, T+1, ...]. With
+    `expert=True` the scripted expert acts instead of the policy (same loop, same protocol).
     """
     suite_rollout = make_suite_rollout(env, policy_cfg, max_steps, record=record, expert=expert)
 
@@ -157,23 +169,44 @@ def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False
 
 
 def summarize(task_name: str, result: dict, wall_s: float, *, policy_name: str) -> dict:
+    """A task's row from its worlds' `result` (success [E], length [E], nan_action [E], and from
+    envs.rollout's health check healthy [E], unhealthy_step [E]): success and lengths over the
+    healthy worlds only; `unhealthy` counts the others and `unhealthy_episodes` lists them (with the
+    first bad step in `unhealthy_steps`). A result without `healthy` cannot tell a NaN action apart
+    (its rollout sent it on to the physics): a NaN action there raises an ArvlaError."""
     result = jax.device_get(result)
-    check_actions_finite(result["nan_action"], f"task {task_name!r}")
+    if "healthy" not in result:
+        check_actions_finite(result["nan_action"], f"task {task_name!r}")
     success = np.asarray(result["success"], bool)
+    length = np.asarray(result["length"])
+    healthy = np.asarray(result.get("healthy", np.ones_like(success)), bool)
+    bad = np.nonzero(~healthy)[0]
+    ok, ok_length = success[healthy], length[healthy]
+    steps = np.asarray(result.get("unhealthy_step", np.full(success.shape, -1)))
     return {"task": task_name, "policy": policy_name, "episodes": int(success.size),
-            "success_rate": float(success.mean()), "successes": int(success.sum()),
-            "mean_length": float(np.mean(result["length"])),
-            "mean_success_length": float(np.mean(result["length"][success])) if success.any() else None,
-            "wall_s": wall_s}
+            "success_rate": float(ok.mean()) if ok.size else None, "successes": int(ok.sum()),
+            "mean_length": float(np.mean(ok_length)) if ok.size else None,
+            "mean_success_length": float(np.mean(ok_length[ok])) if ok.any() else None,
+            "wall_s": wall_s, "unhealthy": int(bad.size), "unhealthy_episodes": bad.tolist(),
+            "unhealthy_steps": steps[bad].tolist()}
+
+
+def _pct(rate) -> str:
+    return "-" if rate is None else f"{100 * rate:.1f}%"
+
+
+def _num(value) -> str:
+    return "-" if value is None else f"{value:.1f}"
 
 
 def format_table(rows: list[dict]) -> str:
-    """A small success table: one row per (policy, task)."""
-    header = f"{'policy':<10} {'task':<20} {'condition':<11} {'episodes':>8} {'success':>9} {'mean len':>9}"
+    """A small success table: one row per (policy, task); `unhealthy` worlds are not in success."""
+    header = (f"{'policy':<10} {'task':<20} {'condition':<11} {'episodes':>8} {'success':>9} {'mean len':>9} "
+              f"{'unhealthy':>9}")
     lines = [header, "-" * len(header)]
     for r in rows:
         lines.append(f"{r['policy']:<10} {r['task']:<20} {r.get('condition', 'none'):<11} {r['episodes']:>8d} "
-                     f"{100 * r['success_rate']:>8.1f}% {r['mean_length']:>9.1f}")
+                     f"{_pct(r['success_rate']):>9} {_num(r['mean_length']):>9} {r.get('unhealthy', 0):>9d}")
     return "\n".join(lines)
 
 
@@ -187,8 +220,7 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
     device and episodes/min.
     """
     n = min(n_episodes, int(env.init_qpos.shape[0]))
-    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record),
-                          nan_context=f"task {env.task.name!r}")
+    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record))
 
     def evaluate(params, stats, condition: str = "none", seed: int = 0, policy_name: str = "arvlat"):
         instruction = perturb.instruction_for(env.task.instruction, condition, seed)
@@ -197,8 +229,7 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
         qpos = perturb.init_qpos_for(env, condition, np.zeros(n, np.int64), np.arange(n), seed)
         result, timing = run(params, stats, lang, jnp.arange(n), looks, qpos)
         wall = timing["wall_s"]
-        row = summarize(env.task.name, {k: result[k] for k in ("success", "length", "nan_action")}, wall,
-                        policy_name=policy_name)
+        row = summarize(env.task.name, {k: result[k] for k in _RESULT_KEYS}, wall, policy_name=policy_name)
         row.update(condition=condition, seed=seed, instruction=instruction, episodes_per_min=60 * n / wall,
                    device=str(jax.devices()[0].device_kind), backend=env.cfg.backend)
         if "compile_s" in timing:
@@ -214,7 +245,6 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
 SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO-Object"),
                  ("libero_goal", "LIBERO-Goal"), ("libero_10", "LIBERO-Long"))
 
-_RESULT_KEYS = ("success", "length", "nan_action")
 
 
 def _check_suite_request(expert: bool, policy_cfg, encoder, conditions, batch_worlds) -> tuple[str, ...]:
@@ -251,14 +281,17 @@ def _scene_worlds(env, n_tasks: int, n: int, conditions: tuple[str, ...], pertur
     return worlds, lang
 
 
-def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None) -> tuple[dict, float, float]:
+def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None, desc: str
+                ) -> tuple[dict, float, float]:
     """(result [worlds] on the host, compile_s, wall_s) of `run` (a `compile_rollout` of a suite
-    rollout) over `worlds` in equal calls of `batch_worlds` (the last padded with world 0)."""
+    rollout) over `worlds` in equal calls of `batch_worlds` (the last padded with world 0). A host
+    loop over the calls, with a progress bar (episodes done, ETA) on a terminal."""
     total = worlds["task_ids"].size
     size = total if batch_worlds is None else min(batch_worlds, total)
     n_calls = -(-total // size)
     take = np.concatenate([np.arange(total), np.zeros(n_calls * size - total, np.int64)])
     outs, compile_s, wall = [], 0.0, 0.0
+    bar = tqdm(total=total, desc=desc, unit="episode", disable=None, mininterval=2.0)
     for k in range(n_calls):
         sl = take[k * size:(k + 1) * size]
         out, timing = run(params, stats, lang, jnp.asarray(worlds["task_ids"][sl]),
@@ -267,11 +300,13 @@ def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None
         outs.append(jax.device_get(out))
         compile_s += timing.get("compile_s", 0.0)
         wall += timing["wall_s"]
+        bar.update(min(size, total - k * size))
+    bar.close()
     return {key: np.concatenate([o[key] for o in outs])[:total] for key in _RESULT_KEYS}, compile_s, wall
 
 
 def _scene_rows(result: dict, tasks, n: int, conditions: tuple[str, ...], wall: float, scene_fields: dict, *,
-                policy_name: str, perturb_seed: int, policy_instructions: bool, progress=None) -> list[dict]:
+                policy_name: str, perturb_seed: int, policy_instructions: bool) -> list[dict]:
     """One row per (condition, task) of a scene's `result` (laid out as `_scene_worlds`)."""
     rows = []
     for c_i, c in enumerate(conditions):
@@ -283,8 +318,6 @@ def _scene_rows(result: dict, tasks, n: int, conditions: tuple[str, ...], wall: 
             if policy_instructions and c != "none":
                 row["policy_instruction"] = perturb.instruction_for(task.instruction, c, perturb_seed)
             rows.append(row)
-            if progress is not None:
-                progress(row)
     return rows
 
 
@@ -307,13 +340,71 @@ def _scene_videos(env, policy_cfg, steps: int, expert: bool, tasks, n_vid: int, 
 
 
 def _condition_summary(rows: list[dict], suite: str, policy_name: str, condition: str, run_fields: dict) -> dict:
-    """The suite's line for one condition, from its per-task `rows`."""
+    """The suite's line for one condition, from its per-task `rows`: success over the healthy
+    worlds, the unhealthy ones counted apart."""
     successes = sum(r["successes"] for r in rows)
     episodes = sum(r["episodes"] for r in rows)
+    unhealthy = sum(r.get("unhealthy", 0) for r in rows)
+    healthy = episodes - unhealthy
+    rates = [r["success_rate"] for r in rows if r["success_rate"] is not None]
+    lengths = [r["mean_length"] for r in rows if r["mean_length"] is not None]
     return {"suite": suite, "policy": policy_name, "condition": condition, "tasks": len(rows),
-            "episodes": episodes, "successes": successes, "success_rate": successes / max(episodes, 1),
-            "mean_task_success_rate": float(np.mean([r["success_rate"] for r in rows])),
-            "mean_length": float(np.mean([r["mean_length"] for r in rows])), **run_fields}
+            "episodes": episodes, "successes": successes,
+            "success_rate": successes / healthy if healthy else None,
+            "mean_task_success_rate": float(np.mean(rates)) if rates else None,
+            "mean_length": float(np.mean(lengths)) if lengths else None,
+            "unhealthy": unhealthy, "excluded_from_success": unhealthy,
+            "unhealthy_episodes": {r["task"]: r["unhealthy_episodes"] for r in rows if r.get("unhealthy")},
+            **run_fields}
+
+
+def _eval_scene(req: dict, scene, tasks, env, n: int, worlds: dict, lang) -> tuple[list[dict], dict, float, float]:
+    """(rows, videos, compile_s, wall_s) of one scene: its one compiled program over all worlds."""
+    run = compile_rollout(make_suite_rollout(env, req["policy_cfg"], req["steps"], expert=req["expert"]))
+    result, compile_s, wall = _run_worlds(run, worlds, req["params"], req["stats"], lang, req["batch_worlds"],
+                                          f"{scene.name} ({len(tasks)} tasks)")
+    scene_fields = {"scene": scene.name, "backend": req["backend"], "device": req["device"],
+                    "scene_compile_s": compile_s, "scene_worlds": int(worlds["task_ids"].size)}
+    rows = _scene_rows(result, tasks, n, req["conditions"], wall, scene_fields, policy_name=req["policy_name"],
+                       perturb_seed=req["perturb_seed"], policy_instructions=not req["expert"])
+    n_vid = min(req["video_episodes"], n)
+    videos = {}
+    if n_vid:
+        videos = _scene_videos(env, req["policy_cfg"], req["steps"], req["expert"], tasks, n_vid, req["params"],
+                               req["stats"], lang, req["conditions"][0], req["perturb_seed"])
+    return rows, videos, compile_s, wall
+
+
+def _suite_scene(req: dict, scene, resume_dir: str | None, on_scene) -> tuple[list[dict], dict, float, float]:
+    """One scene of `evaluate_suite`: evaluated, or read back from its file in `resume_dir`; a
+    newly evaluated scene goes to `on_scene(rows, videos)`, then to its file."""
+    tasks = suite_tasks(req["suite"], scene.name)
+    env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend=req["backend"],
+                              image_size=req["image_size"], render=req["cameras"]))
+    n = min(req["n_episodes"], int(env.task_init_qpos.shape[1]))
+    instructions = None if req["expert"] else [t.instruction for t in tasks]
+    worlds, lang = _scene_worlds(env, len(tasks), n, req["conditions"], req["perturb_seed"], instructions,
+                                 req["encoder"])
+    path = settings = None
+    if resume_dir is not None:
+        path = scene_records.scene_path(resume_dir, req["policy_name"], scene.name)
+        settings = {"suite": req["suite"], "scene": scene.name, "policy": req["policy_name"],
+                    "expert": req["expert"], "episodes": n, "max_steps": req["steps"],
+                    "conditions": list(req["conditions"]), "perturb_seed": req["perturb_seed"],
+                    "backend": req["backend"], "image_size": req["image_size"], "render": req["cameras"],
+                    "video_episodes": req["video_episodes"],
+                    "policy_sha1": scene_records.fingerprint(req["params"], req["stats"], lang)}
+        rows = scene_records.read_scene(path, settings)
+        if rows is not None:
+            for r in rows:
+                r["resumed"] = True
+            return rows, {}, 0.0, 0.0
+    rows, videos, compile_s, wall = _eval_scene(req, scene, tasks, env, n, worlds, lang)
+    if on_scene is not None:
+        on_scene(rows, videos)
+    if path is not None:
+        scene_records.write_scene(path, settings, rows)
+    return rows, videos, compile_s, wall
 
 
 def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", image_size: int = 128,
@@ -321,7 +412,7 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                    video_episodes: int = 0, policy_name: str = "arvlat", progress=None,
                    max_steps: int | None = None, render: bool | None = None,
                    conditions: tuple[str, ...] = ("none",), perturb_seed: int = 0,
-                   batch_worlds: int | None = None) -> dict:
+                   batch_worlds: int | None = None, resume_dir: str | None = None, on_scene=None) -> dict:
     """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
 
     Each scene of the suite (envs.libero.suites) is one compiled rollout over all (condition, task,
@@ -334,43 +425,43 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     (first condition) and their frames come back per task. `max_steps` overrides the suite's step
     budget (LIBERO's protocol: leave it None). `render` forces the cameras on or off (default: on
     for a policy, off for the expert unless videos are asked for; the expert ignores the frames,
-    so turning them on only times the rendering). Returns {"rows": [per (condition, task) row],
-    "suite": summary of the first condition, "conditions": {condition: summary},
-    "videos": {task name: (agentview [E, T+1, ...], wrist [E, T+1, ...], success [E], length [E])}}.
+    so turning them on only times the rendering). `progress(row)` sees every row as its scene
+    finishes. Unhealthy worlds (module docstring) are counted apart in every row and summary.
+
+    With `resume_dir`, each finished scene is written to RESUME_DIR/<policy_name>_scene_<scene>.json
+    (after `on_scene(rows, videos)`, e.g. to write its videos) before the next scene starts, and a
+    scene whose file exists is read back instead of evaluated (its rows carry `resumed`); a file
+    written with other settings (episodes, steps, conditions, seed, backend, image size, render,
+    videos, or other policy weights, statistics or instructions) is refused with an ArvlaError.
+    Returns {"rows": [per (condition, task) row], "suite": summary of the first condition,
+    "conditions": {condition: summary}, "videos": {task name: (agentview [E, T+1, ...], wrist
+    [E, T+1, ...], success [E], length [E])} of the scenes evaluated in this call}.
     """
     spec = get_suite(suite)
     conditions = _check_suite_request(expert, policy_cfg, encoder, conditions, batch_worlds)
-    steps = spec.max_steps if max_steps is None else max_steps
     cameras = (not expert or video_episodes > 0) if render is None else render
-    device = str(jax.devices()[0].device_kind)
+    req = {"suite": suite, "steps": spec.max_steps if max_steps is None else max_steps, "conditions": conditions,
+           "n_episodes": n_episodes, "perturb_seed": perturb_seed, "batch_worlds": batch_worlds,
+           "backend": backend, "image_size": image_size, "cameras": bool(cameras), "expert": expert,
+           "policy_cfg": policy_cfg, "params": params, "stats": stats, "encoder": encoder,
+           "policy_name": policy_name, "video_episodes": video_episodes, "device": str(jax.devices()[0].device_kind)}
     rows, videos, scene_walls, scene_compiles = [], {}, [], []
     for scene in spec.scenes:  # host loop: one compiled program per scene
-        tasks = suite_tasks(suite, scene.name)
-        env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend=backend, image_size=image_size,
-                                  render=cameras))
-        n = min(n_episodes, int(env.task_init_qpos.shape[1]))
-        instructions = None if expert else [t.instruction for t in tasks]
-        worlds, lang = _scene_worlds(env, len(tasks), n, conditions, perturb_seed, instructions, encoder)
-        run = compile_rollout(make_suite_rollout(env, policy_cfg, steps, expert=expert))
-        result, compile_s, wall = _run_worlds(run, worlds, params, stats, lang, batch_worlds)
+        scene_rows, scene_videos, compile_s, wall = _suite_scene(req, scene, resume_dir, on_scene)
+        rows += scene_rows
+        videos.update(scene_videos)
         scene_compiles.append(compile_s)
         scene_walls.append(wall)
-        scene_fields = {"scene": scene.name, "backend": backend, "device": device, "scene_compile_s": compile_s,
-                        "scene_worlds": int(worlds["task_ids"].size)}
-        rows += _scene_rows(result, tasks, n, conditions, wall, scene_fields, policy_name=policy_name,
-                            perturb_seed=perturb_seed, policy_instructions=not expert, progress=progress)
-        n_vid = min(video_episodes, n)
-        if n_vid:
-            videos.update(_scene_videos(env, policy_cfg, steps, expert, tasks, n_vid, params, stats, lang,
-                                        conditions[0], perturb_seed))
+        for row in scene_rows if progress is not None else ():
+            progress(row)
     order = {t.name: i for i, t in enumerate(suite_tasks(suite))}
     cond_order = {c: i for i, c in enumerate(conditions)}
     rows.sort(key=lambda r: (cond_order[r["condition"]], order[r["task"]]))   # LIBERO's order, whatever the scenes
     # the scenes' wall and compile times cover all conditions together
     run_fields = {"wall_s": float(sum(scene_walls)), "compile_s": float(sum(scene_compiles)),
-                  "conditions_in_program": len(conditions), "render": bool(env.cfg.render), "backend": backend,
-                  "image_size": image_size, "device": device, "compiled_programs": len(spec.scenes),
-                  "perturb_seed": perturb_seed}
+                  "conditions_in_program": len(conditions), "render": bool(cameras), "backend": backend,
+                  "image_size": image_size, "device": req["device"], "compiled_programs": len(spec.scenes),
+                  "perturb_seed": perturb_seed, "resumed_scenes": len({r["scene"] for r in rows if r.get("resumed")})}
     summaries = {c: _condition_summary([r for r in rows if r["condition"] == c], suite, policy_name, c, run_fields)
                  for c in conditions}
     return {"rows": rows, "suite": summaries[conditions[0]], "conditions": summaries, "videos": videos}
@@ -383,22 +474,25 @@ def _method(summary: dict) -> str:
 
 def format_suite_table(rows: list[dict], summaries: list[dict]) -> str:
     """Per-task success, then one line per (policy, condition) in the layout of SpinVLA's Table 1
-    (suites as columns, success in %, '-' for suites not evaluated)."""
+    (suites as columns, success in %, '-' for suites not evaluated), with the unhealthy worlds
+    (not counted in success) in a column of their own."""
     perturbed = any(r.get("condition", "none") != "none" for r in rows)
     cond = f" {'condition':<11}" if perturbed else ""
-    header = f"{'task':<18}{cond} {'success':>9} {'episodes':>8} {'mean len':>9}  instruction"
+    header = f"{'task':<18}{cond} {'success':>9} {'episodes':>8} {'mean len':>9} {'unhealthy':>9}  instruction"
     lines = [header, "-" * len(header)]
     for r in rows:
         c = f" {r.get('condition', 'none'):<11}" if perturbed else ""
-        lines.append(f"{r['task']:<18}{c} {100 * r['success_rate']:>8.1f}% {r['episodes']:>8d} "
-                     f"{r['mean_length']:>9.1f}  {r.get('instruction', '')}")
+        lines.append(f"{r['task']:<18}{c} {_pct(r['success_rate']):>9} {r['episodes']:>8d} "
+                     f"{_num(r['mean_length']):>9} {r.get('unhealthy', 0):>9d}  {r.get('instruction', '')}")
     lines.append("")
     width = max([12] + [len(_method(s)) + 1 for s in summaries])
-    head = f"{'Method':<{width}}" + "".join(f"{title:>16}" for _, title in SUITE_COLUMNS)
+    head = f"{'Method':<{width}}" + "".join(f"{title:>16}" for _, title in SUITE_COLUMNS) + f"{'unhealthy':>11}"
     lines += [head, "-" * len(head)]
     for method in dict.fromkeys(_method(s) for s in summaries):
         by_suite = {s["suite"]: s for s in summaries if _method(s) == method}
-        cells = "".join(f"{100 * by_suite[name]['success_rate']:>16.1f}" if name in by_suite else f"{'-':>16}"
+        rates = {name: s["success_rate"] for name, s in by_suite.items()}
+        cells = "".join(f"{_num(None if rates.get(name) is None else 100 * rates[name]):>16}"
                         for name, _ in SUITE_COLUMNS)
-        lines.append(f"{method:<{width}}" + cells)
+        unhealthy = sum(s.get("unhealthy", 0) for s in by_suite.values())
+        lines.append(f"{method:<{width}}" + cells + f"{unhealthy:>11d}")
     return "\n".join(lines)

@@ -45,6 +45,15 @@ def test_policy_rollout_shapes_and_video_frames(env):
     row = summarize("libero_spatial/0", result, 1.0, policy_name="arvlat")
     assert row["success_rate"] == 0.0 and row["episodes"] == 2
     assert "libero_spatial/0" in format_table([row])
+    assert result["healthy"].all() and np.all(result["unhealthy_step"] == -1) and row["unhealthy"] == 0
+    # a broken checkpoint: every action NaN. Each is replaced by the hold action and its world
+    # reported unhealthy (counted apart, not as a failure); nothing raises
+    broken = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), params)
+    bad = jax.device_get(rollout(broken, stats, jnp.zeros(CFG.lang_dim), jnp.arange(2)))
+    assert bad["nan_action"].all() and not bad["healthy"].any() and np.all(bad["unhealthy_step"] == 0)
+    bad_row = summarize("libero_spatial/0", bad, 1.0, policy_name="arvlat")
+    assert (bad_row["unhealthy"], bad_row["unhealthy_episodes"], bad_row["success_rate"]) == (2, [0, 1], None)
+    assert format_table([bad_row]).splitlines()[-1].split()[-4:] == ["2", "-", "-", "2"]
 
 
 def test_nan_actions_are_reported_with_the_episode():

@@ -21,9 +21,10 @@ from mujoco import mjx
 from arvla_jax import cli
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
-from arvla_jax.evaluate import evaluate_suite, format_suite_table, make_suite_rollout
+from arvla_jax.evaluate import _condition_summary, evaluate_suite, format_suite_table, make_suite_rollout, summarize
 from arvla_jax.experiments import reports
 from arvla_jax.language import get_encoder
+from envs.errors import ArvlaError
 from envs.libero import scene as scene_lib
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.suites import SCENES, SUITES, build_suite_scene, get_scene, parking_slot, suite_tasks
@@ -223,6 +224,7 @@ def test_experts_succeed_in_one_suite_program(scene):
     assert np.all(result["success"]), {t.name: result["success"][k * n:(k + 1) * n].tolist()
                                        for k, t in enumerate(tasks)}
     assert np.all(result["length"] < SUITES[suite].max_steps)
+    assert np.all(result["healthy"]) and not np.any(result["nan_action"])   # the experts stay within the speed bound
 
 
 def test_goal_is_per_world_not_per_program():
@@ -295,3 +297,41 @@ def test_conditions_in_one_program_match_separate_runs():
         assert (a["task"], a["successes"], a["mean_length"]) == (b["task"], b["successes"], b["mean_length"])
     assert set(both["conditions"]) == {"none", "distractor"}
     assert both["conditions"]["none"]["success_rate"] == alone["suite"]["success_rate"] == 1.0
+
+
+def test_unhealthy_worlds_are_a_column_of_their_own_not_in_success():
+    """A world whose policy sent NaN (held still instead) or whose physics broke counts apart."""
+    ok = summarize("libero_spatial/0", {"success": np.array([True, False]), "length": np.array([4, 9]),
+                                        "nan_action": np.array([False, False]), "healthy": np.array([True, True]),
+                                        "unhealthy_step": np.array([-1, -1])}, 1.0, policy_name="arvlat")
+    bad = summarize("libero_spatial/1", {"success": np.array([True, False, False]), "length": np.array([3, 2, 9]),
+                                         "nan_action": np.array([False, True, False]),
+                                         "healthy": np.array([True, False, True]),
+                                         "unhealthy_step": np.array([-1, 1, -1])}, 1.0, policy_name="arvlat")
+    assert (bad["episodes"], bad["successes"], bad["success_rate"], bad["mean_length"]) == (3, 1, 0.5, 6.0)
+    assert (bad["unhealthy"], bad["unhealthy_episodes"], bad["unhealthy_steps"]) == (1, [1], [1])
+    summary = _condition_summary([dict(ok, condition="none"), dict(bad, condition="none")], "libero_spatial",
+                                 "arvlat", "none", {})
+    assert summary["episodes"] == 5 and summary["successes"] == 2 and summary["success_rate"] == 0.5  # 2 of 4 healthy
+    assert summary["unhealthy"] == summary["excluded_from_success"] == 1
+    assert summary["unhealthy_episodes"] == {"libero_spatial/1": [1]}
+    lines = format_suite_table([ok, bad], [summary]).splitlines()
+    assert "unhealthy" in lines[0] and lines[3].split()[:5] == ["libero_spatial/1", "50.0%", "3", "6.0", "1"]
+    assert lines[-1].split() == ["arvlat", "50.0", "-", "-", "-", "1"]
+
+
+def test_suite_rerun_skips_the_scenes_already_written(tmp_path):
+    kw = dict(n_episodes=1, expert=True, policy_name="expert", max_steps=2, resume_dir=str(tmp_path))
+    path = tmp_path / "expert_scene_libero_spatial.json"
+    on_disk = []
+    first = evaluate_suite("libero_spatial", progress=lambda row: on_disk.append(path.exists()), **kw)
+    assert on_disk == [True] * 10   # the scene is written before its rows are reported and the next scene runs
+    again = evaluate_suite("libero_spatial", **kw)
+    assert all(r["resumed"] for r in again["rows"]) and again["suite"]["resumed_scenes"] == 1
+    assert again["suite"]["compile_s"] == 0.0
+    assert ([(r["task"], r["successes"], r["mean_length"], r["unhealthy"]) for r in again["rows"]]
+            == [(r["task"], r["successes"], r["mean_length"], r["unhealthy"]) for r in first["rows"]])
+    written = path.read_text()
+    with pytest.raises(ArvlaError, match=r"expert_scene_libero_spatial\.json .*max_steps=2.*max_steps=3"):
+        evaluate_suite("libero_spatial", **dict(kw, max_steps=3))
+    assert path.read_text() == written

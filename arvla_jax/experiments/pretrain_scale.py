@@ -229,7 +229,7 @@ def make_policy_rollout(env, policy_cfg, max_steps: int):
     `square_frames` and `proprio`, the joints) in So101Env ("joint" actions): one
     `envs.rollout.rollout` per episode, vmapped; an episode stops (its world freezes) at the first
     success. Returns score [B] (the env's running partial credit), success [B], length [B],
-    nan_action [B].
+    nan_action [B], healthy [B] (envs.rollout's world health).
     """
     def frame(obs):
         images = jnp.stack([obs[camera_key(c)] for c in CAMERAS], 0)  # (C, H, W, 3)
@@ -239,7 +239,7 @@ def make_policy_rollout(env, policy_cfg, max_steps: int):
         agent = policy_agent(params, policy_cfg, stats, lang_emb, frame)
         traj = rollout_lib.rollout(env, agent, env.reset_to(init_index), max_steps, stop_on_success=True)
         return {"score": traj.final.info["score"], "success": traj.success, "length": traj.length,
-                "nan_action": traj.nan_action}
+                "nan_action": traj.nan_action, "healthy": traj.healthy}
 
     def rollout(params, stats, lang_emb, init_indices):
         return jax.vmap(lambda i: one_world(params, stats, lang_emb, i))(init_indices)
@@ -252,7 +252,8 @@ def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: in
     """`evaluate(params, stats) -> row` over initial states 0..n-1. The rollout goes through
     `arvla_jax.evaluate.compile_rollout` (compiled once, on the first call, whose row carries
     `compile_s`; NaN/inf actions refused) and serves every checkpoint; the row is the scoring:
-    per-episode scores, `mean_ci95`, success rate, mean length, wall time, device."""
+    per-episode scores, `mean_ci95`, success rate, mean length (these three over the healthy
+    episodes; `unhealthy_episodes` lists the others), wall time, device."""
     env = so101_collect.make_env(task, render=True, width=width, height=height, backend=backend)
     n = min(n_episodes, int(env.init_qpos.shape[0]))
     lang = jnp.asarray(encoder.encode([env.task.language])[0], jnp.float32)
@@ -262,9 +263,14 @@ def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: in
         result, timing = run(params, stats, lang, jnp.arange(n))
         result = jax.device_get(result)
         scores = np.asarray(result["score"], np.float64)
+        ok = np.asarray(result["healthy"], bool)
+        if not ok.any():
+            raise ArvlaError(f"every episode of task {task!r} broke its physics (envs.rollout's world health)")
         row = {"compile_s": timing["compile_s"]} if "compile_s" in timing else {}
-        row.update({"task": task, "episodes": n, "scores": scores.tolist(), **mean_ci95(scores),
-                    "success_rate": float(np.mean(result["success"])), "mean_length": float(np.mean(result["length"])),
+        row.update({"task": task, "episodes": n, "scores": scores.tolist(), **mean_ci95(scores[ok]),
+                    "success_rate": float(np.mean(result["success"][ok])),
+                    "mean_length": float(np.mean(result["length"][ok])), "unhealthy": int((~ok).sum()),
+                    "unhealthy_episodes": np.nonzero(~ok)[0].tolist(),
                     "wall_s": timing["wall_s"], "device": str(jax.devices()[0].device_kind)})
         return row
 

@@ -44,8 +44,11 @@ def expert_task(task: str, backend: str, n_episodes: int | None = None) -> dict:
     rollout = jax.jit(make_policy_rollout(env, None, env.task.max_steps, expert=True))
     result, wall = timed(rollout, None, None, None, jnp.arange(n))
     row = summarize(env.task.name, result, wall, policy_name="expert")
-    print(f"expert on {env.task.name}: {row['successes']}/{row['episodes']} = {100 * row['success_rate']:.1f}% "
-          f"(mean length {row['mean_length']:.1f} steps, {wall:.1f} s incl. compile)")
+    rate = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f}%"
+    length = "-" if row["mean_length"] is None else f"{row['mean_length']:.1f}"
+    unhealthy = f", {row['unhealthy']} unhealthy not counted" if row["unhealthy"] else ""
+    print(f"expert on {env.task.name}: {row['successes']}/{row['episodes'] - row['unhealthy']} = {rate} "
+          f"(mean length {length} steps, {wall:.1f} s incl. compile{unhealthy})")
     return row
 
 
@@ -94,26 +97,33 @@ def suite_timing(summaries: list[dict]) -> dict:
 
 
 def _print_task_row(r: dict) -> None:
-    print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes']} mean length {r['mean_length']:.1f}", flush=True)
+    length = "-" if r["mean_length"] is None else f"{r['mean_length']:.1f}"
+    unhealthy = f", {r['unhealthy']} unhealthy (not counted)" if r.get("unhealthy") else ""
+    print(f"  {r['task']:<18} {r['successes']:>3d}/{r['episodes'] - r.get('unhealthy', 0)} mean length {length}"
+          f"{unhealthy}", flush=True)
 
 
 def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, backend: str, conditions, perturb_seed,
                         batch_worlds, image_size: int, render: bool, video_episodes: int, max_steps) -> dict:
     """evaluate_suite for the experts (policy None) or a policy (params, stats, policy_cfg, encoder),
-    with the policy's MP4s written and named in their rows."""
+    with the policy's MP4s written and named in their rows as each scene finishes. Finished scenes
+    are kept in RUN_DIR (evaluate_suite's `resume_dir`): a rerun skips them."""
     common = dict(n_episodes=n_episodes, backend=backend, max_steps=max_steps, conditions=tuple(conditions),
-                  perturb_seed=perturb_seed, batch_worlds=batch_worlds)
+                  perturb_seed=perturb_seed, batch_worlds=batch_worlds, resume_dir=run_dir)
     if policy is None:
         return evaluate_suite(name, expert=True, policy_name="expert", render=True if render else None,
                               image_size=image_size, progress=_print_task_row, **common)
     params, stats, policy_cfg, encoder = policy
-    out = evaluate_suite(name, image_size=policy_cfg.image_size, policy_cfg=policy_cfg, params=params, stats=stats,
-                         encoder=encoder, video_episodes=min(video_episodes, n_episodes), **common)
-    for task_name, (agent, wrist, succ, length) in out["videos"].items():
-        path = write_episode_grid(os.path.join(run_dir, f"eval_{task_name.replace('/', '_')}.mp4"),
-                                  agent, wrist, succ, length, policy_cfg.image_size)
-        next(r for r in out["rows"] if r["task"] == task_name)["video"] = path
-    return out
+
+    def write_videos(rows, videos):
+        for task_name, (agent, wrist, succ, length) in videos.items():
+            path = write_episode_grid(os.path.join(run_dir, f"eval_{task_name.replace('/', '_')}.mp4"),
+                                      agent, wrist, succ, length, policy_cfg.image_size)
+            next(r for r in rows if r["task"] == task_name)["video"] = path
+
+    return evaluate_suite(name, image_size=policy_cfg.image_size, policy_cfg=policy_cfg, params=params, stats=stats,
+                          encoder=encoder, video_episodes=min(video_episodes, n_episodes), on_scene=write_videos,
+                          **common)
 
 
 def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
@@ -154,13 +164,16 @@ def suite_report(run_dir: str, suites: Sequence[str], *, n_episodes: int, backen
         for c, summ in conds.items():
             summ["json"] = json_path
             label = "" if c == "none" else f" [{c}]"
-            print(f"{name}{label}: {100 * summ['success_rate']:.1f}% over {summ['episodes']} episodes "
+            rate = "-" if summ["success_rate"] is None else f"{100 * summ['success_rate']:.1f}%"
+            unhealthy = f", {summ['unhealthy']} unhealthy not counted" if summ.get("unhealthy") else ""
+            print(f"{name}{label}: {rate} over {summ['episodes'] - summ.get('unhealthy', 0)} episodes{unhealthy} "
                   f"({summ['compiled_programs']} compiled program(s), {summ['wall_s']:.0f} s) -> {json_path}")
     print()
     print(format_suite_table(rows, summaries))
     timing = _write_timing(run_dir, kind, per_suite)
     return {"rows": rows, "timing": timing, "suites": summaries,
-            "mean_success": float(np.mean([s["success_rate"] for s in summaries]))}
+            "mean_success": float(np.mean([s["success_rate"] for s in summaries if s["success_rate"] is not None]
+                                          or [np.nan]))}
 
 
 def joint_variance_report(sets: Mapping[str, Sequence[str]], n_bins: int, out_dir: str) -> dict:
