@@ -10,6 +10,10 @@ The protocol (`RobotEnv`, a brax `Env`): ONE unbatched world,
   observation_size, action_size, backend brax's contract
   action_spec                            `ActionSpec`: the controller's action space
   cameras                                the rendered cameras, in order (empty with render off)
+  hold_action(state) -> action           the hold-still action, sent by envs.rollout in place of a
+                                         non-finite one
+  joint_speed_bound                      `envs.rollout.JointSpeedBound`: the arm's joints and the
+                                         speed past which the world counts as broken
 
 Observation layout, the same keys for every robot (robosuite's names):
   <camera>_rgb    uint8 [H, W, 3] per rendered camera (`camera_key`)
