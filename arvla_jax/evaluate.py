@@ -100,7 +100,8 @@ def _record_cameras(state, action, aux, next_state) -> dict:
     return {k: state.obs[k] for k in LIBERO_CAMERA_KEYS}
 
 
-def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
+def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False,
+                       on_step=None):
     """`rollout(params, stats, lang_table [L, Dl], task_ids [B], init_indices [B], render_params=None,
     init_qpos=None, lang_ids=None) -> dict`.
 
@@ -113,7 +114,7 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
     steps until success, or max_steps), nan_action [B] bool, healthy [B] bool, unhealthy_step [B]
     (envs.rollout's world health), task_index [B], and with `record` the camera frames [B, T+1, ...]
     (the reset frame first). The expert ignores params, stats
-    and lang_table.
+    and lang_table. `on_step`: envs.rollout's per-step host hook (e.g. a `StepBar`).
     """
     expert_cfg, expert_plans = task_expert(env) if expert else (None, None)
     cameras = record and env.cfg.render
@@ -125,7 +126,8 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
         else:
             agent = policy_agent(params, policy_cfg, stats, lang_emb, libero_frame)
         traj = rollout_lib.rollout(env, agent, state, max_steps, stop_on_success=True,
-                                   sanitize=rollout_lib.unit_clip, record=_record_cameras if cameras else None)
+                                   sanitize=rollout_lib.unit_clip, record=_record_cameras if cameras else None,
+                                   on_step=on_step)
         result = {"success": traj.success, "length": traj.length, "nan_action": traj.nan_action,
                   "healthy": traj.healthy, "unhealthy_step": traj.unhealthy_step,
                   "task_index": jnp.asarray(task_id, jnp.int32)}
@@ -148,7 +150,8 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
     return rollout
 
 
-def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False):
+def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False, expert: bool = False,
+                        on_step=None):
     """`rollout(params, stats, lang_emb [Dl], init_indices [B], render_params=None, init_qpos=None) -> dict`.
 
     The single-task form of `make_suite_rollout` (every world runs `env.task`): returns success
@@ -156,7 +159,7 @@ def make_policy_rollout(env, policy_cfg, max_steps: int, *, record: bool = False
     [B] bool, unhealthy_step [B], and with `record` the camera frames [B, T+1, ...]. With
     `expert=True` the scripted expert acts instead of the policy (same loop, same protocol).
     """
-    suite_rollout = make_suite_rollout(env, policy_cfg, max_steps, record=record, expert=expert)
+    suite_rollout = make_suite_rollout(env, policy_cfg, max_steps, record=record, expert=expert, on_step=on_step)
 
     def rollout(params, stats, lang_emb, init_indices, render_params=None, init_qpos=None):
         lang_table = None if lang_emb is None else jnp.asarray(lang_emb)[None]
@@ -210,17 +213,17 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = False):
+def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = False, on_step=None):
     """`evaluate(params, stats, condition="none", seed=0) -> (row, result)` over episodes 0..n-1.
 
     One compiled rollout (`compile_rollout`) serves every checkpoint and every perturbation
     (params, stats, instruction embedding, per-episode looks and initial states are all
     arguments); it is compiled on the first call, whose row carries `compile_s`. `condition` names
     an `envs.perturb` perturbation; `row` is `summarize`'s plus condition, seed, instruction,
-    device and episodes/min.
+    device and episodes/min. `on_step`: envs.rollout's per-step host hook (e.g. a `StepBar`).
     """
     n = min(n_episodes, int(env.init_qpos.shape[0]))
-    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record))
+    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record, on_step=on_step))
 
     def evaluate(params, stats, condition: str = "none", seed: int = 0, policy_name: str = "arvlat"):
         instruction = perturb.instruction_for(env.task.instruction, condition, seed)

@@ -35,16 +35,24 @@ Conventions:
     none). Healthy worlds run exactly as they would without the check.
   * The per-step keys are `jax.random.split(key, n_steps)`, so a recorded demonstration is a
     function of (key, initial state) alone.
+  * `on_step(t)`, when given, is a host function called from inside the compiled scan once per
+    control step with the 0-based step index (`jax.experimental.io_callback`, unordered, on
+    the unbatched step counter: once per step however many worlds are vmapped). `StepBar` is the
+    terminal progress bar built on it. XLA does not write programs with host callbacks to the
+    persistent compile cache, so callers pass one only where someone watches (a terminal).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import sys
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State
+from jax.experimental import io_callback
+from tqdm import tqdm
 
 
 class Agent(NamedTuple):
@@ -123,13 +131,14 @@ def _health_check(env) -> Callable[[State, State], jax.Array]:
 
 def rollout(env, agent: Agent, init_state: State, n_steps: int, *, key: jax.Array | None = None,
             stop_on_success: bool = False, sanitize: Callable[[jax.Array], jax.Array] = jnp.nan_to_num,
-            record: Callable[[State, jax.Array, dict, State], dict] | None = None) -> Trajectory:
+            record: Callable[[State, jax.Array, dict, State], dict] | None = None,
+            on_step: Callable[[int], None] | None = None) -> Trajectory:
     """Runs `agent` in `env` from `init_state` for `n_steps` control steps (one `lax.scan`).
 
     `record(state, action, aux, next_state) -> dict` is called every step with the state the agent
     saw, the action sent (after `sanitize`, or the hold action in place of a non-finite one), the
     agent's aux and the state after the step (both frozen after success with `stop_on_success`);
-    its leaves stack to [n_steps, ...].
+    its leaves stack to [n_steps, ...]. `on_step`: see the module docstring.
     """
     steps = jnp.arange(n_steps, dtype=jnp.int32)
     keys = None if key is None else jax.random.split(key, n_steps)
@@ -139,6 +148,8 @@ def rollout(env, agent: Agent, init_state: State, n_steps: int, *, key: jax.Arra
     def body(carry, xs):
         state, agent_carry, done, length, nan, bad_step = carry
         t, step_key = xs
+        if on_step is not None:
+            io_callback(on_step, None, t, ordered=False)
         action, agent_carry, aux = agent.act(agent_carry, state, step_key)
         bad_action = jnp.any(~jnp.isfinite(action))
         nan = nan | bad_action
@@ -159,6 +170,29 @@ def rollout(env, agent: Agent, init_state: State, n_steps: int, *, key: jax.Arra
     carry0 = (init_state, agent.init(init_state), jnp.bool_(False), jnp.int32(0), jnp.bool_(False), jnp.int32(-1))
     (final, agent_carry, done, length, nan, bad_step), recorded = jax.lax.scan(body, carry0, (steps, keys))
     return Trajectory(final, agent_carry, done, length, nan, recorded, bad_step < 0, bad_step)
+
+
+class StepBar:
+    """`on_step` for `rollout`: a progress bar over the control steps of every call of the compiled
+    program (steps done, rate, ETA) on stderr. The bar opens at a call's first step, so the compile
+    before it is not in the ETA, and closes after step `n_steps - 1`. `terminal()` builds one only
+    when stderr is a terminal (None otherwise: no callback, and the program stays cacheable)."""
+
+    def __init__(self, desc: str, n_steps: int):
+        self.desc, self.n_steps, self.bar = desc, int(n_steps), None
+
+    @classmethod
+    def terminal(cls, desc: str, n_steps: int) -> "StepBar | None":
+        return cls(desc, n_steps) if sys.stderr.isatty() else None
+
+    def __call__(self, t) -> None:
+        t = int(t)
+        if t == 0 or self.bar is None:
+            self.bar = tqdm(total=self.n_steps, desc=self.desc, unit="step", mininterval=1.0, leave=True)
+        self.bar.update(t + 1 - self.bar.n)
+        if t + 1 >= self.n_steps:
+            self.bar.close()
+            self.bar = None
 
 
 def constant_agent(action: jax.Array) -> Agent:

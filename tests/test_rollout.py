@@ -12,7 +12,7 @@ from brax.envs.base import State
 
 from envs import physics as phys_lib
 from envs.libero.env import EnvConfig, LiberoEnv
-from envs.rollout import Agent, constant_agent, physics_healthy, rollout, unit_clip, with_motion_noise
+from envs.rollout import Agent, StepBar, constant_agent, physics_healthy, rollout, unit_clip, with_motion_noise
 
 GOAL = 3.0
 STEPS = 6
@@ -136,6 +136,32 @@ def test_vmapped_over_worlds():
     np.testing.assert_array_equal(tr.final.pipeline_state, [3.0, 3.5, -4.0])
 
 
+def test_on_step_is_called_once_per_step_in_order_however_many_worlds():
+    env, seen = LineEnv(), []
+    run = jax.jit(jax.vmap(lambda x0: rollout(env, constant_agent(jnp.array([1.0, 0.0])), env.reset(x0), STEPS,
+                                              on_step=lambda t: seen.append(int(t))).length))
+    np.testing.assert_array_equal(run(jnp.zeros(5)), [3] * 5)  # the hook changes nothing
+    jax.effects_barrier()
+    assert sorted(seen) == list(range(STEPS))  # once per step, not once per world
+    seen.clear()
+    run(jnp.zeros(5))  # the second call of the same program reports again
+    jax.effects_barrier()
+    assert sorted(seen) == list(range(STEPS))
+
+
+def test_step_bar_counts_every_step_and_closes_after_the_last(capsys):
+    bar = StepBar("steps", STEPS)
+    env = LineEnv()
+    run = jax.jit(lambda x0: rollout(env, constant_agent(jnp.array([1.0, 0.0])), env.reset(x0), STEPS,
+                                     on_step=bar).length)
+    for _ in range(2):
+        run(jnp.float32(0.0))
+        jax.effects_barrier()
+        assert bar.bar is None  # closed after step STEPS - 1
+    err = capsys.readouterr().err
+    assert err.count(f"{STEPS}/{STEPS}") == 2  # one finished bar per call
+
+
 # ------------------------------------------------------------------------------------------------
 # world health: a non-finite action is replaced by the env's hold action, broken physics is flagged
 
@@ -189,6 +215,32 @@ def test_health_counts_the_steps_up_to_the_first_success_with_stop():
                                                  stop_on_success=True)))(jnp.array([0.0, 2.5]))
     np.testing.assert_array_equal(worlds.healthy, [False, True])   # the second succeeded before the NaN
     np.testing.assert_array_equal(worlds.unhealthy_step, [1, -1])
+
+
+def test_on_step_is_called_once_per_step_in_order_however_many_worlds():
+    env, seen = LineEnv(), []
+    run = jax.jit(jax.vmap(lambda x0: rollout(env, constant_agent(jnp.array([1.0, 0.0])), env.reset(x0), STEPS,
+                                              on_step=lambda t: seen.append(int(t))).length))
+    np.testing.assert_array_equal(run(jnp.zeros(5)), [3] * 5)  # the hook changes nothing
+    jax.effects_barrier()
+    assert sorted(seen) == list(range(STEPS))  # once per step, not once per world
+    seen.clear()
+    run(jnp.zeros(5))  # the second call of the same program reports again
+    jax.effects_barrier()
+    assert sorted(seen) == list(range(STEPS))
+
+
+def test_step_bar_counts_every_step_and_closes_after_the_last(capsys):
+    bar = StepBar("steps", STEPS)
+    env = LineEnv()
+    run = jax.jit(lambda x0: rollout(env, constant_agent(jnp.array([1.0, 0.0])), env.reset(x0), STEPS,
+                                     on_step=bar).length)
+    for _ in range(2):
+        run(jnp.float32(0.0))
+        jax.effects_barrier()
+        assert bar.bar is None  # closed after step STEPS - 1
+    err = capsys.readouterr().err
+    assert err.count(f"{STEPS}/{STEPS}") == 2  # one finished bar per call
 
 
 # ------------------------------------------------------------------------------------------------

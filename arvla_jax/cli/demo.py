@@ -44,8 +44,8 @@ def cmd_demo(args) -> dict:
     os.makedirs(run_dir, exist_ok=True)
     print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}; outputs go to {run_dir}/ "
           "(with the tiny preset about 11 min on a 2-core CPU)")
-    t = _stage(1, "expert: the scripted expert on every fixed initial state of the task (one compiled rollout, "
-                  "no progress bar: about 1.5 min on a 2-core CPU)")
+    t = _stage(1, "expert: the scripted expert on every fixed initial state of the task (one rollout of all "
+                  "of them: it compiles first, then a progress bar over its control steps)")
     expert_row = reports.expert_task(args.task, backend)
     _stage_done(t)
     t = _stage(2, f"collect: {n_demos} successful expert demonstrations with camera images (the collection "
@@ -59,8 +59,8 @@ def cmd_demo(args) -> dict:
     train_summary = pipeline.train_on_demos(run_dir, demos, fallback_task=args.task, preset=preset, steps=args.steps,
                                             batch_size=args.batch_size, encoder=args.encoder)
     _stage_done(t)
-    t = _stage(4, f"evaluate: {n_episodes} closed-loop episodes of the trained policy (the policy rollout "
-                  "compiles first)")
+    t = _stage(4, f"evaluate: {n_episodes} closed-loop episodes of the trained policy (one rollout of all "
+                  "of them: it compiles first, then a progress bar over its control steps)")
     run = load_run(run_dir)
     eval_row = reports.eval_task(run, run_dir, args.task, backend=backend, encoder=run_encoder(run),
                                  n_episodes=n_episodes, video_episodes=given(args.video, preset.video_episodes),

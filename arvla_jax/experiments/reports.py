@@ -22,6 +22,7 @@ from arvla_jax.runs import TrainedRun
 from arvla_jax.video import grid, tile_cameras, write_mp4
 from envs.errors import ArvlaError
 from envs.fileio import write_json
+from envs.rollout import StepBar
 from envs.libero.suites import get_suite
 
 
@@ -41,7 +42,8 @@ def expert_task(task: str, backend: str, n_episodes: int | None = None) -> dict:
     env = libero_env(task, backend, 64, render=False)
     n_states = int(env.init_qpos.shape[0])
     n = n_states if n_episodes is None else min(n_episodes, n_states)
-    rollout = jax.jit(make_policy_rollout(env, None, env.task.max_steps, expert=True))
+    bar = StepBar.terminal(f"expert {env.task.name} ({n} worlds)", env.task.max_steps)
+    rollout = jax.jit(make_policy_rollout(env, None, env.task.max_steps, expert=True, on_step=bar))
     result, wall = timed(rollout, None, None, None, jnp.arange(n))
     row = summarize(env.task.name, result, wall, policy_name="expert")
     rate = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f}%"
@@ -62,7 +64,8 @@ def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder
     if env.task.instruction not in run.extras["instructions"]:
         print(f"note: task {env.task.name!r} was not in the training set {run.extras['instructions']}")
     n = min(n_episodes, env.init_qpos.shape[0])
-    evaluate = make_evaluator(env, run.policy_cfg, encoder, n, record=True)
+    bar = StepBar.terminal(f"evaluate {env.task.name} ({n} worlds)", env.task.max_steps)
+    evaluate = make_evaluator(env, run.policy_cfg, encoder, n, record=True, on_step=bar)
     rows = []
     for condition in conditions:
         row, result = evaluate(run.params, run.stats, condition, perturb_seed)
