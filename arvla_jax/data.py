@@ -31,6 +31,7 @@ class WindowedDataset(NamedTuple):
     actions: jax.Array  # float32 [N_frames, 7]
     window_idx: jax.Array  # int32 [N_windows, K]  frame indices, oldest first; last = the frame whose action is the target
     task_id: jax.Array  # int32 [N_frames]
+    valid: jax.Array | None = None  # bool [N_windows]: windows a batch may draw (None: all); e.g. arvla_jax.dagger's buffer
 
 
 PROPRIO = ("ee", "joints")  # what `make_windowed_dataset` feeds the policy as proprioception
@@ -114,14 +115,19 @@ def demo_set_digest(episodes: Sequence[Episode], task_ids: Sequence[int] | None 
 
 
 def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:
-    """A uniformly random batch of windows (with replacement); pure JAX, `batch_size` static.
+    """A uniformly random batch of windows (with replacement; only `ds.valid` ones when it is set);
+    pure JAX, `batch_size` static.
 
     Returns {"images": uint8 [B, K, C, H, W, 3], "proprio": float32 [B, K, 8],
     "actions": float32 [B, 7] (the action at each window's last frame), "task_id": int32 [B],
     "frame": int32 [B] (that last frame's index)}.
     """
     n_windows = ds.window_idx.shape[0]
-    w = jax.random.randint(key, (batch_size,), 0, n_windows)  # (B,)
+    if ds.valid is None:
+        w = jax.random.randint(key, (batch_size,), 0, n_windows)  # (B,)
+    else:  # uniform over the valid windows (the caller makes sure there is one)
+        p = ds.valid.astype(jnp.float32)
+        w = jax.random.choice(key, n_windows, (batch_size,), p=p / jnp.maximum(p.sum(), 1.0))
     frames = jnp.take(jnp.asarray(ds.window_idx), w, axis=0)  # (B, K)
     last = frames[:, -1]  # (B,)
     return {

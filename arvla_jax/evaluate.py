@@ -249,7 +249,6 @@ SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO
                  ("libero_goal", "LIBERO-Goal"), ("libero_10", "LIBERO-Long"))
 
 
-
 def _check_suite_request(expert: bool, policy_cfg, encoder, conditions, batch_worlds) -> tuple[str, ...]:
     """The conditions to evaluate, after refusing what `evaluate_suite` cannot run."""
     if not expert and (policy_cfg is None or encoder is None):

@@ -149,7 +149,9 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     """Runs `step_fn` from `state.step` to `steps` (host loop; see the module doc).
 
     `step_fn(params, opt_state, *step_args, key) -> (params, opt_state, metrics)` is a `jax.jit`
-    function, compiled here once, ahead of time; `metrics` holds at least "loss". `key_for(step)`
+    function, compiled here once, ahead of time, or a program already compiled from one
+    (`jax.stages.Compiled`: a caller that runs the loop in rounds, e.g. DAgger, compiles once for
+    all of them; `compile_s` is then 0.0); `metrics` holds at least "loss". `key_for(step)`
     is the key of optimizer step `step` (0-based), so a resumed run takes the same steps as an
     uninterrupted one. A non-finite loss at a log point raises FloatingPointError after the log
     line is written. With `ckpt`, the state is saved every `ckpt.every` steps and at the last.
@@ -160,8 +162,11 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
         return LoopResult(state, {}, 0.0, 0.0, 0)
     _drop_log_rows_after(log.path, state.step)
     t0 = time.perf_counter()
-    compiled = step_fn.lower(state.params, state.opt_state, *step_args, key_for(state.step)).compile()
-    compile_s = time.perf_counter() - t0
+    if isinstance(step_fn, jax.stages.Compiled):
+        compiled = step_fn
+    else:
+        compiled = step_fn.lower(state.params, state.opt_state, *step_args, key_for(state.step)).compile()
+    compile_s = time.perf_counter() - t0 if compiled is not step_fn else 0.0
     bar = tqdm(range(state.step, steps), desc=log.bar, unit="step", disable=not progress or log.bar is None,
                initial=state.step, total=steps, mininterval=2.0)
     params, opt_state = state.params, state.opt_state

@@ -49,6 +49,17 @@ def std(text: str) -> float:
     return value
 
 
+def fraction(text: str) -> float:
+    """argparse type: a number in [0, 1] (a probability or a decay factor)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not math.isfinite(value) or not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
+
+
 def task(parser, *, help: str | None = TASK_HELP) -> None:
     parser.add_argument("--task", default="libero_spatial/0", type=checks.one_of(LIBERO_TASKS, "task"), help=help)
 

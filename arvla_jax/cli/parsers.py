@@ -66,6 +66,27 @@ def add_train(sub) -> None:
     sp.set_defaults(fn=command("train", "cmd_train", checks.train))
 
 
+def add_dagger(sub) -> None:
+    sp = sub.add_parser("dagger", help="DAgger: the policy drives, the scripted expert labels every visited state, "
+                                       "rounds of rollout + training, resumable between rounds")
+    flags.libero(sp, run_dir="runs/dagger")
+    flags.suite(sp, help="comma list of suites to train one multi-task policy on instead of --task")
+    sp.add_argument("--rounds", type=flags.POSITIVE, default=8, help="rollout + training rounds")
+    sp.add_argument("--worlds", type=flags.POSITIVE, default=16,
+                    help="worlds rolled out per round, spread over the tasks (at least one per task)")
+    sp.add_argument("--round-steps", type=flags.POSITIVE, default=300, help="optimizer steps per round")
+    sp.add_argument("--buffer-rounds", type=flags.POSITIVE, default=8,
+                    help="rounds the on-device buffer holds; the oldest round is evicted first")
+    sp.add_argument("--beta0", type=flags.fraction, default=1.0,
+                    help="probability that a step executes the expert's action in round 0")
+    sp.add_argument("--beta-decay", type=flags.fraction, default=0.5, help="beta of round r = beta0 * decay^r")
+    sp.add_argument("--horizon", type=flags.POSITIVE, default=None,
+                    help="control steps per rollout (default: the tasks' longest episode budget)")
+    flags.batch_size(sp)
+    flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")
+    sp.set_defaults(fn=command("train", "cmd_dagger"))
+
+
 def add_eval(sub) -> None:
     sp = sub.add_parser("eval", help="closed-loop evaluation of a trained policy (LIBERO protocol)")
     flags.libero(sp)
@@ -192,5 +213,5 @@ def add_bench(sub) -> None:
 
 
 # The order of `arvla --help`.
-COMMANDS = (add_collect, add_expert, add_train, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
+COMMANDS = (add_collect, add_expert, add_train, add_dagger, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
             add_so101_collect, add_pretrain_scale, add_init_states, add_bench)

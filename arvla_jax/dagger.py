@@ -1,0 +1,179 @@
+"""DAgger on the device: the policy drives, the scripted expert labels every state it visits.
+
+A round is two compiled programs, each compiled once for all rounds:
+
+* the round's rollout (`make_round_rollout`): N LIBERO worlds run the one rollout of
+  `envs.rollout` with a mixture agent (`mixture_agent`): at every step the expert's action is
+  executed with probability `beta` (DAgger's beta-mixture; beta decays per round), the policy's
+  otherwise, plus optional executed-motion noise. The expert runs alongside in every world,
+  whoever drives, and its action at the state the world is in is the step's label. The rollout
+  returns each world's frames (both cameras, proprioception), labels and which steps count
+  (those up to the first success, in healthy worlds).
+* a training step (`arvla_jax.train.make_train_step`, the same step behaviour cloning uses),
+  run K times per round by `train.train_loop` on the buffer below.
+
+The buffer (`empty_buffer`, `append_round`) is a `data.WindowedDataset` of fixed capacity on
+the device: `buffer_rounds` blocks of one round's frames each. Round r writes block
+r mod buffer_rounds, so the oldest round is evicted first (FIFO by round). Every frame's K-frame
+window is built when it is appended (frames of one world's episode are contiguous in a block,
+and a window never reaches before its episode's first frame, as in `data.make_windowed_dataset`);
+`valid` marks the frames a batch may draw: counted steps of rounds appended so far.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from arvla_jax import normalize as norm_lib
+from arvla_jax.agents import libero_frame, policy_agent
+from arvla_jax.data import WindowedDataset
+from envs.errors import ArvlaError
+from envs.libero.experts import expert_agent, task_expert
+from envs.rollout import Agent, rollout, unit_clip
+
+
+@dataclasses.dataclass(frozen=True)
+class DaggerConfig:
+    rounds: int = 8  # rollout + train rounds
+    worlds: int = 16  # worlds rolled out per round, spread over the tasks and their initial states
+    train_steps: int = 300  # optimizer steps per round
+    buffer_rounds: int = 8  # capacity in rounds; the oldest round's block is overwritten first
+    beta0: float = 1.0  # probability that a step executes the expert's action, in round 0
+    beta_decay: float = 0.5  # beta of round r = beta0 * beta_decay ** r
+    motion_noise: float = 0.05  # std of the noise added to every executed action (labels stay clean)
+    horizon: int | None = None  # control steps per rollout (None: the tasks' longest max_steps)
+
+    def beta(self, round_index: int) -> float:
+        return float(self.beta0 * self.beta_decay ** round_index)
+
+    def check(self) -> None:
+        for name in ("rounds", "worlds", "train_steps", "buffer_rounds"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ArvlaError(f"DaggerConfig.{name}={value!r}: must be an integer >= 1")
+        for name in ("beta0", "beta_decay"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or not 0.0 <= value <= 1.0:
+                raise ArvlaError(f"DaggerConfig.{name}={value!r}: must be in [0, 1]")
+        if not np.isfinite(self.motion_noise) or self.motion_noise < 0:
+            raise ArvlaError(f"DaggerConfig.motion_noise={self.motion_noise!r}: must be a finite number >= 0")
+        if self.horizon is not None and self.horizon < 1:
+            raise ArvlaError(f"DaggerConfig.horizon={self.horizon!r}: must be >= 1 (or None)")
+
+
+IDENTITY_STATS = norm_lib.ActionStats(p01=-jnp.ones(7, jnp.float32), p99=jnp.ones(7, jnp.float32),
+                                      passthrough=jnp.asarray(np.eye(7, dtype=bool)[6]))
+"""LIBERO's action space as it is ([-1, 1] per dimension): the statistics a policy acts with
+before any have been fitted (round 0, which the expert drives when beta0 = 1)."""
+
+
+def mixture_agent(policy: Agent, expert: Agent, beta: jax.Array, motion_noise: jax.Array) -> Agent:
+    """Executes the expert's action with probability `beta` per step, the policy's otherwise, plus
+    `motion_noise * N(0, 1)` (drawn from the step key); `aux["label"]` is the expert's action
+    (unit-clipped) at the state the world is in. Both agents' carries advance every step."""
+
+    def init(state):
+        return policy.init(state), expert.init(state)
+
+    def act(carry, state, key):
+        coin_key, noise_key, policy_key = jax.random.split(key, 3)
+        a_policy, policy_carry, _ = policy.act(carry[0], state, policy_key)
+        a_expert, expert_carry, _ = expert.act(carry[1], state, key)
+        label = unit_clip(a_expert)
+        use_expert = jax.random.uniform(coin_key) < beta
+        action = jnp.where(use_expert, label, a_policy)
+        action = action + motion_noise * jax.random.normal(noise_key, action.shape)
+        return action, (policy_carry, expert_carry), {"label": label, "expert_drove": use_expert}
+
+    return Agent(init, act)
+
+
+def _record(state, action, aux, next_state) -> dict:
+    images, proprio = libero_frame(state.obs)
+    return {"images": images, "proprio": proprio, "label": aux["label"], "expert_drove": aux["expert_drove"]}
+
+
+def make_round_rollout(env, policy_cfg, horizon: int, *, on_step=None):
+    """`rollout(params, stats, lang_table [L, Dl], task_ids [N], init_indices [N], beta [], noise [],
+    keys [N, 2]) -> dict` over N worlds of `env` (a LiberoEnv over the tasks of one scene; world n
+    runs task `task_ids[n]` from initial state `init_indices[n]`, fed `lang_table[task_ids[n]]`).
+
+    Returns images uint8 [N, T, 2, H, W, 3], proprio [N, T, 8], label [N, T, 7] (the expert's
+    action at each step's state), valid [N, T] (steps up to and including the first success, in
+    healthy worlds), expert_drove [N, T], success, length, healthy, nan_action [N] (un-jitted:
+    `evaluate.compile_rollout` compiles it once). `on_step`: envs.rollout's per-step host hook."""
+    if not env.cfg.render:
+        raise ArvlaError("DAgger's rollout needs the cameras: build the env with render=True")
+    expert_cfg, plans = task_expert(env)
+
+    def one_world(params, stats, lang_table, task_id, init_index, beta, noise, key):
+        state = env.reset_to(init_index, None, task_index=task_id)
+        policy = policy_agent(params, policy_cfg, stats, lang_table[task_id], libero_frame)
+        expert = expert_agent(expert_cfg, jax.tree.map(lambda x: x[task_id], plans))
+        traj = rollout(env, mixture_agent(policy, expert, beta, noise), state, horizon, key=key,
+                       stop_on_success=True, sanitize=unit_clip, record=_record, on_step=on_step)
+        valid = (jnp.arange(horizon) < traj.length) & traj.healthy
+        return {**traj.steps, "valid": valid, "success": traj.success, "length": traj.length,
+                "healthy": traj.healthy, "nan_action": traj.nan_action}
+
+    def run(params, stats, lang_table, task_ids, init_indices, beta, noise, keys):
+        return jax.vmap(one_world, in_axes=(None, None, None, 0, 0, None, None, 0))(
+            params, stats, lang_table, task_ids, init_indices, beta, noise, keys)
+
+    return run
+
+
+def empty_buffer(capacity_rounds: int, round_frames: int, image_shape: tuple[int, ...], n_frames: int,
+                 proprio_dim: int = 8, action_dim: int = 7) -> WindowedDataset:
+    """An all-invalid buffer of `capacity_rounds` blocks of `round_frames` frames each (on the device)."""
+    cap = capacity_rounds * round_frames
+    return jax.device_put(WindowedDataset(
+        images=jnp.zeros((cap, *image_shape), jnp.uint8), proprio=jnp.zeros((cap, proprio_dim), jnp.float32),
+        actions=jnp.zeros((cap, action_dim), jnp.float32), window_idx=jnp.zeros((cap, n_frames), jnp.int32),
+        task_id=jnp.zeros((cap,), jnp.int32), valid=jnp.zeros((cap,), bool)))
+
+
+class RoundFrames(NamedTuple):
+    """One round's frames in world-major order (world n's steps 0..T-1, then world n + 1's)."""
+
+    images: jax.Array  # uint8 [N*T, 2, H, W, 3]
+    proprio: jax.Array  # float32 [N*T, 8]
+    actions: jax.Array  # float32 [N*T, 7], normalised labels
+    task_id: jax.Array  # int32 [N*T]
+    valid: jax.Array  # bool [N*T]
+
+
+def round_frames(out: dict, task_ids: jax.Array, stats) -> RoundFrames:
+    """A round rollout's result (`make_round_rollout`) as the frames `append_round` takes, labels
+    normalised with `stats`."""
+    n, t = out["valid"].shape
+    flat = lambda x: x.reshape((n * t, *x.shape[2:]))  # noqa: E731
+    return RoundFrames(flat(out["images"]), flat(out["proprio"]), norm_lib.normalize(stats, flat(out["label"])),
+                       jnp.repeat(jnp.asarray(task_ids, jnp.int32), t), flat(out["valid"]))
+
+
+def append_round(buffer: WindowedDataset, block: jax.Array, frames: RoundFrames, episode_steps: int
+                 ) -> WindowedDataset:
+    """`buffer` with block `block` (an int32 [] index < capacity_rounds) replaced by `frames`, whose
+    episodes are `episode_steps` frames each; jit it (block may be traced)."""
+    size = frames.valid.shape[0]
+    if size % episode_steps:
+        raise ArvlaError(f"a round of {size} frames is not whole episodes of {episode_steps} steps")
+    base = jnp.asarray(block, jnp.int32) * size
+    k = buffer.window_idx.shape[1]
+    f = jnp.arange(size, dtype=jnp.int32)
+    t = f % episode_steps  # step within the episode
+    back = jnp.minimum(jnp.arange(k - 1, -1, -1, dtype=jnp.int32)[None, :], t[:, None])  # [F, K], oldest first
+    windows = base + f[:, None] - back
+
+    def put(dst, src):
+        return jax.lax.dynamic_update_slice_in_dim(dst, src.astype(dst.dtype), base, axis=0)
+
+    return WindowedDataset(images=put(buffer.images, frames.images), proprio=put(buffer.proprio, frames.proprio),
+                           actions=put(buffer.actions, frames.actions), window_idx=put(buffer.window_idx, windows),
+                           task_id=put(buffer.task_id, frames.task_id), valid=put(buffer.valid, frames.valid))

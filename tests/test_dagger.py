@@ -1,0 +1,225 @@
+"""DAgger (arvla_jax.dagger, arvla_jax.experiments.dagger): the buffer holds exactly what was
+appended in FIFO-by-round order, labels are the expert's action at the state the world is in,
+rounds after the first compile nothing, a killed run resumes without collecting a round twice,
+and `load_run` opens the result like any trained run."""
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from arvla_jax import dagger as dagger_lib
+from arvla_jax.data import sample_batch
+from arvla_jax.experiments import dagger as dagger_run
+from arvla_jax.language import get_encoder
+from arvla_jax.policy import ARVLATConfig
+from arvla_jax.presets import get_preset
+from arvla_jax.runs import load_run
+from envs.errors import ArvlaError
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.experts import expert_agent, task_expert
+from envs.rollout import Agent, constant_agent, rollout, unit_clip
+
+TASK = "libero_spatial/0"
+IMAGE = 16
+CFG = dataclasses.replace(ARVLATConfig.tiny(), image_size=IMAGE, conv_channels=(8,), vision_dim=16, d_model=32,
+                          n_layers=1, n_heads=2, proprio_hidden=16, flow_hidden=16)
+
+
+# ------------------------------------------------------------------------------------------------
+# the buffer, on synthetic frames
+
+
+def _frames(round_index: int, worlds: int, steps: int) -> dagger_lib.RoundFrames:
+    """Frames whose every field encodes (round, world, step), valid for steps < 2 + world."""
+    n = worlds * steps
+    f = np.arange(n)
+    code = 1000 * round_index + f
+    return dagger_lib.RoundFrames(
+        images=jnp.asarray(np.broadcast_to((code % 251)[:, None, None, None, None], (n, 2, 2, 2, 3)), jnp.uint8),
+        proprio=jnp.asarray(np.repeat(code[:, None], 8, 1), jnp.float32),
+        actions=jnp.asarray(np.repeat(code[:, None], 7, 1), jnp.float32),
+        task_id=jnp.asarray(f // steps, jnp.int32),
+        valid=jnp.asarray(f % steps < 2 + f // steps))
+
+
+def test_buffer_holds_the_last_rounds_in_fifo_blocks_with_episode_windows():
+    worlds, steps, k, cap = 2, 4, 3, 2
+    buf = dagger_lib.empty_buffer(cap, worlds * steps, (2, 2, 2, 3), k)
+    assert not bool(buf.valid.any())
+    append = jax.jit(dagger_lib.append_round, static_argnums=3)
+    for r in range(3):  # round 2 overwrites round 0's block
+        buf = append(buf, jnp.int32(r % cap), _frames(r, worlds, steps), steps)
+    actions = np.asarray(buf.actions[:, 0])
+    np.testing.assert_array_equal(actions[:8], 2000 + np.arange(8))  # block 0: round 2
+    np.testing.assert_array_equal(actions[8:], 1000 + np.arange(8))  # block 1: round 1
+    np.testing.assert_array_equal(np.asarray(buf.valid[:8]), np.asarray(_frames(2, worlds, steps).valid))
+    win = np.asarray(buf.window_idx)
+    # world 1 of block 1 starts at slot 12: its windows repeat the episode's first frame, never reach back
+    np.testing.assert_array_equal(win[12], [12, 12, 12])
+    np.testing.assert_array_equal(win[13], [12, 12, 13])
+    np.testing.assert_array_equal(win[15], [13, 14, 15])
+    np.testing.assert_array_equal(win[2], [0, 1, 2])
+
+
+def test_batches_draw_only_valid_windows():
+    buf = dagger_lib.empty_buffer(2, 8, (2, 2, 2, 3), 2)
+    buf = dagger_lib.append_round(buf, jnp.int32(1), _frames(0, 2, 4), 4)
+    batch = sample_batch(buf, jax.random.PRNGKey(0), 512)
+    frames = np.asarray(batch["frame"])
+    valid = np.flatnonzero(np.asarray(buf.valid))
+    assert set(frames.tolist()) == set(valid.tolist())  # every valid one drawn, nothing else
+
+
+class _Line:
+    """x += action[0]; never succeeds."""
+
+    def step(self, state, action):
+        return state.replace(pipeline_state=state.pipeline_state + action[0])
+
+
+def test_mixture_executes_the_expert_with_probability_beta_and_always_labels_with_it():
+    policy = constant_agent(jnp.full(7, -0.5))
+    expert = constant_agent(jnp.full(7, 2.0))  # labels are unit-clipped: 1.0
+    s0 = State(pipeline_state=jnp.float32(0), obs={}, reward=jnp.float32(0), done=jnp.float32(0), metrics={},
+               info={"success": jnp.bool_(False)})
+
+    def record(state, action, aux, next_state):
+        return {"a": action[0], "label": aux["label"], "drove": aux["expert_drove"]}
+
+    for beta in (0.0, 0.3, 1.0):
+        agent = dagger_lib.mixture_agent(policy, expert, jnp.float32(beta), jnp.float32(0.0))
+        steps = jax.jit(lambda k: rollout(_Line(), agent, s0, 400, key=k, record=record).steps)(jax.random.PRNGKey(3))
+        drove = np.asarray(steps["drove"])
+        np.testing.assert_array_equal(np.asarray(steps["label"]), 1.0)
+        np.testing.assert_array_equal(np.asarray(steps["a"]), np.where(drove, 1.0, -0.5))
+        assert abs(drove.mean() - beta) < 0.08
+
+
+# ------------------------------------------------------------------------------------------------
+# on the LIBERO env
+
+
+@pytest.fixture(scope="module")
+def env():
+    return LiberoEnv(EnvConfig(task=TASK, backend="c", image_size=IMAGE, render=True))
+
+
+def test_labels_are_the_experts_action_at_the_state_the_policy_reached(env):
+    """A random policy drives; at every step the label equals a fresh call of the expert on that
+    step's simulator state and the expert memory carried to it."""
+    cfg, plans = task_expert(env)
+    expert = expert_agent(cfg, jax.tree.map(lambda x: x[0], plans))
+    wander = Agent(lambda s: (), lambda c, s, k: (jax.random.uniform(k, (7,), minval=-1, maxval=1), c, {}))
+
+    def rec(state, action, aux, nxt):
+        return {"phys": state.pipeline_state, "label": aux["label"]}
+
+    def go(key):
+        state = env.reset_to(3)
+        agent = dagger_lib.mixture_agent(wander, expert, jnp.float32(0.0), jnp.float32(0.0))
+        traj = rollout(env, agent, state, 8, key=key, sanitize=unit_clip, record=rec)
+        # the expert's memory along the way: replay it on the recorded states
+        def replay(est, phys):
+            action, est = expert.act(est, state.replace(pipeline_state=phys), None)[:2]
+            return est, unit_clip(action)
+        _, again = jax.lax.scan(replay, expert.init(state), traj.steps["phys"])
+        return traj.steps["label"], again, traj.steps["phys"].qpos
+
+    labels, again, qpos = jax.jit(go)(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(labels), np.asarray(again), atol=1e-6)
+    assert float(jnp.abs(qpos[-1] - qpos[0]).max()) > 1e-3  # the random policy did move the world
+
+
+# ------------------------------------------------------------------------------------------------
+# the whole loop: two rounds, killed after round 1's frames were written, resumed
+
+
+class _Stop(Exception):
+    pass
+
+
+COMPILES = []  # traces and backend compiles of this process, in order
+_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/backend_compile_duration")
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, secs, **_: COMPILES.append(name) if name in _EVENTS else None)
+
+
+@pytest.fixture(scope="module")
+def resumed(tmp_path_factory, env):
+    """Round 0 runs whole; the run is killed as round 1's training starts (its frames are on disk),
+    then resumed. Returns (run_dir, summary, round 1's file bytes, rounds collected on resume,
+    compiles during round 1's collection, cfg)."""
+    run_dir = str(tmp_path_factory.mktemp("dagger"))
+    cfg = dagger_lib.DaggerConfig(rounds=2, worlds=2, train_steps=3, buffer_rounds=2, beta0=1.0, beta_decay=0.5,
+                                  motion_noise=0.0, horizon=10)
+    kw = dict(backend="c", preset=get_preset("tiny"), cfg=cfg, encoder=get_encoder("hash"), batch_size=4,
+              policy_cfg=CFG, progress=False)
+    train_round, marks = dagger_run._train_round, {}
+
+    def killed(run, r, *a, **k):
+        marks[r] = len(COMPILES)
+        if r == 1:
+            raise _Stop
+        out = train_round(run, r, *a, **k)
+        marks["after0"] = len(COMPILES)
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(dagger_run, "_train_round", killed)
+        with pytest.raises(_Stop):
+            dagger_run.run_dagger(run_dir, [TASK], **kw)
+    round1 = open(os.path.join(run_dir, "dagger", "round_001.npz"), "rb").read()
+    collects = []
+    collect = dagger_run._collect_round
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(dagger_run, "_collect_round", lambda *a, **k: collects.append(a[1]) or collect(*a, **k))
+        summary = dagger_run.run_dagger(run_dir, [TASK], **kw)
+    assert marks[0] > 0  # the listener does see compiles (round 0 compiled its programs)
+    return run_dir, summary, round1, collects, marks[1] - marks["after0"], cfg
+
+
+def test_round_1_traces_and_compiles_nothing(resumed):
+    """Round 0 compiled the rollout, the buffer append and the train step; round 1's rollout,
+    labels and append reuse them without tracing anything again (the round log, the checkpoint
+    save and the next round's start included)."""
+    assert resumed[4] == 0
+
+
+def test_resume_trains_the_written_round_without_collecting_it_again(resumed):
+    run_dir, summary, round1, collects, _, cfg = resumed
+    assert summary["start_round"] == 1 and collects == []  # round 1's frames were on disk
+    assert open(os.path.join(run_dir, "dagger", "round_001.npz"), "rb").read() == round1
+    rows = [json.loads(x) for x in open(os.path.join(run_dir, "dagger_log.jsonl"))]
+    assert [r["round"] for r in rows] == [0, 1]
+    assert rows[0]["beta"] == 1.0 and rows[1]["beta"] == 0.5
+    assert rows[0]["expert_step_fraction"] == 1.0  # beta 1: the expert drove every counted step
+    assert rows[0]["frames_appended"] >= 2  # at least the first step of each world counts
+    assert summary["steps"] == 2 * cfg.train_steps
+
+
+def test_the_result_opens_as_a_trained_run(resumed):
+    run_dir = resumed[0]
+    run = load_run(run_dir)
+    assert run.run_cfg["dagger"]["rounds"] == 2 and run.extras["instructions"]
+    assert run.policy_cfg.image_size == IMAGE
+
+
+def test_a_resume_with_other_round_settings_is_refused(resumed):
+    run_dir, _, _, _, _, cfg = resumed
+    with pytest.raises(ArvlaError, match="train_steps"):
+        dagger_run.run_dagger(run_dir, [TASK], backend="c", preset=get_preset("tiny"),
+                              cfg=dataclasses.replace(cfg, train_steps=4), encoder=get_encoder("hash"),
+                              batch_size=4, policy_cfg=CFG, progress=False)
+
+
+def test_bad_round_settings_name_the_field():
+    with pytest.raises(ArvlaError, match="beta_decay"):
+        dagger_lib.DaggerConfig(beta_decay=1.5).check()
+    with pytest.raises(ArvlaError, match="worlds"):
+        dagger_lib.DaggerConfig(worlds=0).check()
