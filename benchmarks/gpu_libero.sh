@@ -7,6 +7,9 @@
 #                                                   # compile + run, rendering on (bench suite_eval)
 #   bash benchmarks/gpu_libero.sh baseline          # per suite: collect 50 demos/task, train, evaluate
 #                                                   # in distribution and under each perturbation
+#   bash benchmarks/gpu_libero.sh dagger            # per suite: DAgger from scratch (the expert labels every
+#                                                   # visited state), one multi-task policy, evaluated in
+#                                                   # distribution and under each perturbation
 # Outputs land under $OUT (JSON, tables, logs). The wheels come along in .whl/ (see DEVICE.md).
 # The same steps run on a CPU machine with the project's venv: PY=.venv/bin/python SKIP_WHEELS=1
 # BACKEND=c PRESET=tiny (then the outputs are CPU figures).
@@ -49,12 +52,25 @@ baseline() {
           "$OUT/baseline/$suite/" 2>/dev/null
     done
 }
+dagger() {
+    for suite in ${SUITES//,/ }; do
+        run=$RUNS/dagger_$suite log="$OUT/dagger_$suite.log"
+        arvla dagger --suite "$suite" --backend "$BACKEND" --preset "$PRESET" --run-dir "$run" \
+          --rounds "${ROUNDS:-10}" --worlds "${WORLDS:-500}" --round-steps "${ROUND_STEPS:-1000}" \
+          --buffer-rounds "${BUFFER_ROUNDS:-6}" 2>&1 | grep -v "step/s" | tee -a "$log" || return 1
+        arvla eval --suite "$suite" --backend "$BACKEND" --preset "$PRESET" --run-dir "$run" --episodes "$EPISODES" \
+          --perturb none,light,color,camera,distractor,paraphrase --batch-worlds "${BATCH:-500}" 2>&1 | tee -a "$log"
+        mkdir -p "$OUT/dagger/$suite" && cp "$run"/dagger_log.jsonl "$run"/eval_*.json "$run"/train_log.jsonl \
+          "$OUT/dagger/$suite/" 2>/dev/null
+    done
+}
 for step in "$@"; do
     case "$step" in
       expert) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert); expert" ;;
       expert_norender) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert_norender); expert_norender" ;;
       policy_time) timeout "${POLICY_S:-540}" bash -o pipefail -c "$(declare -f policy_time); policy_time" ;;
       baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
-      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline)"; exit 2 ;;
+      dagger) timeout "${DAGGER_S:-540}" bash -o pipefail -c "$(declare -f arvla dagger); dagger" ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger)"; exit 2 ;;
     esac
 done
