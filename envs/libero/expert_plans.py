@@ -43,6 +43,8 @@ class ExpertConfig:
     robot_base_xy: tuple[float, float]
     table_top_z: float
     wrist_qpos_adr: int  # joint 7 (its axis is the hand's, vertical when the hand points down)
+    finger_qpos_adr: tuple[int, int]  # the two finger joints (each its finger's opening, m)
+    gripper_actuator: int  # its ctrl is the commanded opening per finger (m)
     approach_height_m: float = 0.10  # above the grasp point before descending
     close_steps: int = 6  # steps with the gripper closing before lifting
     release_steps: int = 5
@@ -72,6 +74,7 @@ class ExpertPlan(NamedTuple):
     entry: jax.Array          # float32 [S, 3] lower at target + entry, then slide in (a microwave); 0: from above
     carry_speed: jax.Array    # float32 [S] largest position action while holding (tall items swing)
     grip: jax.Array           # float32 [S] gripper action while holding (+1: fully closed)
+    pinch_half: jax.Array     # float32 [S] half-width the fingers pinch (per-finger opening on the object), m
     joint_adr: jax.Array      # int32 [S] qpos address of the fixture joint (drawers, knob, door)
     joint_goal: jax.Array     # float32 [S] the joint value that ends the step
     handle_geom: jax.Array    # int32 [S] geom pushed / pulled / pinched
@@ -146,7 +149,8 @@ def _empty_plan(n: int) -> dict:
                 grasp_axis=np.full(n, np.pi / 2, np.float32), approach_dz=np.zeros(n, np.float32),
                 transit_z=np.zeros(n, np.float32),
                 carry_z=np.zeros(n, np.float32),
-                grip=np.full(n, 1.0, np.float32), entry=np.zeros((n, 3), np.float32),
+                grip=np.full(n, 1.0, np.float32), pinch_half=np.zeros(n, np.float32),
+                entry=np.zeros((n, 3), np.float32),
                 carry_speed=np.ones(n, np.float32),
                 joint_adr=np.zeros(n, np.int32), joint_goal=np.zeros(n, np.float32),
                 handle_geom=np.zeros(n, np.int32), axis=np.zeros((n, 3), np.float32),
@@ -175,7 +179,7 @@ def _pick_place_row(p: dict, s: int, task, step, sc: _Scene, placed_tops: list) 
     obj = lookup(body, step.obj, "object")
     radius, height_grasp, dirs, yaw0, half_width = grasp_geometry(object_type(step.obj))
     p["obj"][s], p["grasp_radius"][s], p["grasp_height"][s] = obj, radius, height_grasp
-    p["grip"][s] = _grip_action(half_width)
+    p["grip"][s], p["pinch_half"][s] = _grip_action(half_width), half_width
     if object_type(step.obj) in SLOW_CARRY:
         p["carry_speed"][s] = SLOW_CARRY_SPEED
     d = sc.forward_first()
@@ -310,7 +314,9 @@ def expert_config(info) -> ExpertConfig:
     """The static config of a scene's experts (`info`: its SceneInfo)."""
     return ExpertConfig(tcp_site=info.tcp_site, robot_base_xy=(float(info.robot_base_pos[0]),
                                                                float(info.robot_base_pos[1])),
-                        table_top_z=float(info.table_top_z), wrist_qpos_adr=int(info.arm_qpos_adr[6]))
+                        table_top_z=float(info.table_top_z), wrist_qpos_adr=int(info.arm_qpos_adr[6]),
+                        finger_qpos_adr=tuple(int(a) for a in info.finger_qpos_adr),
+                        gripper_actuator=int(info.gripper_actuator))
 
 
 def task_expert(env) -> tuple[ExpertConfig, ExpertPlan]:

@@ -25,6 +25,7 @@ from envs.geometry import quat_to_mat
 from envs.physics import PhysState
 from envs.so101 import scene as sc
 from envs.so101 import tasks as hm
+from envs.so101.tasks import predicates as preds
 
 @dataclasses.dataclass(frozen=True)
 class Grasp:
@@ -52,6 +53,7 @@ class PickPlace:
     gate_pick: Fn | None = None  # descend only once this holds
     gate_place: Fn | None = None  # lower only once this holds
     place_tol_m: float | None = None  # release-point tolerance (default ExpertConfig.pos_tol_m)
+    placed: Fn | None = None  # the primitive's goal holds (None: released, resting at the release point)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +85,11 @@ def _in_bin(spot_xy=(0.0, 0.0)):
         rot = quat_to_mat(phys.xquat[b])
         return phys.xpos[b] + rot @ jnp.array([spot_xy[0], spot_xy[1], sc.BIN_HEIGHT_M + 0.012])
     return place
+
+
+def _inside(name, container):
+    """`placed` of a primitive that drops `name` into `container` (the bin or a cup)."""
+    return lambda info, phys, goal: preds.in_container(info, phys, name, container)
 
 
 def _bin_long_axis_across(info, phys, goal):
@@ -177,18 +184,22 @@ PLANS: dict[str, tuple] = {
     "slide_block_right": (Push("block_red", _slide_goal, _slid),),
     "push_block_to_region": (Push("block_green", _mark_centre, _on_mark),),
     "push_block_to_box": (Push("block_yellow", _box_centre, _touches_box),),
-    "bin_all_but_red": (PickPlace("block_blue", _in_bin((-0.035, 0.0))),
-                        PickPlace("block_green", _in_bin((0.035, 0.0)))),
-    "bin_all_but_block": (PickPlace("marker", _in_bin((0.0, -0.02)), _bin_long_axis_across),
-                          PickPlace("cracker", _in_bin((0.0, 0.03)))),
-    "bin_non_blue": (PickPlace("marker", _in_bin((0.0, -0.02)), _bin_long_axis_across),
-                     PickPlace("block_red", _in_bin((0.0, 0.03)))),
+    "bin_all_but_red": (PickPlace("block_blue", _in_bin((-0.035, 0.0)), placed=_inside("block_blue", "bin")),
+                        PickPlace("block_green", _in_bin((0.035, 0.0)), placed=_inside("block_green", "bin"))),
+    "bin_all_but_block": (PickPlace("marker", _in_bin((0.0, -0.02)), _bin_long_axis_across,
+                                    placed=_inside("marker", "bin")),
+                          PickPlace("cracker", _in_bin((0.0, 0.03)), placed=_inside("cracker", "bin"))),
+    "bin_non_blue": (PickPlace("marker", _in_bin((0.0, -0.02)), _bin_long_axis_across,
+                               placed=_inside("marker", "bin")),
+                     PickPlace("block_red", _in_bin((0.0, 0.03)), placed=_inside("block_red", "bin"))),
     "give_block_to_human": (PickPlace("block_red", _on_palm, gate_place=_hand_arrived),),
-    "take_block_from_human": (PickPlace("block_blue", _in_bin(), gate_pick=_hand_arrived),),
+    "take_block_from_human": (PickPlace("block_blue", _in_bin(), gate_pick=_hand_arrived,
+                                        placed=_inside("block_blue", "bin")),),
     "give_cracker_to_human": (PickPlace("cracker", _on_palm, gate_place=_hand_arrived),),
-    "pick_place_cup": (PickPlace("block_red", _in_cup("cup_blue")),),
+    "pick_place_cup": (PickPlace("block_red", _in_cup("cup_blue"), placed=_inside("block_red", "cup_blue")),),
     "stack_blocks": (PickPlace("block_red", _stack_on_blue, place_tol_m=0.003),),
-    "sort_blocks": (PickPlace("block_red", _in_cup("cup_red")), PickPlace("block_blue", _in_cup("cup_blue"))),
+    "sort_blocks": (PickPlace("block_red", _in_cup("cup_red"), placed=_inside("block_red", "cup_red")),
+                    PickPlace("block_blue", _in_cup("cup_blue"), placed=_inside("block_blue", "cup_blue"))),
 }
 
 

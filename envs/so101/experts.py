@@ -208,26 +208,37 @@ def _advance(phase, timer, done, restart, cfg: ExpertConfig, terminal_phase: int
 # ------------------------------------------------------------------------------------ primitives
 
 
-def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal, phase, timer):
+def _grasp_point(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState) -> tuple[jax.Array, jax.Array]:
+    """(closing direction [3], TCP grasp point [3]) for the primitive's object, world."""
     grasp = grasp_of(prim.obj)
     body = info.body(prim.obj)
     obj = phys.xpos[body]
-    tcp = _tcp(info, phys)
-    closing_now = _closing_dir(info, phys)
-    table_z = info.table_top_z
-
     yaws = yaw_of_quat(phys.xquat[body]) + grasp.face_yaw_rad + jnp.arange(grasp.n_faces) * (2 * jnp.pi / grasp.n_faces)
     radial = obj[:2] - jnp.asarray(info.robot_base_pos[:2], jnp.float32) - jnp.asarray(sc.PAN_AXIS_XY, jnp.float32)
     radial = radial / jnp.maximum(jnp.linalg.norm(radial), 1e-6)
     face = _grasp_dir(yaws, jnp.concatenate([radial, jnp.zeros(1)]), phys.ctrl[info.robot_actuators[4]])
     grasp_pt = (obj - face * (grasp.half_width_m + cfg.grasp_clearance_m - 0.001)
                 + jnp.array([0.0, 0.0, grasp.height_m]))
+    return face, grasp_pt
+
+
+def _carry_z(cfg: ExpertConfig, prim: PickPlace, info, place) -> jax.Array:
+    """TCP height [] while carrying the primitive's object to `place`."""
+    return jnp.maximum(info.table_top_z + cfg.carry_height_m, place[2] + grasp_of(prim.obj).height_m + 0.03)
+
+
+def _pick_place(cfg: ExpertConfig, prim: PickPlace, info, phys: PhysState, goal, phase, timer):
+    grasp = grasp_of(prim.obj)
+    obj = phys.xpos[info.body(prim.obj)]
+    tcp = _tcp(info, phys)
+    closing_now = _closing_dir(info, phys)
+    face, grasp_pt = _grasp_point(cfg, prim, info, phys)
     hover = grasp_pt + jnp.array([0.0, 0.0, cfg.hover_m])
 
     place = prim.place(info, phys, goal)
     offset = tcp - obj  # the held object's offset from the TCP
     release_tcp = place + offset
-    carry_z = jnp.maximum(table_z + cfg.carry_height_m, place[2] + grasp.height_m + 0.03)
+    carry_z = _carry_z(cfg, prim, info, place)
     place_dir = None if prim.place_dir is None else prim.place_dir(info, phys, goal)
     roll_now = phys.ctrl[info.robot_actuators[4]]
     if place_dir is not None:  # either sign: the one that leaves wrist_roll nearer the middle of its range

@@ -1,0 +1,171 @@
+"""The experts' memory rebuilt from the state (envs.libero.expert_resume, envs.so101.expert_resume).
+
+One compiled program per robot (module fixtures, MuJoCo C, no rendering) runs a few worlds, each
+ONE rollout whose agent is random motion for `k` steps and then the expert with its memory
+rebuilt from the state at the switch (`switched_agent`; k = 0: the expert from reset). Every step
+records the memory the expert acted with and the memory rebuilt from that step's state, so the
+tests compare: the rebuild at reset is `expert_init()`; along the expert's own episode the
+rebuild agrees with its memory wherever it carries an object (and pulls a drawer); at a state
+random motion reached the expert acts with the rebuild, and finishes the task from there.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.libero import experts as libero_ex
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.expert_resume import expert_label, expert_state_from, resumed_expert_agent, switched_agent
+from envs.libero.experts import task_expert
+from envs.rollout import Agent, rollout, unit_clip
+from envs.so101 import expert_resume as so101_resume
+from envs.so101 import experts as so101_ex
+from envs.so101.env import So101Env, So101EnvConfig
+
+PREFIX = 20
+LIBERO_TASKS = ("libero_goal/8", "libero_goal/0")   # bowl on the plate (pick_place), open the middle drawer
+
+
+def _random_agent(n: int, scale: float) -> Agent:
+    """Smoothed random actions [n] (the benchmark's kind of disturbance)."""
+    def act(last, state, key):
+        action = jnp.clip(0.8 * last + scale * jax.random.normal(key, (n,)), -1.0, 1.0)
+        return action, action, {}
+    return Agent(lambda state: jnp.zeros(n, jnp.float32), act)
+
+
+def _record(rebuild):
+    def record(state, action, aux, next_state):
+        return {"driven": aux["then_carry"], "rebuilt": rebuild(state), "action": action,
+                "success": next_state.info["success"]}
+    return record
+
+
+@pytest.fixture(scope="module")
+def libero():
+    env = LiberoEnv(EnvConfig(tasks=LIBERO_TASKS, render=False))
+    cfg, plans = task_expert(env)
+    n_steps = PREFIX + env.task.max_steps
+
+    def world(task_id, prefix, key):
+        state = env.reset_to(0, task_index=task_id)
+        row = jax.tree.map(lambda x: x[task_id], plans)
+        agent = switched_agent(_random_agent(7, 0.45), resumed_expert_agent(cfg, row), prefix)
+        record = _record(lambda s: expert_state_from(cfg, row, s.pipeline_state))
+        return rollout(env, agent, state, n_steps, key=key, sanitize=unit_clip, record=record).steps
+
+    # worlds: the resumed expert from reset on both tasks (prefix 0: the expert's own episode, its
+    # memory rebuilt once, at reset), then random motion for PREFIX steps followed by the resumed
+    # expert: four on the bowl, two on the drawer
+    task = jnp.array([0, 1, 0, 0, 0, 0, 1, 1])
+    prefix = jnp.array([0, 0] + [PREFIX] * 6)
+    out = jax.jit(jax.vmap(world))(task, prefix, jax.random.split(jax.random.PRNGKey(0), task.shape[0]))
+    return env, cfg, plans, jax.tree.map(np.asarray, out)
+
+
+def _steady(phases: np.ndarray, phase: int) -> np.ndarray:
+    """Steps in `phase` that stay in it at the next step (not the step whose done test fires)."""
+    return np.flatnonzero((phases[:-1] == phase) & (phases[1:] == phase))
+
+
+def _same_memory(out, world: int, steps: np.ndarray) -> None:
+    """The rebuilt (row, phase) is the driven expert's at `steps` of `world` (the timer is 0, not the
+    driven count: it only ends a phase stuck for max_phase_steps, and no action reads it)."""
+    for field in ("step", "phase"):
+        np.testing.assert_array_equal(getattr(out["rebuilt"], field)[world, steps],
+                                      getattr(out["driven"], field)[world, steps])
+
+
+def test_libero_rebuild_at_reset_is_expert_init(libero):
+    """Rebuilt at every reset state: (0, 0, 0), so the resumed expert from reset IS the expert."""
+    _, _, _, out = libero
+    for field in ("step", "phase", "timer"):
+        assert np.all(getattr(out["rebuilt"], field)[:, 0] == 0)
+
+
+def test_libero_rebuild_continues_the_carry_and_the_pull(libero):
+    """Wherever the expert carries the bowl (CARRY, but for its last CARRY step, whose done test
+    fires) the rebuild is (row 0, CARRY); wherever it pulls the drawer, (row 0, D_MOVE)."""
+    _, _, _, out = libero
+    carry = _steady(out["driven"].phase[0], libero_ex.CARRY)
+    pull = _steady(out["driven"].phase[1], libero_ex.D_MOVE)
+    assert carry.size >= 5 and pull.size >= 3
+    _same_memory(out, 0, carry)
+    _same_memory(out, 1, pull)
+    assert np.all(out["rebuilt"].phase[0, carry] == libero_ex.CARRY)
+    assert np.all(out["rebuilt"].phase[1, pull] == libero_ex.D_MOVE)
+
+
+def test_libero_label_at_a_random_state_is_expert_step_with_the_rebuilt_memory(libero):
+    env, cfg, plans, out = libero
+    # at the switch the expert acts with the memory rebuilt at that state: its action is
+    # expert_step(rebuilt) and is finite
+    switch = np.arange(2, 8)
+    np.testing.assert_array_equal(out["driven"].step[switch, PREFIX], out["rebuilt"].step[switch, PREFIX])
+    np.testing.assert_array_equal(out["driven"].phase[switch, PREFIX], out["rebuilt"].phase[switch, PREFIX])
+    assert np.all(np.isfinite(out["action"][switch, PREFIX]))
+    # the pure form: expert_label with no memory rebuilds it (at a reset state: expert_init())
+    row = jax.tree.map(lambda x: x[0], plans)
+
+    def labels(init_index):
+        phys = env.reset_to(init_index, task_index=0).pipeline_state
+        return expert_label(cfg, row, phys), libero_ex.expert_step(cfg, row, phys, libero_ex.expert_init())[0]
+
+    a, b = jax.jit(labels)(3)
+    assert np.all(np.isfinite(np.asarray(a))) and np.abs(np.asarray(a)).max() > 0.1
+    np.testing.assert_array_equal(a, b)
+
+
+def test_libero_expert_finishes_from_random_states(libero):
+    _, _, _, out = libero
+    after = out["success"][:, PREFIX:].any(axis=1)
+    assert not out["success"][2:, :PREFIX].any()
+    assert after[:2].all()
+    assert after[2:6].sum() >= 3, after     # bowl on the plate: 4 worlds disturbed for 20 steps
+    assert after[6:8].sum() >= 1, after     # the drawer: 2 worlds
+
+
+@pytest.fixture(scope="module")
+def so101():
+    env = So101Env(So101EnvConfig(task="sort_blocks", render=False))
+    plan = so101_ex.plan_for(env.task.name)
+    cfg = so101_ex.ExpertConfig(control_hz=env.cfg.control_hz)
+    n_steps = PREFIX + 300   # the expert sorts both cubes in about 130 steps
+    info = env.scene
+
+    def random_joints(last, state, key):
+        delta = 0.8 * last + jnp.array([0.02] * 5 + [0.1]) * jax.random.normal(key, (6,))
+        return state.pipeline_state.ctrl[jnp.asarray(info.robot_actuators)] + delta, delta, {}
+
+    def world(init_index, prefix, key):
+        state = env.reset_to(init_index)
+        agent = switched_agent(Agent(lambda s: jnp.zeros(6, jnp.float32), random_joints),
+                               so101_resume.resumed_expert_agent(cfg, plan, info), prefix)
+        record = _record(lambda s: so101_resume.expert_state_from(cfg, plan, info, s.pipeline_state,
+                                                                  s.info["goal"]))
+        return rollout(env, agent, state, n_steps, key=key, record=record).steps
+
+    init = jnp.array([0, 0, 1, 2, 3])
+    prefix = jnp.array([0] + [PREFIX] * 4)
+    out = jax.jit(jax.vmap(world))(init, prefix, jax.random.split(jax.random.PRNGKey(1), init.shape[0]))
+    return jax.tree.map(np.asarray, out)
+
+
+def test_so101_rebuild_at_reset_and_along_the_expert(so101):
+    """sort_blocks (two primitives): rebuilt (0, 0, 0) at reset; while the expert carries either
+    cube the rebuild is (that primitive, CARRY)."""
+    assert np.all(so101["rebuilt"].step[:, 0] == 0) and np.all(so101["rebuilt"].phase[:, 0] == 0)
+    carry = _steady(so101["driven"].phase[0], so101_ex.CARRY)
+    assert carry.size >= 5
+    assert set(so101["driven"].step[0, carry].tolist()) == {0, 1}
+    _same_memory(so101, 0, carry)
+
+
+def test_so101_expert_finishes_from_random_states(so101):
+    np.testing.assert_array_equal(so101["driven"].phase[1:, PREFIX], so101["rebuilt"].phase[1:, PREFIX])
+    assert np.all(np.isfinite(so101["action"][1:, PREFIX]))
+    assert not so101["success"][1:, :PREFIX].any()
+    assert so101["success"][:, PREFIX:].any(axis=1).sum() >= 4, so101["success"].any(axis=1)
