@@ -4,6 +4,12 @@
 observation (`libero_frame` for the LIBERO env; the SO-101 studies square their 4:3 cameras).
 The window starts as K copies of the first frame; every step the current frame is pushed in,
 then the policy acts on the window, so the window at step t holds frames t-K+1 .. t.
+
+A policy with `action_horizon` H > 1 predicts a chunk of H actions and executes it as its
+config says (`policy.CHUNK_EXEC`): "receding" executes the first `chunk_steps` (0: all H) of a
+chunk, then predicts the next; "ensemble" predicts a chunk every step and executes, for step t,
+the weighted mean of the predictions for t made at steps t-H+1 .. t, the i-th oldest weighted
+exp(-m * i) (ACT's temporal ensembling, m = `ensemble_m`).
 """
 
 from __future__ import annotations
@@ -34,11 +40,59 @@ def policy_agent(params, policy_cfg, stats, lang_emb: jax.Array,
         images, proprio = frame(state.obs)
         return jnp.repeat(images[None], n_frames, 0), jnp.repeat(proprio[None], n_frames, 0)
 
-    def act(window, state, key):
+    def push(window, state):
         images, proprio = frame(state.obs)
-        window = (jnp.concatenate([window[0][1:], images[None]], 0),
-                  jnp.concatenate([window[1][1:], proprio[None]], 0))
-        action_n = policy_lib.apply(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
-        return norm_lib.denormalize(stats, action_n), window, {}
+        return (jnp.concatenate([window[0][1:], images[None]], 0),
+                jnp.concatenate([window[1][1:], proprio[None]], 0))
+
+    if policy_cfg.action_horizon == 1:
+        def act(window, state, key):
+            window = push(window, state)
+            action_n = policy_lib.apply(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
+            return norm_lib.denormalize(stats, action_n), window, {}
+
+        return Agent(init, act)
+
+    def chunk(window):  # [H, A], physical units
+        c = policy_lib.apply_chunk(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
+        return norm_lib.denormalize(stats, c)
+
+    executor = _ensemble if policy_cfg.chunk_exec == "ensemble" else _receding
+    return executor(policy_cfg, init, push, chunk)
+
+
+def _receding(cfg, init_window, push, chunk) -> Agent:
+    """Carry (window, plan [H, A], t): a new chunk every `chunk_steps` steps, executed in order."""
+    k = cfg.chunk_steps or cfg.action_horizon
+
+    def init(state):
+        return init_window(state), jnp.zeros((cfg.action_horizon, cfg.action_dim), jnp.float32), jnp.int32(0)
+
+    def act(carry, state, key):
+        window, plan, t = carry
+        window = push(window, state)
+        plan = jnp.where(t % k == 0, chunk(window), plan)
+        return plan[t % k], (window, plan, t + 1), {}
+
+    return Agent(init, act)
+
+
+def _ensemble(cfg, init_window, push, chunk) -> Agent:
+    """Carry (window, past [H, H, A], t): past[a] is the chunk predicted a steps ago, so past[a, a]
+    is its prediction for this step; the available ones (a <= t) are averaged with ACT's weights."""
+    h = cfg.action_horizon
+    ages = jnp.arange(h)
+
+    def init(state):
+        return init_window(state), jnp.zeros((h, h, cfg.action_dim), jnp.float32), jnp.int32(0)
+
+    def act(carry, state, key):
+        window, past, t = carry
+        window = push(window, state)
+        past = jnp.concatenate([chunk(window)[None], past[:-1]], 0)
+        oldest = jnp.minimum(t, h - 1)
+        w = jnp.where(ages <= oldest, jnp.exp(-cfg.ensemble_m * (oldest - ages)), 0.0)  # oldest: weight 1
+        action = jnp.sum(w[:, None] * past[ages, ages], 0) / jnp.sum(w)
+        return action, (window, past, t + 1), {}
 
     return Agent(init, act)

@@ -17,7 +17,8 @@ the device: `buffer_rounds` blocks of one round's frames each. Round r writes bl
 r mod buffer_rounds, so the oldest round is evicted first (FIFO by round). Every frame's K-frame
 window is built when it is appended (frames of one world's episode are contiguous in a block,
 and a window never reaches before its episode's first frame, as in `data.make_windowed_dataset`);
-`valid` marks the frames a batch may draw: counted steps of rounds appended so far.
+`valid` marks the frames a batch may draw: counted steps of rounds appended so far, and
+`episode_last` each frame's episode's last counted frame, where an action chunk stops.
 """
 
 from __future__ import annotations
@@ -135,7 +136,8 @@ def empty_buffer(capacity_rounds: int, round_frames: int, image_shape: tuple[int
     return jax.device_put(WindowedDataset(
         images=jnp.zeros((cap, *image_shape), jnp.uint8), proprio=jnp.zeros((cap, proprio_dim), jnp.float32),
         actions=jnp.zeros((cap, action_dim), jnp.float32), window_idx=jnp.zeros((cap, n_frames), jnp.int32),
-        task_id=jnp.zeros((cap,), jnp.int32), valid=jnp.zeros((cap,), bool)))
+        task_id=jnp.zeros((cap,), jnp.int32), valid=jnp.zeros((cap,), bool),
+        episode_last=jnp.zeros((cap,), jnp.int32)))
 
 
 class RoundFrames(NamedTuple):
@@ -170,10 +172,15 @@ def append_round(buffer: WindowedDataset, block: jax.Array, frames: RoundFrames,
     t = f % episode_steps  # step within the episode
     back = jnp.minimum(jnp.arange(k - 1, -1, -1, dtype=jnp.int32)[None, :], t[:, None])  # [F, K], oldest first
     windows = base + f[:, None] - back
+    # an episode's last counted frame (its first frame if none counts): where its chunks stop
+    start = f - t
+    counted = frames.valid.reshape(-1, episode_steps).sum(axis=1).astype(jnp.int32)  # [worlds]
+    last = base + start + jnp.maximum(jnp.repeat(counted, episode_steps) - 1, 0)
 
     def put(dst, src):
         return jax.lax.dynamic_update_slice_in_dim(dst, src.astype(dst.dtype), base, axis=0)
 
     return WindowedDataset(images=put(buffer.images, frames.images), proprio=put(buffer.proprio, frames.proprio),
                            actions=put(buffer.actions, frames.actions), window_idx=put(buffer.window_idx, windows),
-                           task_id=put(buffer.task_id, frames.task_id), valid=put(buffer.valid, frames.valid))
+                           task_id=put(buffer.task_id, frames.task_id), valid=put(buffer.valid, frames.valid),
+                           episode_last=put(buffer.episode_last, last))

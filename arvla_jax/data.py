@@ -32,6 +32,7 @@ class WindowedDataset(NamedTuple):
     window_idx: jax.Array  # int32 [N_windows, K]  frame indices, oldest first; last = the frame whose action is the target
     task_id: jax.Array  # int32 [N_frames]
     valid: jax.Array | None = None  # bool [N_windows]: windows a batch may draw (None: all); e.g. arvla_jax.dagger's buffer
+    episode_last: jax.Array | None = None  # int32 [N_frames]: the last frame of each frame's episode (action chunks)
 
 
 PROPRIO = ("ee", "joints")  # what `make_windowed_dataset` feeds the policy as proprioception
@@ -64,7 +65,7 @@ def make_windowed_dataset(
     if len(widths) != 1:
         raise ArvlaError(f"make_windowed_dataset: episodes mix (action, joint) widths {sorted(widths)}; "
                          "one robot per dataset")
-    images, proprio_parts, actions, windows, tasks = [], [], [], [], []
+    images, proprio_parts, actions, windows, tasks, lasts = [], [], [], [], [], []
     start = 0
     for i, (ep, task) in enumerate(zip(episodes, task_ids)):
         n = ep.num_steps
@@ -84,6 +85,7 @@ def make_windowed_dataset(
         t = np.arange(n)[:, None] + np.arange(-n_frames + 1, 1)[None, :]  # [T, K]
         windows.append(start + np.maximum(t, 0))
         tasks.append(np.full(n, task, np.int32))
+        lasts.append(np.full(n, start + n - 1, np.int32))
         start += n
     return WindowedDataset(
         images=np.concatenate(images).astype(np.uint8, copy=False),
@@ -91,6 +93,7 @@ def make_windowed_dataset(
         actions=np.concatenate(actions),
         window_idx=np.concatenate(windows).astype(np.int32),
         task_id=np.concatenate(tasks),
+        episode_last=np.concatenate(lasts),
     )
 
 
@@ -114,13 +117,14 @@ def demo_set_digest(episodes: Sequence[Episode], task_ids: Sequence[int] | None 
             "blake2b": h.hexdigest()}
 
 
-def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:
+def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int, horizon: int = 1) -> dict:
     """A uniformly random batch of windows (with replacement; only `ds.valid` ones when it is set);
-    pure JAX, `batch_size` static.
+    pure JAX, `batch_size` and `horizon` static.
 
     Returns {"images": uint8 [B, K, C, H, W, 3], "proprio": float32 [B, K, 8],
-    "actions": float32 [B, 7] (the action at each window's last frame), "task_id": int32 [B],
-    "frame": int32 [B] (that last frame's index)}.
+    "actions": float32 [B, 7] (the action at each window's last frame; with `horizon` > 1 the
+    chunk [B, horizon, 7] of that action and the next ones, the episode's last action repeated
+    past its end, as ACT pads), "task_id": int32 [B], "frame": int32 [B] (that last frame's index)}.
     """
     n_windows = ds.window_idx.shape[0]
     if ds.valid is None:
@@ -130,10 +134,16 @@ def sample_batch(ds: WindowedDataset, key: jax.Array, batch_size: int) -> dict:
         w = jax.random.choice(key, n_windows, (batch_size,), p=p / jnp.maximum(p.sum(), 1.0))
     frames = jnp.take(jnp.asarray(ds.window_idx), w, axis=0)  # (B, K)
     last = frames[:, -1]  # (B,)
+    acts = last
+    if horizon > 1:
+        if ds.episode_last is None:
+            raise ArvlaError("action chunks need the dataset's episode_last (make_windowed_dataset sets it)")
+        end = jnp.take(jnp.asarray(ds.episode_last), last, axis=0)  # (B,)
+        acts = jnp.minimum(last[:, None] + jnp.arange(horizon, dtype=last.dtype)[None, :], end[:, None])  # (B, H)
     return {
         "images": jnp.take(jnp.asarray(ds.images), frames, axis=0),  # (B, K, C, H, W, 3)
         "proprio": jnp.take(jnp.asarray(ds.proprio), frames, axis=0),  # (B, K, 8)
-        "actions": jnp.take(jnp.asarray(ds.actions), last, axis=0),  # (B, 7)
+        "actions": jnp.take(jnp.asarray(ds.actions), acts, axis=0),  # (B, 7) or (B, H, 7)
         "task_id": jnp.take(jnp.asarray(ds.task_id), last, axis=0),  # (B,)
         "frame": last,  # (B,) index of each window's last frame in the flattened dataset
     }

@@ -64,7 +64,10 @@ class ARVLATConfig:
     lambda_grip: float = 0.5  # loss weight on gripper squared error
     head: str = "tanh"  # action head, key into ACTION_HEADS: "tanh" | "flow"
     action_dim: int = ACTION_DIM  # 7: LIBERO's (pos 3, rot 3, gripper 1), weighted loss; else one head (e.g. SO-101's 6 joints)
-    action_horizon: int = 1  # H, actions per predicted chunk (the tanh heads predict one)
+    action_horizon: int = 1  # H, actions per predicted chunk (1: the paper's single-step policy)
+    chunk_exec: str = "receding"  # H > 1: "receding" (the first chunk_steps of each chunk) | "ensemble" (ACT's)
+    chunk_steps: int = 0  # receding: actions executed from each chunk before the next (0: all H)
+    ensemble_m: float = 0.01  # ensemble: weight exp(-m * i) of the i-th oldest prediction of a step (ACT)
     # flow head only (flat fields, so the config survives its asdict / JSON round trip):
     flow_hidden: int = 256  # width of the velocity MLP's hidden layers
     flow_layers: int = 3  # hidden layers of the velocity MLP
@@ -79,8 +82,9 @@ class ARVLATConfig:
             raise ArvlaError(f"action_dim must be an int >= 1, got {self.action_dim!r}")
         if not isinstance(self.action_horizon, (int, np.integer)) or self.action_horizon < 1:
             raise ArvlaError(f"action_horizon must be an int >= 1, got {self.action_horizon!r}")
-        if self.head == "tanh" and self.action_horizon != 1:
-            raise ArvlaError(f"head='tanh' predicts one action: action_horizon={self.action_horizon} needs head='flow'")
+        lookup(CHUNK_EXEC, self.chunk_exec, "chunk execution")
+        if not 0 <= self.chunk_steps <= self.action_horizon:
+            raise ArvlaError(f"chunk_steps={self.chunk_steps} must be in 0..action_horizon={self.action_horizon}")
         if self.head == "flow":
             self.flow_head()  # validates the flow fields
         lookup(POOLS, self.vision_pool, "vision pool")
@@ -121,9 +125,15 @@ class ARVLATConfig:
         )
 
 
+# how a policy with action_horizon > 1 turns its chunks into one action per step (agents.py)
+CHUNK_EXEC = {
+    "receding": "execute the first chunk_steps actions of a chunk, then predict the next",
+    "ensemble": "every step a new chunk; average each step's predictions, older ones weighted more (ACT)",
+}
+
 # action heads on the last-step feature h [B, d]: name -> what it is
 ACTION_HEADS = {
-    "tanh": "deterministic tanh heads, one action [B, 7], squared-error loss",
+    "tanh": "deterministic tanh heads over an action chunk [B, H, 7] (H = 1: one action), squared-error loss",
     "flow": "flow-matching head over an action chunk [B, H, 7] (flow.py), sampled from noise",
 }
 
@@ -163,12 +173,13 @@ def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
         params["head_flow"] = flow.init(k_pos, cfg.flow_head(), d)  # reads h, like the tanh heads
         return params
     # small heads: actions start near 0 (the normalised mean), off tanh's flat tails
+    h = cfg.action_horizon  # each head predicts its dimensions for every step of the chunk
     if cfg.action_dim != ACTION_DIM:
-        params["head_act"] = nn.linear_init(k_pos, d, cfg.action_dim, scale=_HEAD_INIT_SCALE)
+        params["head_act"] = nn.linear_init(k_pos, d, h * cfg.action_dim, scale=_HEAD_INIT_SCALE)
         return params
-    params["head_pos"] = nn.linear_init(k_pos, d, 3, scale=_HEAD_INIT_SCALE)
-    params["head_rot"] = nn.linear_init(k_rot, d, 3, scale=_HEAD_INIT_SCALE)
-    params["head_grip"] = nn.linear_init(k_grip, d, 1, scale=_HEAD_INIT_SCALE)
+    params["head_pos"] = nn.linear_init(k_pos, d, 3 * h, scale=_HEAD_INIT_SCALE)
+    params["head_rot"] = nn.linear_init(k_rot, d, 3 * h, scale=_HEAD_INIT_SCALE)
+    params["head_grip"] = nn.linear_init(k_grip, d, h, scale=_HEAD_INIT_SCALE)
     return params
 
 
@@ -196,16 +207,12 @@ def check_inputs(cfg: ARVLATConfig, images, proprio, lang_emb, target_actions=No
         )
     if tuple(np.shape(lang_emb)) != (batch, cfg.lang_dim):
         raise ArvlaError(f"lang_emb must be float32 [B={batch}, Dl={cfg.lang_dim}]; got {_shape_str(lang_emb)}")
-    if target_actions is not None and cfg.head == "flow":
-        _check_flow_targets(cfg, batch, target_actions)
-    elif target_actions is not None and tuple(np.shape(target_actions)) != (batch, cfg.action_dim):
-        raise ArvlaError(
-            f"target_actions must be float32 [B={batch}, {cfg.action_dim}]; got {_shape_str(target_actions)}"
-        )
+    if target_actions is not None:
+        _check_targets(cfg, batch, target_actions)
     return batch
 
 
-def _check_flow_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
+def _check_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
     horizon, shape = cfg.action_horizon, tuple(np.shape(target_actions))
     dim = cfg.action_dim
     if shape == (batch, horizon, dim) or (horizon == 1 and shape == (batch, dim)):
@@ -215,7 +222,7 @@ def _check_flow_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
     else:
         expected = f"[B={batch}, H={horizon}, {dim}]"
     raise ArvlaError(
-        f"target_actions must be float32 {expected} (head='flow', action_horizon={horizon}); "
+        f"target_actions must be float32 {expected} (head={cfg.head!r}, action_horizon={horizon}); "
         f"got {_shape_str(target_actions)}"
     )
 
@@ -237,28 +244,30 @@ def _encoder_pass(params, cfg, x, key=None, dropout_rate=0.0):
     return nn.transformer_encoder(params["encoder"], x, cfg.n_heads, dropout_rate=dropout_rate, key=key)
 
 
-def _heads(params: dict, h: jax.Array) -> jax.Array:
+def _heads(params: dict, h: jax.Array, horizon: int) -> jax.Array:
+    """`[B, H, A]`: the tanh heads' chunk (head outputs are laid out step-major)."""
+    def head(name):
+        out = jnp.tanh(nn.linear(params[name], h))
+        return out.reshape(out.shape[0], horizon, -1)
+
     if "head_act" in params:  # action_dim != 7: one head over every action dimension
-        return jnp.tanh(nn.linear(params["head_act"], h))  # [B, A]
-    pos = jnp.tanh(nn.linear(params["head_pos"], h))  # [B, 3]
-    rot = jnp.tanh(nn.linear(params["head_rot"], h))  # [B, 3]
-    grip = jnp.tanh(nn.linear(params["head_grip"], h))  # [B, 1]
-    return jnp.concatenate([pos, rot, grip], axis=-1)  # [B, 7]
+        return head("head_act")  # [B, H, A]
+    return jnp.concatenate([head("head_pos"), head("head_rot"), head("head_grip")], axis=-1)  # [B, H, 7]
 
 
 _FLOW_DEFAULT_SEED = 0  # noise seed of the flow head's samples when the caller passes no key
 
 
 def _act(params: dict, cfg: ARVLATConfig, h: jax.Array, key: jax.Array | None, *, chunk: bool = False) -> jax.Array:
-    """The action head on `h [B, d]`: `[B, 7]`, or with `chunk=True` `[B, H, 7]` (tanh: H = 1).
+    """The action head on `h [B, d]`: `[B, 7]` (the chunk's first), or with `chunk=True` `[B, H, 7]`.
 
     The flow head's samples are clipped to [-1, 1], the range of the normalised targets. Without
     a key its noise comes from a fixed seed: the same noise every call, so evaluation (which
     passes none) is deterministic and reproducible; pass a fresh key for independent samples.
     """
     if cfg.head == "tanh":
-        actions = _heads(params, h)  # [B, 7]
-        return actions[:, None] if chunk else actions
+        actions = _heads(params, h, cfg.action_horizon)  # [B, H, 7]
+        return actions if chunk else actions[:, 0]
     key = jax.random.key(_FLOW_DEFAULT_SEED) if key is None else key
     sampled = jnp.clip(flow.sample(params["head_flow"], cfg.flow_head(), h, key), -1.0, 1.0)  # [B, H, 7]
     return sampled if chunk else sampled[:, 0]
@@ -326,7 +335,7 @@ def apply_chunk(
     """The predicted action chunk, float32 `[B, H, 7]` with H = `cfg.action_horizon`.
 
     Inputs and `key` as in `apply` (evaluation: no dropout, all passes); its `[:, 0]` equals
-    `apply(..., key=key)` without early exit. The tanh heads give a chunk of one, `[B, 1, 7]`.
+    `apply(..., key=key)` without early exit (with action_horizon 1 a chunk of one, `[B, 1, 7]`).
     """
     check_inputs(cfg, images, proprio, lang_emb)
     n_rec = _resolve_n_rec(cfg, n_rec)
@@ -420,7 +429,8 @@ def loss_fn(
 
     loss = lambda_pos ||pos err||^2 + lambda_rot ||rot err||^2 + lambda_grip ||grip err||^2, each
     norm summed over its dimensions then averaged over the batch. `metrics` holds the unweighted
-    terms and the loss. `target_actions`: normalised float32 `[B, 7]`. All `n_rec` passes run
+    terms and the loss. `target_actions`: normalised float32 `[B, 7]`, with action_horizon H > 1
+    chunks `[B, H, 7]` (the loss averages over the chunk's steps). All `n_rec` passes run
     (no early exit); `key` drives dropout when `cfg.dropout > 0`.
 
     With `cfg.head="flow"` the loss is `flow_loss` on the feature h (the lambda_* weights do not
@@ -436,7 +446,11 @@ def loss_fn(
         trunk_key, flow_key = jax.random.split(key)
         h = _last_step_feature(params, cfg, images, proprio, lang_emb, cfg.n_rec, True, trunk_key)  # [B, d]
         return flow_loss(params, cfg, h, target_actions, flow_key)
-    pred = apply(params, cfg, images, proprio, lang_emb, train=True, key=key)  # [B, A]
+    if cfg.action_horizon == 1:
+        pred = apply(params, cfg, images, proprio, lang_emb, train=True, key=key)  # [B, A]
+        return bc_loss(cfg, pred, jnp.reshape(target_actions, pred.shape))
+    h = _last_step_feature(params, cfg, images, proprio, lang_emb, cfg.n_rec, True, key)  # [B, d]
+    pred = _act(params, cfg, h, None, chunk=True)  # [B, H, A]
     return bc_loss(cfg, pred, target_actions)
 
 
@@ -452,7 +466,7 @@ def flow_loss(
     if cfg.head != "flow":
         raise ArvlaError(f"flow_loss needs cfg.head='flow', got head={cfg.head!r}")
     batch = np.shape(features)[0]
-    _check_flow_targets(cfg, batch, target_actions)
+    _check_targets(cfg, batch, target_actions)
     chunk = jnp.reshape(target_actions, (batch, cfg.action_horizon, cfg.action_dim))  # [B, H, A]
     return flow.loss(params["head_flow"], cfg.flow_head(), features, chunk, key)
 
@@ -460,16 +474,17 @@ def flow_loss(
 def bc_loss(cfg: ARVLATConfig, pred_actions: jax.Array, target_actions: jax.Array) -> tuple[jax.Array, dict]:
     """The behaviour-cloning loss of `loss_fn` on given predictions: `(loss [], metrics)`.
 
-    pred_actions, target_actions: normalised float32 `[B, A]`. Shared by training loops that
-    need the prediction (or the feature behind it) for more than this loss. With
-    `cfg.action_dim != 7` the loss is the plain squared error summed over the dimensions.
+    pred_actions, target_actions: normalised float32 `[B, A]`, or chunks `[B, H, A]` (the mean
+    also runs over the chunk's steps). Shared by training loops that need the prediction (or the
+    feature behind it) for more than this loss. With `cfg.action_dim != 7` the loss is the plain
+    squared error summed over the dimensions.
     """
-    sq_err = jnp.square(pred_actions - target_actions.astype(jnp.float32))  # [B, A]
+    sq_err = jnp.square(pred_actions - target_actions.astype(jnp.float32))  # [B, (H,) A]
     if cfg.action_dim != ACTION_DIM:
         loss = jnp.mean(jnp.sum(sq_err, axis=-1))
         return loss, {"loss": loss, "sq_err": loss}
-    pos = jnp.mean(jnp.sum(sq_err[:, POS], axis=-1))
-    rot = jnp.mean(jnp.sum(sq_err[:, ROT], axis=-1))
-    grip = jnp.mean(jnp.sum(sq_err[:, GRIP], axis=-1))
+    pos = jnp.mean(jnp.sum(sq_err[..., POS], axis=-1))
+    rot = jnp.mean(jnp.sum(sq_err[..., ROT], axis=-1))
+    grip = jnp.mean(jnp.sum(sq_err[..., GRIP], axis=-1))
     loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
     return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}

@@ -50,12 +50,13 @@ def get_preset(name: str) -> Preset:
     return lookup(PRESETS, name, "preset")
 
 
-def policy_config(size: str, image_size: int) -> ARVLATConfig:
-    """The presets' ARVLAT configuration: `size` is "tiny" or "default"."""
+def policy_config(size: str, image_size: int, **overrides) -> ARVLATConfig:
+    """The presets' ARVLAT configuration: `size` is "tiny" or "default"; `overrides` set other
+    fields (e.g. the action chunk's `action_horizon`, `chunk_exec`, `chunk_steps`)."""
     cfg = ARVLATConfig.tiny() if size == "tiny" else ARVLATConfig()
     # Spatial-softmax pooling keeps where things are in the image, which a pick-and-place policy
     # needs; global average pooling throws it away.
-    return dataclasses.replace(cfg, image_size=image_size, vision_pool="spatial_softmax")
+    return dataclasses.replace(cfg, image_size=image_size, vision_pool="spatial_softmax", **overrides)
 
 
 def lora_config(preset: Preset) -> LoRAConfig:

@@ -233,7 +233,7 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
 
     def train_step(params, opt_state, dataset, lang_table, key):
         batch_key, loss_key = jax.random.split(key)
-        batch = sample_batch(dataset, batch_key, batch_size)
+        batch = sample_batch(dataset, batch_key, batch_size, policy_cfg.action_horizon)
         lang = lang_table[batch["task_id"]]
 
         def loss(p):  # loss_key: dropout, and the flow head's noise and tau

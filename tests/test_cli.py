@@ -17,6 +17,7 @@ import pytest
 
 from arvla_jax import cli
 from arvla_jax import language
+from arvla_jax import policy as policy_lib
 from arvla_jax import presets
 from arvla_jax.cli import names as known
 from arvla_jax.cli.studies import PRETRAIN_SCALE_PRESETS
@@ -273,6 +274,7 @@ def test_light_names_match_the_registries():
     assert known.PERTURBATIONS == tuple(perturb.PERTURBATIONS)
     assert known.RENDER_PERTURBATIONS == tuple(n for n, p in perturb.PERTURBATIONS.items() if p.kind == "render")
     assert known.ENCODERS == tuple(language.ENCODERS)
+    assert known.CHUNK_EXECS == tuple(policy_lib.CHUNK_EXEC)
     assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
     assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))
     assert set(known.POLICY_SIZES) == {p.policy for p in PRESETS.values()}

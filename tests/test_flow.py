@@ -383,8 +383,9 @@ def test_policy_flow_errors(flow_params):
         policy.loss_fn(flow_params, PCFG, images, proprio, lang, target[:, 0], key=jax.random.key(0))
     with pytest.raises(ArvlaError, match="flow, tanh"):
         dataclasses.replace(PCFG, head="diffusion")
-    with pytest.raises(ArvlaError, match="head='flow'"):
-        dataclasses.replace(PCFG, head="tanh")  # action_horizon=3
+    tanh_chunk = dataclasses.replace(PCFG, head="tanh")  # action_horizon=3: the tanh heads' chunk
+    assert policy.apply_chunk(policy.init(jax.random.key(0), tanh_chunk), tanh_chunk, images, proprio,
+                              lang).shape == (B, 3, 7)
     with pytest.raises(ArvlaError, match="beta, uniform"):
         dataclasses.replace(PCFG, flow_tau_dist="cosine")
     tanh_cfg = policy.ARVLATConfig.tiny()

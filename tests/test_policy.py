@@ -66,7 +66,7 @@ def test_weight_tying_depth_changes_output_not_params(params, batch, jit_apply):
     x = policy.fuse(params, CFG, images, proprio, lang)
     for _ in range(2):
         x = policy._encoder_pass(params, CFG, x)
-    np.testing.assert_allclose(policy._heads(params, x[:, -1]), two, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(policy._heads(params, x[:, -1], 1)[:, 0], two, rtol=1e-5, atol=1e-6)
 
 
 def test_loss_matches_numpy_weighted_mse(params, batch):

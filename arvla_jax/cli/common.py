@@ -41,3 +41,9 @@ def floats(text: str) -> tuple[float, ...]:
         return tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise ArvlaError(f"expected a comma list of numbers, got {text!r}") from None
+
+
+def policy_overrides(args) -> dict:
+    """The ARVLATConfig fields the chunk flags (`flags.chunks`) set, for `presets.policy_config`."""
+    fields = {"action_horizon": args.action_horizon, "chunk_exec": args.chunk_exec, "chunk_steps": args.chunk_steps}
+    return {k: v for k, v in fields.items() if v is not None}

@@ -11,7 +11,7 @@ import argparse
 import math
 
 from arvla_jax.cli import checks
-from arvla_jax.cli.names import (BACKENDS, ENCODERS, LIBERO_SUITES, LIBERO_TASKS, PERTURBATIONS, PRESETS,
+from arvla_jax.cli.names import (BACKENDS, CHUNK_EXECS, ENCODERS, LIBERO_SUITES, LIBERO_TASKS, PERTURBATIONS, PRESETS,
                                   SUITE_EXPERT_NOISE, TASK_EXPERT_NOISE)
 
 TASK_HELP = "task name (see envs.libero.tasks.TASKS)"
@@ -135,3 +135,14 @@ def seed(parser, *, default: int | None = 0, help: str | None = None) -> None:
 
 def seeds(parser) -> None:
     parser.add_argument("--seeds", default="0,1,2", type=checks.int_list(0))
+
+
+def chunks(parser) -> None:
+    """The policy's action chunks: H actions per prediction and how they are executed."""
+    parser.add_argument("--action-horizon", type=POSITIVE, default=None,
+                        help="actions per predicted chunk (default 1: one action per step, the paper's policy)")
+    parser.add_argument("--chunk-exec", default=None, type=checks.one_of(CHUNK_EXECS, "chunk execution"),
+                        help="with --action-horizon > 1: receding (the first --chunk-steps of each chunk) or "
+                             "ensemble (ACT's temporal ensembling; default receding)")
+    parser.add_argument("--chunk-steps", type=NON_NEGATIVE, default=None,
+                        help="receding: actions executed per chunk (default 0: the whole chunk)")

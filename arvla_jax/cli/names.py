@@ -53,3 +53,5 @@ SO101_DOWNSTREAM_TASKS = ("pick_place_cup", "stack_blocks", "sort_blocks")
 SO101_TASKS = SO101_TABLE2_TASKS + SO101_DOWNSTREAM_TASKS
 # arvla_jax.experiments.so101_collect.TASK_SETS: what `so101-collect --tasks` takes besides names.
 SO101_TASK_SETS = ("all", "table2", "downstream")
+# arvla_jax.policy.CHUNK_EXEC: how a policy predicting action chunks executes them.
+CHUNK_EXECS = ("receding", "ensemble")

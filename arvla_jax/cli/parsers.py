@@ -63,6 +63,7 @@ def add_train(sub) -> None:
                          "`arvla collect --suite` output) or a comma list of files")
     flags.steps(sp)
     flags.batch_size(sp)
+    flags.chunks(sp)
     sp.set_defaults(fn=command("train", "cmd_train", checks.train))
 
 
@@ -83,6 +84,7 @@ def add_dagger(sub) -> None:
     sp.add_argument("--horizon", type=flags.POSITIVE, default=None,
                     help="control steps per rollout (default: the tasks' longest episode budget)")
     flags.batch_size(sp)
+    flags.chunks(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")
     sp.set_defaults(fn=command("train", "cmd_dagger"))
 
@@ -109,6 +111,7 @@ def add_demo(sub) -> None:
     flags.batch_size(sp)
     flags.episodes(sp)
     flags.video(sp)
+    flags.chunks(sp)
     sp.set_defaults(fn=command("demo", "cmd_demo"))
 
 

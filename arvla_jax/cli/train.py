@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import os
 
-from arvla_jax.cli.common import expert_noise, given, names, resolve_backend
+from arvla_jax.cli.common import expert_noise, given, names, policy_overrides, resolve_backend
 from arvla_jax.dagger import DaggerConfig
 from arvla_jax.experiments.dagger import run_dagger
 from arvla_jax.experiments.pipeline import train_on_demos
 from arvla_jax.language import get_encoder
-from arvla_jax.presets import get_preset
+from arvla_jax.presets import get_preset, policy_config
 from envs.libero.suites import suite_tasks
 
 
@@ -18,7 +18,7 @@ def cmd_train(args) -> dict:
     file, named by its problem info (see `runs.load_demo_files`), one multi-task policy."""
     return train_on_demos(args.run_dir, given(args.demos, os.path.join(args.run_dir, "demos.hdf5")),
                           fallback_task=args.task, preset=get_preset(args.preset), steps=args.steps,
-                          batch_size=args.batch_size, encoder=args.encoder)
+                          batch_size=args.batch_size, encoder=args.encoder, policy_overrides=policy_overrides(args))
 
 
 def cmd_dagger(args) -> dict:
@@ -27,9 +27,11 @@ def cmd_dagger(args) -> dict:
     cfg = DaggerConfig(rounds=args.rounds, worlds=args.worlds, train_steps=args.round_steps,
                        buffer_rounds=args.buffer_rounds, beta0=args.beta0, beta_decay=args.beta_decay,
                        motion_noise=expert_noise(args.expert_noise), horizon=args.horizon)
-    summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=get_preset(args.preset),
-                         cfg=cfg, encoder=get_encoder(args.encoder), batch_size=args.batch_size,
-                         image_size=args.image_size, seed=args.seed)
+    preset = get_preset(args.preset)
+    policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))
+    summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=preset, cfg=cfg,
+                         encoder=get_encoder(args.encoder), batch_size=args.batch_size, policy_cfg=policy_cfg,
+                         seed=args.seed)
     print(f"DAgger: {len(summary['rounds'])} round(s) run, policy at step {summary['steps']} -> "
           f"{summary['checkpoint_dir']} (evaluate it with `arvla eval --run-dir {args.run_dir}`)")
     return summary

@@ -89,12 +89,14 @@ def throughput(samples_per_s: float | None) -> str:
 
 
 def train_on_demos(run_dir: str, demos: str, *, fallback_task: str, preset: Preset, steps: int | None,
-                   batch_size: int | None, encoder: str) -> dict:
+                   batch_size: int | None, encoder: str, policy_overrides: dict | None = None) -> dict:
     """Train the preset's policy on the demo files `demos` names (`runs.load_demos`); the image
-    size is the demos'. `steps` and `batch_size` override the preset's when given."""
+    size is the demos'. `steps` and `batch_size` override the preset's when given, and
+    `policy_overrides` fields of its ARVLATConfig (e.g. action chunks)."""
     demo_set = load_demos(demos, fallback_task, action_dim=ACTION_DIM)
     image_size = demo_set.episodes[0].agentview_rgb.shape[1]
-    summary = train(run_dir, demo_set.episodes, policy_cfg=policy_config(preset.policy, image_size),
+    summary = train(run_dir, demo_set.episodes, policy_cfg=policy_config(preset.policy, image_size,
+                                                                         **(policy_overrides or {})),
                     train_cfg=train_config(preset, steps=steps, batch_size=batch_size),
                     instructions=demo_set.instructions, task_ids=demo_set.task_ids,
                     task_names=demo_set.task_names, encoder=get_encoder(encoder))
