@@ -8,7 +8,9 @@ A round is two compiled programs, each compiled once for all rounds:
   otherwise, plus optional executed-motion noise. The expert runs alongside in every world,
   whoever drives, and its action at the state the world is in is the step's label. The rollout
   returns each world's frames (both cameras, proprioception), labels and which steps count
-  (those up to the first success, in healthy worlds).
+  (those up to the first success, in healthy worlds). By default the expert keeps no memory of
+  its own (`relabel_agent`): its label at a state is what it would do taking over there, the
+  same whoever drove the world to it.
 * a training step (`arvla_jax.train.make_train_step`, the same step behaviour cloning uses),
   run K times per round by `train.train_loop` on the buffer below.
 
@@ -34,6 +36,7 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax.agents import libero_frame, policy_agent
 from arvla_jax.data import WindowedDataset
 from envs.errors import ArvlaError
+from envs.libero.expert_resume import expert_label
 from envs.libero.experts import expert_agent, task_expert
 from envs.rollout import Agent, rollout, unit_clip
 
@@ -48,6 +51,7 @@ class DaggerConfig:
     beta_decay: float = 0.5  # beta of round r = beta0 * beta_decay ** r
     motion_noise: float = 0.05  # std of the noise added to every executed action (labels stay clean)
     horizon: int | None = None  # control steps per rollout (None: the tasks' longest max_steps)
+    labels: str = "rebuilt"  # the expert's memory: "rebuilt" from each state | "carried" along the episode
 
     def beta(self, round_index: int) -> float:
         return float(self.beta0 * self.beta_decay ** round_index)
@@ -63,8 +67,25 @@ class DaggerConfig:
                 raise ArvlaError(f"DaggerConfig.{name}={value!r}: must be in [0, 1]")
         if not np.isfinite(self.motion_noise) or self.motion_noise < 0:
             raise ArvlaError(f"DaggerConfig.motion_noise={self.motion_noise!r}: must be a finite number >= 0")
+        if self.labels not in LABELS:
+            raise ArvlaError(f"DaggerConfig.labels={self.labels!r}; valid: {', '.join(LABELS)}")
         if self.horizon is not None and self.horizon < 1:
             raise ArvlaError(f"DaggerConfig.horizon={self.horizon!r}: must be >= 1 (or None)")
+
+
+LABELS = {
+    "rebuilt": "the expert's memory (plan row, phase) rebuilt from every state it labels "
+               "(envs.libero.expert_resume): its action is what it would do taking over there",
+    "carried": "the expert's memory carried along the episode, advanced on the states the world went through",
+}
+
+
+def relabel_agent(cfg, plan_row) -> Agent:
+    """The expert with no memory of its own: every step's action is `expert_label` at that state,
+    its memory rebuilt from the state alone. Stateless, so its label at a state never depends on
+    who drove the world there."""
+    return Agent(lambda state: (), lambda carry, state, key: (expert_label(cfg, plan_row, state.pipeline_state),
+                                                               carry, {}))
 
 
 IDENTITY_STATS = norm_lib.ActionStats(p01=-jnp.ones(7, jnp.float32), p99=jnp.ones(7, jnp.float32),
@@ -99,7 +120,7 @@ def _record(state, action, aux, next_state) -> dict:
     return {"images": images, "proprio": proprio, "label": aux["label"], "expert_drove": aux["expert_drove"]}
 
 
-def make_round_rollout(env, policy_cfg, horizon: int, *, on_step=None):
+def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt", on_step=None):
     """`rollout(params, stats, lang_table [L, Dl], task_ids [N], init_indices [N], beta [], noise [],
     keys [N, 2]) -> dict` over N worlds of `env` (a LiberoEnv over the tasks of one scene; world n
     runs task `task_ids[n]` from initial state `init_indices[n]`, fed `lang_table[task_ids[n]]`).
@@ -107,7 +128,8 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, on_step=None):
     Returns images uint8 [N, T, 2, H, W, 3], proprio [N, T, 8], label [N, T, 7] (the expert's
     action at each step's state), valid [N, T] (steps up to and including the first success, in
     healthy worlds), expert_drove [N, T], success, length, healthy, nan_action [N] (un-jitted:
-    `evaluate.compile_rollout` compiles it once). `on_step`: envs.rollout's per-step host hook."""
+    `evaluate.compile_rollout` compiles it once). `labels` picks the expert (`LABELS`); `on_step`:
+    envs.rollout's per-step host hook."""
     if not env.cfg.render:
         raise ArvlaError("DAgger's rollout needs the cameras: build the env with render=True")
     expert_cfg, plans = task_expert(env)
@@ -115,7 +137,8 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, on_step=None):
     def one_world(params, stats, lang_table, task_id, init_index, beta, noise, key):
         state = env.reset_to(init_index, None, task_index=task_id)
         policy = policy_agent(params, policy_cfg, stats, lang_table[task_id], libero_frame)
-        expert = expert_agent(expert_cfg, jax.tree.map(lambda x: x[task_id], plans))
+        row = jax.tree.map(lambda x: x[task_id], plans)
+        expert = relabel_agent(expert_cfg, row) if labels == "rebuilt" else expert_agent(expert_cfg, row)
         traj = rollout(env, mixture_agent(policy, expert, beta, noise), state, horizon, key=key,
                        stop_on_success=True, sanitize=unit_clip, record=_record, on_step=on_step)
         valid = (jnp.arange(horizon) < traj.length) & traj.healthy

@@ -16,7 +16,7 @@ import sys
 import pytest
 
 from arvla_jax import cli
-from arvla_jax import language
+from arvla_jax import dagger, language
 from arvla_jax import policy as policy_lib
 from arvla_jax import presets
 from arvla_jax.cli import names as known
@@ -275,6 +275,7 @@ def test_light_names_match_the_registries():
     assert known.RENDER_PERTURBATIONS == tuple(n for n, p in perturb.PERTURBATIONS.items() if p.kind == "render")
     assert known.ENCODERS == tuple(language.ENCODERS)
     assert known.CHUNK_EXECS == tuple(policy_lib.CHUNK_EXEC)
+    assert known.DAGGER_LABELS == tuple(dagger.LABELS)
     assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
     assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))
     assert set(known.POLICY_SIZES) == {p.policy for p in PRESETS.values()}

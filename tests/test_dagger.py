@@ -22,6 +22,7 @@ from arvla_jax.presets import get_preset
 from arvla_jax.runs import load_run
 from envs.errors import ArvlaError
 from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.expert_resume import expert_label
 from envs.libero.experts import expert_agent, task_expert
 from envs.rollout import Agent, constant_agent, rollout, unit_clip
 
@@ -110,11 +111,14 @@ def env():
     return LiberoEnv(EnvConfig(task=TASK, backend="c", image_size=IMAGE, render=True))
 
 
-def test_labels_are_the_experts_action_at_the_state_the_policy_reached(env):
+@pytest.mark.parametrize("labels", ["rebuilt", "carried"])
+def test_labels_are_the_experts_action_at_the_state_the_policy_reached(env, labels):
     """A random policy drives; at every step the label equals a fresh call of the expert on that
-    step's simulator state and the expert memory carried to it."""
+    step's simulator state: with its memory rebuilt from the state alone ("rebuilt"), or with
+    the memory carried to it along the states visited ("carried")."""
     cfg, plans = task_expert(env)
-    expert = expert_agent(cfg, jax.tree.map(lambda x: x[0], plans))
+    row = jax.tree.map(lambda x: x[0], plans)
+    expert = dagger_lib.relabel_agent(cfg, row) if labels == "rebuilt" else expert_agent(cfg, row)
     wander = Agent(lambda s: (), lambda c, s, k: (jax.random.uniform(k, (7,), minval=-1, maxval=1), c, {}))
 
     def rec(state, action, aux, nxt):
@@ -124,15 +128,17 @@ def test_labels_are_the_experts_action_at_the_state_the_policy_reached(env):
         state = env.reset_to(3)
         agent = dagger_lib.mixture_agent(wander, expert, jnp.float32(0.0), jnp.float32(0.0))
         traj = rollout(env, agent, state, 8, key=key, sanitize=unit_clip, record=rec)
-        # the expert's memory along the way: replay it on the recorded states
-        def replay(est, phys):
-            action, est = expert.act(est, state.replace(pipeline_state=phys), None)[:2]
-            return est, unit_clip(action)
-        _, again = jax.lax.scan(replay, expert.init(state), traj.steps["phys"])
+        if labels == "rebuilt":
+            again = jax.vmap(lambda phys: unit_clip(expert_label(cfg, row, phys)))(traj.steps["phys"])
+        else:  # the expert's memory along the way: replay it on the recorded states
+            def replay(est, phys):
+                action, est = expert.act(est, state.replace(pipeline_state=phys), None)[:2]
+                return est, unit_clip(action)
+            _, again = jax.lax.scan(replay, expert.init(state), traj.steps["phys"])
         return traj.steps["label"], again, traj.steps["phys"].qpos
 
-    labels, again, qpos = jax.jit(go)(jax.random.PRNGKey(0))
-    np.testing.assert_allclose(np.asarray(labels), np.asarray(again), atol=1e-6)
+    labels_got, again, qpos = jax.jit(go)(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(labels_got), np.asarray(again), atol=1e-6)
     assert float(jnp.abs(qpos[-1] - qpos[0]).max()) > 1e-3  # the random policy did move the world
 
 

@@ -83,6 +83,9 @@ def add_dagger(sub) -> None:
     sp.add_argument("--beta-decay", type=flags.fraction, default=0.5, help="beta of round r = beta0 * decay^r")
     sp.add_argument("--horizon", type=flags.POSITIVE, default=None,
                     help="control steps per rollout (default: the tasks' longest episode budget)")
+    sp.add_argument("--labels", default="rebuilt", type=checks.one_of(known.DAGGER_LABELS, "label source"),
+                    help="the labelling expert's memory: rebuilt from each state (default) or carried along the "
+                         "episode")
     flags.batch_size(sp)
     flags.chunks(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")
@@ -165,7 +168,7 @@ def add_so101_collect(sub) -> None:
     sp.add_argument("--height", type=flags.POSITIVE, default=96)
     sp.add_argument("--no-render", action="store_true", help="skip the cameras (blank 1x1 frames; joint analysis only)")
     sp.add_argument("--batch", type=flags.POSITIVE, default=25, help="worlds per sweep")
-    sp.add_argument("--noise", type=float, default=0.02, help="joint noise (rad) on repeat passes over the states")
+    sp.add_argument("--noise", type=flags.std, default=0.02, help="joint noise (rad) on repeat passes over the states")
     flags.seed(sp)
     sp.set_defaults(fn=command("data", "cmd_so101_collect"))
 
