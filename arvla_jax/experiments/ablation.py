@@ -34,7 +34,7 @@ from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import spectral
 from arvla_jax import spin_train
-from arvla_jax.data import sample_batch
+from arvla_jax.data import demo_set_digest, sample_batch
 from arvla_jax.evaluate import make_evaluator
 from arvla_jax.train import (CheckpointSpec, LogSpec, TrainState, load_policy, make_optimizer, prepare_dataset, restore,
                              run_config, train_loop)
@@ -74,8 +74,9 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     """Train every run of `runs` ([(row key, seed, zeroed lambdas)]) at once: ONE jitted step
     `vmap`ped over the runs (their params, optimizer states, keys and lambdas), so a GPU trains
     all ablation rows and seeds in the time of a few. The stacked state checkpoints under
-    `run_dir/stacked/` (interrupt and rerun to resume); at the end every run is saved as an
-    ordinary SpinVLA run directory `run_dir/<row>/seed<k>/` that `arvla eval` opens."""
+    `run_dir/stacked/` (interrupt and rerun to resume; as in `train.train`, a resume with other
+    demos or other action statistics is refused before anything is written); at the end every run
+    is saved as an ordinary SpinVLA run directory `run_dir/<row>/seed<k>/` that `arvla eval` opens."""
     all_on = row_config(spin, ())
     ds, stats = prepare_dataset(episodes, policy_cfg)
     seeds = [seed for _, seed, _ in runs]
@@ -85,8 +86,11 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     params = jax.vmap(lambda k: spin_train.init_params(k, policy_cfg, all_on))(init_keys)
     config = {"runs": [[k, s] for k, s, _ in runs], "policy": dataclasses.asdict(policy_cfg),
               "spinvla": dataclasses.asdict(spin), "task": task_name}
-    ckpt = CheckpointSpec(os.path.join(run_dir, "stacked"), config, every=train_cfg.ckpt_every,
-                          resume_message="resuming the stacked ablation runs from step {step}")
+    extras = {"action_stats": norm_lib.to_dict(stats), "instructions": list(instructions),
+              "demo_set": demo_set_digest(episodes)}
+    ckpt = CheckpointSpec(os.path.join(run_dir, "stacked"), config, extras, every=train_cfg.ckpt_every,
+                          resume_message="resuming the stacked ablation runs from step {step}",
+                          resume_checks=("demo_set", "action_stats"))
     state = restore(ckpt, params, jax.vmap(optimizer.init)(params))
     text_emb, reg, bank = spin_train.prepare_inputs(all_on, episodes, stats, instructions, encoder,
                                                     key=jax.random.PRNGKey(train_cfg.seed), cache_dir=run_dir)
@@ -98,7 +102,6 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     out = train_loop(vstep, state, (ds, text_emb, reg._replace(weights=weights)), steps=train_cfg.steps,
                      key_for=lambda s: jax.vmap(lambda k: jax.random.fold_in(k, s))(step_keys), log=log, ckpt=ckpt,
                      progress=progress)
-    extras = {"action_stats": norm_lib.to_dict(stats), "instructions": list(instructions)}
     _export_runs(run_dir, out.state, runs, spin=spin, policy_cfg=policy_cfg, train_cfg=train_cfg,
                  task_name=task_name, encoder_name=encoder.name, extras=extras)
     return {"runs": len(runs), "runs_order": [[k, s] for k, s, _ in runs], "steps": train_cfg.steps,
