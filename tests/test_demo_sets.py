@@ -1,15 +1,20 @@
-"""Demo sets: files recorded differently are refused by name before any frame is loaded; the one
-demo-file writer leaves no temporary file behind, not even one of a killed write; `arvla train`
-reports the steps the call ran."""
+"""Demo sets: files recorded differently are refused by name before any frame is loaded, and a
+resumed `collect --suite` refuses to make such a directory; the one demo-file writer leaves no
+temporary file behind, not even one of a killed write; `arvla train` reports the steps the call ran."""
+
+import os
 
 import numpy as np
 import pytest
 
 from arvla_jax import demos
+from arvla_jax.experiments import collect as collect_lib
 from arvla_jax.experiments import pipeline
+from arvla_jax.experiments.demo_dir import RESUME_SETTINGS, suite_demo_path
 from arvla_jax.presets import get_preset
-from arvla_jax.runs import load_demo_files, load_demos
+from arvla_jax.runs import RECORDING_SETTINGS, load_demo_files, load_demos
 from envs.errors import ArvlaError
+from envs.libero.tasks import get_task
 
 T, H = 4, 8
 COLLECTED = {"task": "libero_spatial/0", "backend": "c", "image_size": H, "expert_noise_std": 0.05,
@@ -90,3 +95,28 @@ def test_train_says_how_many_steps_this_call_ran(tmp_path, monkeypatch, capsys):
     pipeline.train_on_demos(str(tmp_path / "run"), str(tmp_path / "demos.hdf5"), fallback_task="libero_spatial/0",
                             preset=get_preset("tiny"), steps=40, batch_size=None, encoder="hash")
     assert "trained 0 steps: no new steps" in capsys.readouterr().out
+
+
+def test_a_suite_resume_compares_every_setting_a_demo_set_must_not_mix():
+    assert {k: RESUME_SETTINGS[k] for k in RECORDING_SETTINGS if k in RESUME_SETTINGS} == RECORDING_SETTINGS
+
+
+def test_a_suite_resume_on_another_backend_is_refused_before_any_work(tmp_path, monkeypatch):
+    task = get_task("libero_spatial/0")
+    path = suite_demo_path(tmp_path, task)
+    settings = {"image_size": H, "n_demos": 2, "expert_noise_std": 0.02, "seed": 0, "perturbation": "none",
+                "timestep": 0.005, "control_hz": 20.0}
+    rng = np.random.default_rng(0)
+    demos.write_demos(path, [_episode(rng) for _ in range(2)], instruction=task.instruction, problem_name=task.name,
+                      env_args={"task": task.name, "suite": task.suite, "scene": task.scene, "backend": "c",
+                                **settings, "perturbation_seed": 0, "max_steps": 220})
+
+    def collect_scene(*args, **kwargs):
+        raise AssertionError("the collection started")
+
+    monkeypatch.setattr(collect_lib, "_collect_scene", collect_scene)
+    with pytest.raises(ArvlaError, match=rf"{path.name} was collected with backend='c' but this run asks for "
+                                         rf"backend='mjx'; pass --backend c to resume it"):
+        collect_lib.collect_suite("libero_spatial", tmp_path, 2, backend="mjx", image_size=H, noise_std=0.02,
+                                  tasks=[task.name], progress=False)
+    assert os.listdir(tmp_path) == [path.name]  # no manifest either

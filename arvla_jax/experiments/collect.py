@@ -419,7 +419,7 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     out_dir = Path(out_dir)
     defaults = EnvConfig()
     settings = {"image_size": int(image_size), "n_demos": int(n_demos), "expert_noise_std": float(noise_std),
-                "seed": int(seed), "perturbation": "none", "timestep": defaults.timestep,
+                "seed": int(seed), "perturbation": "none", "backend": backend, "timestep": defaults.timestep,
                 "control_hz": defaults.control_hz}
     todo_groups, skipped = resume_plan(groups, out_dir, settings, progress)
 

@@ -16,16 +16,18 @@ from pathlib import Path
 import numpy as np
 
 from arvla_jax.data import Episode, read_demo_info, write_demos
+from arvla_jax.runs import RECORDING_SETTINGS
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write
 
 MANIFEST = "manifest.json"
 
 # env_args a resumed file must agree with (image size and demo count are read from the file itself)
-# -> the `arvla collect` flag that sets it. The backend is recorded but not compared: C and MJX
-# step the same model, and a collection may well be resumed on another machine.
-RESUME_SETTINGS = {"image_size": "--image-size", "n_demos": "--n-demos", "expert_noise_std": "--expert-noise",
-                   "seed": "--seed", "perturbation": None, "timestep": None, "control_hz": None}
+# -> the `arvla collect` flag that sets it. Every setting a demo set must not mix
+# (`runs.RECORDING_SETTINGS`: `arvla train` refuses such a directory) is one of them, the backend
+# included: a resume on another backend would make a directory that cannot be trained on.
+RESUME_SETTINGS = {"image_size": "--image-size", "n_demos": "--n-demos", "seed": "--seed", "perturbation": None,
+                   **RECORDING_SETTINGS}
 
 
 def suite_demo_path(out_dir: str | os.PathLike, task) -> Path:
