@@ -48,7 +48,9 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
     look; the expert never looks, so only the images change. `task_ids` [B] picks each world's
     task of a multi-task env (default: the first task).
 
-    Every world runs the full `max_steps`; `first_success` [B] says where each demo ends.
+    Every world runs the full `max_steps`; `first_success` [B] says where each demo ends, and
+    `healthy` [B] (`envs.rollout.Trajectory.healthy`) whether its world stayed healthy: an
+    unhealthy world is never kept as a demonstration, whatever its success flag.
     With `noise_std > 0` the executed motion (not the gripper) is perturbed by Gaussian noise
     while the recorded label stays the expert's clean action for the visited state (DART-style
     noise injection): the demonstrations then show how to recover from small deviations, which a
@@ -62,7 +64,7 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
         agent = with_motion_noise(expert_agent(expert_cfg, jax.tree.map(lambda x: x[task_id], plans)),
                                   noise_std, motion)
         traj = rollout(env, agent, state, max_steps, key=key, sanitize=unit_clip, record=_record_demo)
-        return {**traj.steps, "first_success": traj.first_success}
+        return {**traj.steps, "first_success": traj.first_success, "healthy": traj.healthy}
 
     def collect(init_indices, key, render_params=None, task_ids=None):
         keys = key if jnp.ndim(key) == 2 else jax.random.split(key, init_indices.shape[0])
@@ -76,15 +78,23 @@ def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
 
 
 def trajectories_to_episodes(traj: dict, *, keep_failures: bool = False) -> list[Episode]:
-    """Host-side: cut each world's trajectory at its first success (LIBERO demos end there)."""
+    """Host-side: cut each healthy world's trajectory at its first success (LIBERO demos end
+    there); unhealthy worlds are dropped (`unhealthy_worlds` counts them)."""
     traj = jax.device_get(traj)
     episodes = [_world_episode(traj, b, keep_failures) for b in range(traj["actions"].shape[0])]
     return [e for e in episodes if e is not None]
 
 
+def unhealthy_worlds(traj: dict, n_worlds: int | None = None) -> int:
+    """How many of the first `n_worlds` (default all) worlds of a trajectory went unhealthy."""
+    return int(np.sum(~np.asarray(jax.device_get(traj["healthy"]), bool)[:n_worlds]))
+
+
 def _world_episode(traj: dict, b: int, keep_failures: bool = False) -> Episode | None:
-    """World `b` of a host-side trajectory as an Episode cut at its first success (None if it
-    never succeeded, unless `keep_failures`)."""
+    """World `b` of a host-side trajectory as an Episode cut at its first success (None if its
+    world went unhealthy, or if it never succeeded unless `keep_failures`)."""
+    if not bool(traj["healthy"][b]):
+        return None
     t_succ = int(traj["first_success"][b])
     if t_succ < 0 and not keep_failures:
         return None
@@ -110,23 +120,25 @@ def partial_path(out_path: str | os.PathLike) -> Path:
     return Path(f"{out_path}.partial")
 
 
-def _resume_partial(path: Path, settings: dict) -> tuple[list[Episode], int, int]:
-    """(demos, attempts, expert successes) an interrupted `collect_demos` left in `path`, or
-    ([], 0, 0) when there is none or it was collected with other `settings` (then it starts over)."""
+def _resume_partial(path: Path, settings: dict) -> tuple[list[Episode], int, int, int]:
+    """(demos, attempts, expert successes, unhealthy worlds) an interrupted `collect_demos` left in
+    `path`, or ([], 0, 0, 0) when there is none or it was collected with other `settings` (then it
+    starts over)."""
     if not path.exists():
-        return [], 0, 0
+        return [], 0, 0, 0
     try:
         saved = read_demos(path)
     except ArvlaError as err:
         print(f"{path} is not readable ({err}); collecting from the start", flush=True)
-        return [], 0, 0
+        return [], 0, 0, 0
     other = {k: saved.env_args.get(k) for k in settings if saved.env_args.get(k) != settings[k]}
     if other:
         print(f"{path} was collected with {other}, not {({k: settings[k] for k in other})}; collecting from the "
               f"start", flush=True)
-        return [], 0, 0
+        return [], 0, 0, 0
     print(f"resuming from {path}: {len(saved.episodes)} demos in {saved.env_args['attempts']} attempts", flush=True)
-    return saved.episodes, int(saved.env_args["attempts"]), int(saved.env_args["successes"])
+    return (saved.episodes, int(saved.env_args["attempts"]), int(saved.env_args["successes"]),
+            int(saved.env_args.get("unhealthy", 0)))
 
 
 def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = None, batch_size: int = 50,
@@ -138,7 +150,8 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     one draw per attempted episode from `perturbation_seed` (adaptation data for a shifted domain).
 
     Worlds are launched in batches over initial-state indices (cycling the table of 50); failed
-    expert episodes are dropped and counted. Returns a summary (expert success rate etc.).
+    expert episodes are dropped and counted, and so are unhealthy ones (`envs.rollout`'s world
+    health), successful or not: attempts, never demos. Returns a summary (success rate, "unhealthy").
 
     The file is written once, atomically, when every demo is in. Until then the demos of the
     batches run so far are kept beside it (`partial_path`, rewritten after each batch that adds
@@ -159,7 +172,7 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
     for stale in remove_stale_writes(out_path) + remove_stale_writes(partial):
         print(f"removed {stale}, left by an interrupted write", flush=True)
     settings = {**env_args, "seed": seed, "batch_size": batch_size, "max_steps": max_steps}
-    episodes, attempts, successes = _resume_partial(partial, settings)
+    episodes, attempts, successes, unhealthy = _resume_partial(partial, settings)
     collect = jax.jit(make_collect_fn(env, max_steps, noise_std))
     key = jax.random.PRNGKey(seed)
     for _ in range(attempts // batch_size):  # the keys the interrupted call used
@@ -178,15 +191,18 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
         if perturbation != "none":
             draws = render_params_for(env, perturbation, attempts + batch_size, perturbation_seed)
             render_params = jax.tree.map(lambda x: x[attempts:], draws)
-        batch = trajectories_to_episodes(collect(jnp.asarray(idx, jnp.int32), batch_key, render_params))
+        traj = jax.device_get(collect(jnp.asarray(idx, jnp.int32), batch_key, render_params))
+        batch = trajectories_to_episodes(traj)
         attempts += batch_size
         successes += len(batch)
+        unhealthy += unhealthy_worlds(traj)
         take = batch[: n_demos - len(episodes)]
         episodes.extend(take)
         bar.update(len(take))
         if take and len(episodes) < n_demos:
             write_demos(partial, episodes, instruction=env.task.instruction, problem_name=env.task.name,
-                        env_args={**settings, "attempts": attempts, "successes": successes})
+                        env_args={**settings, "attempts": attempts, "successes": successes,
+                                  "unhealthy": unhealthy})
     bar.close()
     wall = time.perf_counter() - t0
     episodes = episodes[:n_demos]
@@ -195,8 +211,11 @@ def collect_demos(env, out_path: str, n_demos: int, *, max_steps: int | None = N
                 problem_name=env.task.name)
     partial.unlink(missing_ok=True)
     lengths = [len(e.actions) for e in episodes]
+    if unhealthy:
+        print(f"{unhealthy} of {attempts} expert episodes went unhealthy (non-finite action or broken physics), "
+              "none kept as a demo", flush=True)
     return {"path": out_path, "n_demos": len(episodes), "expert_attempts": attempts,
-            "expert_successes": successes, "expert_success_rate": successes / attempts,
+            "expert_successes": successes, "expert_success_rate": successes / attempts, "unhealthy": unhealthy,
             "mean_length": float(np.mean(lengths)), "noise_std": noise_std, "wall_s": wall}
 
 
@@ -238,7 +257,8 @@ class _TaskProgress:
     episodes: list = dataclasses.field(default_factory=list)  # its successful demos so far, in attempt order
     next_attempt: int = 0  # attempts handed out to worlds
     attempts: int = 0  # attempts run
-    successes: int = 0
+    successes: int = 0  # healthy successful attempts
+    unhealthy: int = 0  # attempts whose world went unhealthy (never kept, successful or not)
     wall_s: float = 0.0  # its share of the batches' wall time
     state: str = "active"  # -> "done" | "failed"
 
@@ -302,13 +322,14 @@ def _round_worlds(progress: list[_TaskProgress], n_demos: int, budget: int, n_wo
 def _take_batch(traj: dict, chunk: list[tuple[int, int]], progress: list[_TaskProgress], n_demos: int,
                 share_s: float) -> int:
     """Books a batch's worlds (host-side trajectory `traj`, world b = `chunk[b]`) into `progress`;
-    returns how many demos were kept."""
+    returns how many demos were kept. An unhealthy world is an attempt, never a demo."""
     kept = 0
     for b, (k, _) in enumerate(chunk):
         ep = _world_episode(traj, b)
         t = progress[k]
         t.attempts += 1
         t.wall_s += share_s
+        t.unhealthy += int(not bool(traj["healthy"][b]))
         if ep is None:
             continue
         t.successes += 1
@@ -322,7 +343,8 @@ def _finish_task(run: _SuiteRun, env, t: _TaskProgress, *, suite: str, max_steps
     """Writes a task's complete file, then the manifest."""
     t.state = "done"
     row = write_task(run.out_dir, env, t.task, t.episodes, run.settings, suite=suite, max_steps=max_steps,
-                      attempts=t.attempts, successes=t.successes, wall_s=t.wall_s, device=run.device)
+                      attempts=t.attempts, successes=t.successes, unhealthy=t.unhealthy, wall_s=t.wall_s,
+                      device=run.device)
     t.episodes = []
     run.manifest["tasks"][t.task.name] = row
     run.manifest["failed"].pop(t.task.name, None)
@@ -332,13 +354,17 @@ def _finish_task(run: _SuiteRun, env, t: _TaskProgress, *, suite: str, max_steps
     if run.progress:
         run.bar.write(f"{t.task.name}: {run.n_demos} demos (expert {t.successes}/{t.attempts}, "
                       f"mean {row['mean_length']:.0f} steps) -> {row['file']}")
+    if t.unhealthy:
+        run.bar.write(f"{t.task.name}: {t.unhealthy} of {t.attempts} expert episodes went unhealthy (non-finite "
+                      f"action or broken physics); none of them is kept as a demonstration")
 
 
 def _fail_task(run: _SuiteRun, t: _TaskProgress, *, suite: str, scene: str) -> None:
     t.state = "failed"
     t.episodes = []
     run.manifest["failed"][t.task.name] = {"suite": suite, "scene": scene, "demos": run.n_demos,
-                                           "expert_attempts": t.attempts, "expert_successes": t.successes}
+                                           "expert_attempts": t.attempts, "expert_successes": t.successes,
+                                           "unhealthy": t.unhealthy}
     run.record["failed"].append(t.task.name)
     run.save_manifest()
 
@@ -398,7 +424,8 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     demo. Spare worlds of a round's last batch go to further attempts of the round's tasks (their
     successes count toward the expert's success rate; demos beyond `n_demos` are dropped), and
     only when no task may take one more is the batch padded by repeating worlds. A task's demos
-    are the first `n_demos` successes in attempt order. A task that does not reach `n_demos` in
+    are the first `n_demos` successes in attempt order; an unhealthy world is an attempt, never a
+    demo ("unhealthy" in the manifest and the summary). A task that does not reach `n_demos` in
     `max_attempts` (default 4 * n_demos + 50) is an ArvlaError naming it, raised after the other
     tasks are collected.
 
@@ -427,7 +454,7 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     device = str(jax.devices()[0].device_kind)
     record = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "suites": suites, "collected": [],
               "skipped": [t.name for t in skipped], "failed": [], "device": device, "backend": backend,
-              "batch_worlds": batch_worlds, "compile_s": 0.0, "wall_s": 0.0}
+              "batch_worlds": batch_worlds, "compile_s": 0.0, "wall_s": 0.0, "unhealthy": 0}
     manifest = open_manifest(out_dir, suites, settings, skipped, n_demos, record)
     if skipped and progress:
         print(f"already collected, skipped: {', '.join(t.name for t in skipped)}", flush=True)
@@ -436,7 +463,7 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     bar = tqdm(total=n_todo * n_demos, desc="collect", unit="demo", disable=not progress or not n_todo,
                mininterval=2.0)
     run = _SuiteRun(out_dir, n_demos, seed, settings, manifest, record, device, bar, progress)
-    attempts_total = successes_total = 0
+    attempts_total = successes_total = unhealthy_total = 0
     failed: list[str] = []
     for suite, scene, todo in todo_groups:  # host loop: one compiled program per scene
         bar.set_postfix_str(scene)
@@ -446,8 +473,10 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
         failed += [t.task.name for t in done if t.state == "failed"]
         attempts_total += sum(t.attempts for t in done)
         successes_total += sum(t.successes for t in done)
+        unhealthy_total += sum(t.unhealthy for t in done)
     bar.close()
     record["wall_s"] = time.perf_counter() - run.t_start
+    record["unhealthy"] = unhealthy_total
     run.save_manifest()
     return _suite_summary(run, suites, failed, attempts_total, successes_total, backend)
 
@@ -460,7 +489,7 @@ def _suite_summary(run: _SuiteRun, suites: list[str], failed: list[str], attempt
                "collected": record["collected"], "skipped": record["skipped"], "failed": failed,
                "n_demos": run.n_demos, "demos_collected": run.n_demos * len(record["collected"]),
                "expert_attempts": attempts, "expert_successes": successes,
-               "expert_success_rate": successes / attempts if attempts else None,
+               "expert_success_rate": successes / attempts if attempts else None, "unhealthy": record["unhealthy"],
                "wall_s": record["wall_s"], "compile_s": record["compile_s"], "device": run.device, "backend": backend}
     if failed:
         rows = "; ".join(f"{name}: {manifest['failed'][name]['expert_successes']} successes in "

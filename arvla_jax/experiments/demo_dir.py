@@ -127,7 +127,7 @@ def open_manifest(out_dir: Path, suites: list[str], settings: dict, skipped: lis
 
 
 def write_task(out_dir: Path, env, task, episodes: list[Episode], settings: dict, *, suite: str, max_steps: int,
-                attempts: int, successes: int, wall_s: float, device: str) -> dict:
+                attempts: int, successes: int, wall_s: float, device: str, unhealthy: int = 0) -> dict:
     """Writes one task's demos (atomically) and returns its manifest row."""
     path = suite_demo_path(out_dir, task)
     env_args = {"task": task.name, "suite": suite, "scene": task.scene, "backend": env.cfg.backend,
@@ -136,6 +136,7 @@ def write_task(out_dir: Path, env, task, episodes: list[Episode], settings: dict
     lengths = [e.num_steps for e in episodes]
     return {"file": path.name, "suite": suite, "scene": task.scene, "instruction": task.instruction,
             "n_demos": len(episodes), "expert_attempts": attempts, "expert_successes": successes,
-            "expert_success_rate": successes / attempts, "mean_length": float(np.mean(lengths)),
+            "expert_success_rate": successes / attempts, "unhealthy": unhealthy,
+            "mean_length": float(np.mean(lengths)),
             "wall_s": wall_s, "device": device, "backend": env.cfg.backend,
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}

@@ -72,7 +72,8 @@ def make_collect_fn(env, n_steps: int):
     Every world runs `n_steps` (`envs.rollout.rollout`, never frozen) with the expert's action plus
     `noise_std_rad` x N(0, 1) on the five arm joints (step keys `split(key, n_steps)`);
     `first_success` [B] (-1: never) says where each demo ends: record t is the observation and
-    clean label before step t, so a demo is records 0..first_success.
+    clean label before step t, so a demo is records 0..first_success. `healthy` [B]
+    (`envs.rollout.Trajectory.healthy`): an unhealthy world is never a demo, successful or not.
     """
     plan = plan_for(env.task.name)
     cfg = ExpertConfig(control_hz=env.cfg.control_hz)
@@ -87,7 +88,7 @@ def make_collect_fn(env, n_steps: int):
     def one_world(init_index, key, noise_std_rad):
         agent = with_motion_noise(expert_agent(cfg, plan, env.scene), noise_std_rad, motion)
         traj = rollout(env, agent, env.reset_to(init_index), n_steps, key=key, record=record)
-        return {**traj.steps, "first_success": traj.first_success}
+        return {**traj.steps, "first_success": traj.first_success, "healthy": traj.healthy}
 
     def collect(init_indices, keys, noise_std_rad):
         return jax.vmap(one_world, in_axes=(0, 0, None))(init_indices, keys, noise_std_rad)
@@ -96,12 +97,13 @@ def make_collect_fn(env, n_steps: int):
 
 
 def trajectories_to_episodes(traj: dict, valid: int) -> list[Episode]:
-    """Host side: the first `valid` worlds' successful trajectories, cut at their first success."""
+    """Host side: the first `valid` worlds' successful trajectories, cut at their first success;
+    worlds that went unhealthy are dropped (`unhealthy_worlds` counts them)."""
     traj = jax.device_get(traj)
     episodes = []
     for b in range(valid):
         t_succ = int(traj["first_success"][b])
-        if t_succ < 0:
+        if t_succ < 0 or not bool(traj["healthy"][b]):
             continue
         n = t_succ + 1
         rewards, dones = np.zeros(n, np.float32), np.zeros(n, np.uint8)
@@ -117,6 +119,11 @@ def trajectories_to_episodes(traj: dict, valid: int) -> list[Episode]:
             joint_states=np.asarray(traj["joint_states"][b, :n], np.float32),
             rewards=rewards, dones=dones, success=True))
     return episodes
+
+
+def unhealthy_worlds(traj: dict, valid: int) -> int:
+    """How many of the first `valid` worlds went unhealthy."""
+    return int(np.sum(~np.asarray(jax.device_get(traj["healthy"]), bool)[:valid]))
 
 
 def demo_count(path: str) -> int:
@@ -137,6 +144,8 @@ def collect_task(task: str, out_path: str, n_demos: int = 50, *, render: bool = 
 
     Worlds run in batches of `batch_size` initial states (one compiled program, the last batch
     padded). Pass 0 over the initial-state table is clean, later passes noisy (module docstring).
+    An episode whose world went unhealthy (`envs.rollout`'s world health) is never written, even
+    if it succeeded; the summary counts them ("unhealthy").
     """
     if n_demos < 1:
         raise ArvlaError(f"n_demos must be >= 1, got {n_demos}")
@@ -146,7 +155,7 @@ def collect_task(task: str, out_path: str, n_demos: int = 50, *, render: bool = 
     collect = jax.jit(make_collect_fn(env, n_steps))
     key = jax.random.PRNGKey(seed)
     episodes: list[Episode] = []
-    attempts = 0
+    attempts = unhealthy = 0
     t0 = time.perf_counter()
     bar = tqdm(total=n_demos, desc=task, unit="demo", disable=not progress, mininterval=2.0)
     for pass_i in range(max_passes):
@@ -161,12 +170,16 @@ def collect_task(task: str, out_path: str, n_demos: int = 50, *, render: bool = 
                            jnp.float32(noise))
             batch = trajectories_to_episodes(traj, valid)[: n_demos - len(episodes)]
             attempts += valid
+            unhealthy += unhealthy_worlds(traj, valid)
             episodes.extend(batch)
             bar.update(len(batch))
         if len(episodes) >= n_demos:
             break
     bar.close()
     wall = time.perf_counter() - t0
+    if unhealthy:
+        print(f"{task}: {unhealthy} of {attempts} expert episodes went unhealthy (non-finite action or broken "
+              "physics), none kept as a demo", flush=True)
     if not episodes:
         raise ArvlaError(f"the expert of {task!r} succeeded in none of {attempts} episodes")
     env_args = {"robot": "so101", "task": task, "instruction": env.task.language,
@@ -182,7 +195,8 @@ def collect_task(task: str, out_path: str, n_demos: int = 50, *, render: bool = 
                 domain_name="heteromotion_so101")
     lengths = [e.num_steps for e in episodes]
     return {"task": task, "path": out_path, "n_demos": len(episodes), "requested": n_demos,
-            "expert_attempts": attempts, "mean_length": float(np.mean(lengths)), "rendered": bool(render),
+            "expert_attempts": attempts, "unhealthy": unhealthy, "mean_length": float(np.mean(lengths)),
+            "rendered": bool(render),
             "wall_s": wall, "device": str(jax.devices()[0].device_kind)}
 
 
