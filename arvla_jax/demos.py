@@ -3,8 +3,8 @@
 On disk, one shard file holds the demos of one task::
 
     data/                      attrs: problem_info (JSON), env_args (JSON), total, instruction,
-                                      arvla_format_version
-      demo_0/                  attrs: num_samples, success
+                                      arvla_format_version, arvla_crc32
+      demo_0/                  attrs: num_samples, success, arvla_crc32
         actions                float32 [T, A]   A = 7 for LIBERO's Franka (other robots: their own width)
         rewards                float32 [T]
         dones                  uint8   [T]
@@ -17,7 +17,13 @@ On disk, one shard file holds the demos of one task::
       demo_1/ ...
 
 LIBERO's own files store `obs/ee_ori` as axis-angle [T, 3] and their low-dim arrays as float64;
-`read_demos` accepts both and converts to the layout above.
+`read_demos` accepts both and converts to the layout above. Every array but `rewards` and `dones`
+is float and finite.
+
+`arvla_crc32` is a CRC-32 of what the reader returns: on `data`, of its attributes and the list of
+demos; on a demo, of its attributes and its arrays (as read, float32 / uint8). HDF5 checks none of
+this itself, so without it a flipped byte in an array or a string attribute reads as other data.
+A file without them (LIBERO's own, or older ones of this module) is read without the check.
 
 On the device they become a windowed dataset: `arvla_jax.data`.
 """
@@ -28,6 +34,7 @@ import dataclasses
 import glob
 import json
 import os
+import zlib
 from pathlib import Path
 from typing import Sequence
 
@@ -56,6 +63,9 @@ _DEMO_KEYS = {
     "obs/joint_states": (-1,),  # the robot's joint count
 }
 _EXPECTED = ", ".join(_DEMO_KEYS)
+_COUNT_KEYS = ("rewards", "dones")  # LIBERO stores both as uint8; every other array is float
+_DATA_CRC_ATTRS = ("instruction", "problem_info", "env_args", "arvla_format_version", "total")
+_DEMO_CRC_ATTRS = ("num_samples", "success")
 
 
 @dataclasses.dataclass
@@ -105,12 +115,16 @@ def _check_array(arr, key: str, where: str, length: int | None) -> np.ndarray:
         if arr.ndim != 4 or arr.shape[-1] != 3:
             raise ArvlaError(f"{where}: '{key}' has shape {arr.shape}; expected uint8 {want}")
     else:
-        if arr.dtype.kind not in "fiub":
-            raise ArvlaError(f"{where}: '{key}' has dtype {arr.dtype}; expected a numeric array {want}")
+        if arr.dtype.kind not in ("fiub" if key in _COUNT_KEYS else "f"):
+            what = "a numeric" if key in _COUNT_KEYS else "a float"
+            raise ArvlaError(f"{where}: '{key}' has dtype {arr.dtype}; expected {what} array {want}")
         if arr.ndim != 1 + len(trailing) or any(n != t and not (t == -1 and n > 0)
                                                   for n, t in zip(arr.shape[1:], trailing)):
             raise ArvlaError(f"{where}: '{key}' has shape {arr.shape}; expected {want}")
         arr = arr.astype(np.uint8 if key == "dones" else np.float32, copy=False)
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            step = int(np.argwhere(~np.isfinite(arr))[0][0])
+            raise ArvlaError(f"{where}: '{key}' holds a non-finite value ({arr[step]}) at step {step}")
     if length is not None and arr.shape[0] != length:
         raise ArvlaError(
             f"{where}: '{key}' has {arr.shape[0]} steps but 'actions' has {length}; "
@@ -131,6 +145,36 @@ def _episode_arrays(ep: Episode) -> dict[str, np.ndarray]:
         "obs/gripper_states": ep.gripper_states,
         "obs/joint_states": ep.joint_states,
     }
+
+
+def _crc32(parts: Sequence) -> int:
+    """CRC-32 of attribute values (Python scalars, strings, None for missing) and arrays (dtype,
+    shape and bytes), in order."""
+    crc = 0
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            crc = zlib.crc32(f"{part.dtype.str}{part.shape}".encode(), crc)
+            crc = zlib.crc32(np.ascontiguousarray(part).reshape(-1).view(np.uint8), crc)
+        else:
+            crc = zlib.crc32(repr(part).encode(), crc)
+    return crc
+
+
+def _attr_value(attrs, name: str):
+    """An attribute as a Python value (str for strings, None when missing), as `_crc32` hashes it."""
+    if name not in attrs:
+        return None
+    value = attrs[name]
+    if isinstance(value, (np.generic, np.ndarray)):
+        value = value.tolist()
+    return value.decode(errors="replace") if isinstance(value, bytes) else value
+
+
+def _check_crc(attrs, parts: Sequence, where: str, what: str) -> None:
+    """ArvlaError unless `attrs["arvla_crc32"]` (when there is one) is the CRC-32 of `parts`."""
+    stored = _attr_value(attrs, "arvla_crc32")
+    if stored is not None and stored != _crc32(parts):
+        raise ArvlaError(f"{where}: {what} do not match the CRC-32 written with them (the file is corrupt)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -187,10 +231,14 @@ def write_demos(
             data.attrs["instruction"] = instruction
             data.attrs["arvla_format_version"] = FORMAT_VERSION
             data.attrs["total"] = int(sum(a["actions"].shape[0] for a in checked))
-            for i, (ep, arrays) in enumerate(zip(episodes, checked)):
-                demo = data.create_group(f"demo_{i}")
+            names = [f"demo_{i}" for i in range(len(checked))]
+            data.attrs["arvla_crc32"] = _crc32([_attr_value(data.attrs, n) for n in _DATA_CRC_ATTRS] + [names])
+            for name, ep, arrays in zip(names, episodes, checked):
+                demo = data.create_group(name)
                 demo.attrs["num_samples"] = int(arrays["actions"].shape[0])
                 demo.attrs["success"] = bool(ep.success)
+                demo.attrs["arvla_crc32"] = _crc32([_attr_value(demo.attrs, n) for n in _DEMO_CRC_ATTRS]
+                                                   + list(arrays.values()))
                 for key, arr in arrays.items():
                     if _DEMO_KEYS[key] is None:
                         demo.create_dataset(
@@ -307,6 +355,8 @@ def _read_file(f: h5py.File, path: Path) -> DemoFile:
         )
     names.sort(key=_demo_index)
     where_file = f"demo file {str(path)!r}"
+    _check_crc(data.attrs, [_attr_value(data.attrs, n) for n in _DATA_CRC_ATTRS] + [names], where_file,
+               "the attributes of 'data' and its list of demos")
     problem_info = _json_attr(data, "problem_info", where_file, default={})
     env_args = _json_attr(data, "env_args", where_file, default={})
     instruction = data.attrs.get("instruction", problem_info.get("language_instruction"))
@@ -327,6 +377,10 @@ def _read_file(f: h5py.File, path: Path) -> DemoFile:
             if this.shape[1:] != first.shape[1:]:
                 raise ArvlaError(f"{where_file}, data/{name}: '{key}' has shape {this.shape}; the file's first demo "
                                  f"data/{names[0]} has [T, {first.shape[1]}] (one robot per file)")
+    for name, ep in zip(names, episodes):  # last: the checks above name the key where they can
+        attrs = data[name].attrs
+        _check_crc(attrs, [_attr_value(attrs, n) for n in _DEMO_CRC_ATTRS] + list(_episode_arrays(ep).values()),
+                   f"{where_file}, data/{name}", "its attributes and arrays")
     return DemoFile(
         path=path,
         episodes=episodes,
@@ -377,14 +431,15 @@ def read_demo_info(path: str | os.PathLike) -> DemoFileInfo:
                 instruction = instruction.decode()
             lengths = []
             for n in names:
-                if any(k not in data[n] for k in ("actions", "obs/agentview_rgb", "obs/joint_states")):
-                    raise ArvlaError(f"{where}, data/{n} has no 'actions', 'obs/agentview_rgb' or "
+                if any(k not in data[n] or not isinstance(data[n][k], h5py.Dataset)
+                       for k in ("actions", "obs/agentview_rgb", "obs/joint_states")):
+                    raise ArvlaError(f"{where}, data/{n} has no dataset 'actions', 'obs/agentview_rgb' or "
                                      f"'obs/joint_states'; expected keys: {_EXPECTED}")
                 lengths.append(int(data[n]["actions"].shape[0]))
             image = data[names[0]]["obs/agentview_rgb"].shape
             widths = {key: data[names[0]][key].shape for key in ("actions", "obs/joint_states")}
-        except (OSError, RuntimeError, KeyError) as err:
-            raise ArvlaError(f"{where} is corrupt or truncated: {err}") from None
+        except (OSError, RuntimeError, KeyError, IndexError) as err:
+            raise ArvlaError(f"{where} is corrupt or truncated: {err!r}") from None
     if len(image) != 4:
         raise ArvlaError(f"{where}, data/{names[0]}: 'obs/agentview_rgb' has shape {image}; expected [T, H, W, 3]")
     for key, shape in widths.items():

@@ -246,9 +246,18 @@ def ik_step(cfg: IKConfig, q_arm, dpos_m, dpitch_rad=0.0, droll_rad=0.0) -> jax.
         cfg.rot_weight_m * (approach @ jac_rot)[None, :],
     ])  # (5 task rows, 5 joints)
     task_err = jnp.concatenate([dpos, cfg.rot_weight_m * dpitch, cfg.rot_weight_m * droll])  # (5,)
+    # A huge finite delta (1e38 m) would overflow the solve into inf / inf = NaN targets; the step is
+    # scaled down to max_step_rad anyway, so solve for a copy divided by `scale` and scale after
+    # (`scale` <= 1e30: XLA divides by multiplying with the reciprocal, and 1 / 1e38 flushes to 0).
+    # Deltas within 1 m / 1 rad take the unscaled path, unchanged to the bit.
+    big = jnp.finfo(q.dtype).max
+    task_err = jnp.clip(task_err, -big, big)
+    scale = jnp.clip(jnp.max(jnp.abs(task_err)), 1.0, 1e30)
     jjt = jac @ jac.T + (cfg.damping_m**2) * jnp.eye(5, dtype=q.dtype)
-    dq = jac.T @ jnp.linalg.solve(jjt, task_err)
-    dq = dq / jnp.maximum(1.0, jnp.max(jnp.abs(dq)) / cfg.max_step_rad)
+    dq = jac.T @ jnp.linalg.solve(jjt, task_err / scale)
+    largest = jnp.max(jnp.abs(dq))
+    dq = jnp.where(scale > 1.0, dq * jnp.minimum(scale, cfg.max_step_rad / jnp.maximum(largest, 1e-30)),
+                   dq / jnp.maximum(1.0, largest / cfg.max_step_rad))
     lo = jnp.asarray(JOINT_RANGES_RAD[:5, 0], q.dtype)
     hi = jnp.asarray(JOINT_RANGES_RAD[:5, 1], q.dtype)
     return jnp.clip(q + dq, lo, hi)
