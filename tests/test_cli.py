@@ -30,14 +30,17 @@ from envs.libero.scenes import SUITES
 from envs.libero.tasks import TASKS
 from envs.so101 import tasks as so101_tasks
 
-COMMANDS = ("collect", "expert", "train", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
+COMMANDS = ("collect", "expert", "train", "dagger", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
             "pretrain-scale", "init-states", "bench")
 
 # Every count flag, each command that takes it, and the smallest valid value.
 COUNT_FLAGS = [
     ("collect", "--n-demos", 1), ("collect", "--batch-worlds", 1), ("collect", "--image-size", 1),
     ("expert", "--episodes", 1), ("expert", "--batch-worlds", 1),
-    ("train", "--steps", 1), ("train", "--batch-size", 1),
+    ("train", "--steps", 1), ("train", "--batch-size", 1), ("train", "--action-horizon", 1),
+    ("train", "--chunk-steps", 0),
+    ("dagger", "--rounds", 1), ("dagger", "--worlds", 1), ("dagger", "--round-steps", 1),
+    ("dagger", "--buffer-rounds", 1), ("dagger", "--horizon", 1), ("dagger", "--batch-size", 1),
     ("eval", "--episodes", 1), ("eval", "--video", 0), ("eval", "--batch-worlds", 1),
     ("demo", "--n-demos", 1), ("demo", "--steps", 1), ("demo", "--batch-size", 1), ("demo", "--episodes", 1),
     ("demo", "--video", 0),
@@ -125,6 +128,8 @@ def test_defaults_as_before_the_split():
         "collect": {**libero, "task": None, "seed": 0},
         "expert": {**libero, "perturb": "none", "perturb_seed": 0, "render": False},
         "train": libero,
+        "dagger": {**libero, "run_dir": "runs/dagger", "rounds": 8, "worlds": 16, "round_steps": 300,
+                   "buffer_rounds": 8, "beta0": 1.0, "beta_decay": 0.5, "labels": "rebuilt", "seed": 0},
         "eval": {**libero, "perturb": "none", "perturb_seed": 0},
         "demo": {**libero, "run_dir": "runs/demo"},
         "ablation": {**libero, "run_dir": "runs/ablation", "seeds": "0,1,2", "conditions": "none,color,light",
