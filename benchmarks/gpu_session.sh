@@ -22,6 +22,7 @@ bench() {
     $b --what train --policy default
     $b --what physics --backends mjx --worlds 1024,4096,8192
     $b --what rollout --backends mjx --worlds 1024
+    timeout ${SOAK_S:-420} python3 benchmarks/soak.py --backends mjx --worlds 1024 --time-budget-s 30 --no-progress --out "$OUT/soak_mjx.jsonl"
 }
 case "${1:-pipeline}" in
   all) export -f pipeline bench; timeout ${PIPELINE_S:-330} bash -c pipeline; timeout ${BENCH_S:-240} bash -c bench ;;
