@@ -52,6 +52,7 @@ class DaggerConfig:
     motion_noise: float = 0.05  # std of the noise added to every executed action (labels stay clean)
     horizon: int | None = None  # control steps per rollout (None: the tasks' longest max_steps)
     labels: str = "rebuilt"  # the expert's memory: "rebuilt" from each state | "carried" along the episode
+    mixing: str = "step"  # who drives, drawn with probability beta: per "step" or per "episode"
 
     def beta(self, round_index: int) -> float:
         return float(self.beta0 * self.beta_decay ** round_index)
@@ -67,6 +68,8 @@ class DaggerConfig:
                 raise ArvlaError(f"DaggerConfig.{name}={value!r}: must be in [0, 1]")
         if not np.isfinite(self.motion_noise) or self.motion_noise < 0:
             raise ArvlaError(f"DaggerConfig.motion_noise={self.motion_noise!r}: must be a finite number >= 0")
+        if self.mixing not in MIXING:
+            raise ArvlaError(f"DaggerConfig.mixing={self.mixing!r}; valid: {', '.join(MIXING)}")
         if self.labels not in LABELS:
             raise ArvlaError(f"DaggerConfig.labels={self.labels!r}; valid: {', '.join(LABELS)}")
         if self.horizon is not None and self.horizon < 1:
@@ -78,6 +81,9 @@ LABELS = {
                "(envs.libero.expert_resume): its action is what it would do taking over there",
     "carried": "the expert's memory carried along the episode, advanced on the states the world went through",
 }
+
+
+MIXING = ("step", "episode")  # DaggerConfig.mixing
 
 
 def relabel_agent(cfg, plan_row) -> Agent:
@@ -94,23 +100,27 @@ IDENTITY_STATS = norm_lib.ActionStats(p01=-jnp.ones(7, jnp.float32), p99=jnp.one
 before any have been fitted (round 0, which the expert drives when beta0 = 1)."""
 
 
-def mixture_agent(policy: Agent, expert: Agent, beta: jax.Array, motion_noise: jax.Array) -> Agent:
-    """Executes the expert's action with probability `beta` per step, the policy's otherwise, plus
+def mixture_agent(policy: Agent, expert: Agent, beta: jax.Array, motion_noise: jax.Array, *,
+                  per_episode: bool = False) -> Agent:
+    """Executes the expert's action with probability `beta` per step (or, with `per_episode`, for
+    the whole episode, the coin drawn at its first step), the policy's otherwise, plus
     `motion_noise * N(0, 1)` (drawn from the step key); `aux["label"]` is the expert's action
     (unit-clipped) at the state the world is in. Both agents' carries advance every step."""
 
     def init(state):
-        return policy.init(state), expert.init(state)
+        return policy.init(state), expert.init(state), jnp.float32(-1.0)  # the episode's coin, drawn at step 0
 
     def act(carry, state, key):
         coin_key, noise_key, policy_key = jax.random.split(key, 3)
         a_policy, policy_carry, _ = policy.act(carry[0], state, policy_key)
         a_expert, expert_carry, _ = expert.act(carry[1], state, key)
         label = unit_clip(a_expert)
-        use_expert = jax.random.uniform(coin_key) < beta
+        coin = jax.random.uniform(coin_key)
+        episode_coin = jnp.where(carry[2] < 0, coin, carry[2])
+        use_expert = (episode_coin if per_episode else coin) < beta
         action = jnp.where(use_expert, label, a_policy)
         action = action + motion_noise * jax.random.normal(noise_key, action.shape)
-        return action, (policy_carry, expert_carry), {"label": label, "expert_drove": use_expert}
+        return action, (policy_carry, expert_carry, episode_coin), {"label": label, "expert_drove": use_expert}
 
     return Agent(init, act)
 
@@ -120,7 +130,8 @@ def _record(state, action, aux, next_state) -> dict:
     return {"images": images, "proprio": proprio, "label": aux["label"], "expert_drove": aux["expert_drove"]}
 
 
-def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt", on_step=None):
+def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt", mixing: str = "step",
+                       on_step=None):
     """`rollout(params, stats, lang_table [L, Dl], task_ids [N], init_indices [N], beta [], noise [],
     keys [N, 2]) -> dict` over N worlds of `env` (a LiberoEnv over the tasks of one scene; world n
     runs task `task_ids[n]` from initial state `init_indices[n]`, fed `lang_table[task_ids[n]]`).
@@ -128,8 +139,8 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt"
     Returns images uint8 [N, T, 2, H, W, 3], proprio [N, T, 8], label [N, T, 7] (the expert's
     action at each step's state), valid [N, T] (steps up to and including the first success, in
     healthy worlds), expert_drove [N, T], success, length, healthy, nan_action [N] (un-jitted:
-    `evaluate.compile_rollout` compiles it once). `labels` picks the expert (`LABELS`); `on_step`:
-    envs.rollout's per-step host hook."""
+    `evaluate.compile_rollout` compiles it once). `labels` picks the expert (`LABELS`), `mixing`
+    whether beta's coin is drawn per step or per episode; `on_step`: envs.rollout's per-step host hook."""
     if not env.cfg.render:
         raise ArvlaError("DAgger's rollout needs the cameras: build the env with render=True")
     expert_cfg, plans = task_expert(env)
@@ -139,7 +150,8 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt"
         policy = policy_agent(params, policy_cfg, stats, lang_table[task_id], libero_frame)
         row = jax.tree.map(lambda x: x[task_id], plans)
         expert = relabel_agent(expert_cfg, row) if labels == "rebuilt" else expert_agent(expert_cfg, row)
-        traj = rollout(env, mixture_agent(policy, expert, beta, noise), state, horizon, key=key,
+        traj = rollout(env, mixture_agent(policy, expert, beta, noise, per_episode=mixing == "episode"), state,
+                       horizon, key=key,
                        stop_on_success=True, sanitize=unit_clip, record=_record, on_step=on_step)
         valid = (jnp.arange(horizon) < traj.length) & traj.healthy
         return {**traj.steps, "valid": valid, "success": traj.success, "length": traj.length,

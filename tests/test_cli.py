@@ -129,7 +129,8 @@ def test_defaults_as_before_the_split():
         "expert": {**libero, "perturb": "none", "perturb_seed": 0, "render": False},
         "train": libero,
         "dagger": {**libero, "run_dir": "runs/dagger", "rounds": 8, "worlds": 16, "round_steps": 300,
-                   "buffer_rounds": 8, "beta0": 1.0, "beta_decay": 0.5, "labels": "rebuilt", "seed": 0},
+                   "buffer_rounds": 8, "beta0": 1.0, "beta_decay": 0.5, "labels": "rebuilt", "mixing": "step",
+                   "seed": 0},
         "eval": {**libero, "perturb": "none", "perturb_seed": 0},
         "demo": {**libero, "run_dir": "runs/demo"},
         "ablation": {**libero, "run_dir": "runs/ablation", "seeds": "0,1,2", "conditions": "none,color,light",
@@ -281,6 +282,7 @@ def test_light_names_match_the_registries():
     assert known.ENCODERS == tuple(language.ENCODERS)
     assert known.CHUNK_EXECS == tuple(policy_lib.CHUNK_EXEC)
     assert known.DAGGER_LABELS == tuple(dagger.LABELS)
+    assert known.DAGGER_MIXING == dagger.MIXING
     assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
     assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))
     assert set(known.POLICY_SIZES) == {p.policy for p in PRESETS.values()}

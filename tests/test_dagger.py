@@ -100,6 +100,12 @@ def test_mixture_executes_the_expert_with_probability_beta_and_always_labels_wit
         np.testing.assert_array_equal(np.asarray(steps["label"]), 1.0)
         np.testing.assert_array_equal(np.asarray(steps["a"]), np.where(drove, 1.0, -0.5))
         assert abs(drove.mean() - beta) < 0.08
+    # per episode: one coin for the whole episode, so the expert drives all of it or none
+    agent = dagger_lib.mixture_agent(policy, expert, jnp.float32(0.5), jnp.float32(0.0), per_episode=True)
+    run = jax.jit(jax.vmap(lambda k: rollout(_Line(), agent, s0, 50, key=k, record=record).steps["drove"]))
+    drove = np.asarray(run(jax.random.split(jax.random.PRNGKey(0), 64)))  # [episodes, steps]
+    assert np.all(drove.all(1) | ~drove.any(1))
+    assert abs(drove[:, 0].mean() - 0.5) < 0.2
 
 
 # ------------------------------------------------------------------------------------------------

@@ -57,3 +57,5 @@ SO101_TASK_SETS = ("all", "table2", "downstream")
 CHUNK_EXECS = ("receding", "ensemble")
 # arvla_jax.dagger.LABELS: where the labelling expert's memory comes from.
 DAGGER_LABELS = ("rebuilt", "carried")
+# arvla_jax.dagger.MIXING: how often beta's coin is drawn.
+DAGGER_MIXING = ("step", "episode")

@@ -86,6 +86,8 @@ def add_dagger(sub) -> None:
     sp.add_argument("--labels", default="rebuilt", type=checks.one_of(known.DAGGER_LABELS, "label source"),
                     help="the labelling expert's memory: rebuilt from each state (default) or carried along the "
                          "episode")
+    sp.add_argument("--mixing", default="step", type=checks.one_of(known.DAGGER_MIXING, "mixing"),
+                    help="draw who drives (the expert with probability beta) per step (default) or per episode")
     flags.batch_size(sp)
     flags.chunks(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")

@@ -26,7 +26,8 @@ def cmd_dagger(args) -> dict:
     tasks = [args.task] if args.suite is None else [t.name for s in names(args.suite) for t in suite_tasks(s)]
     cfg = DaggerConfig(rounds=args.rounds, worlds=args.worlds, train_steps=args.round_steps,
                        buffer_rounds=args.buffer_rounds, beta0=args.beta0, beta_decay=args.beta_decay,
-                       motion_noise=expert_noise(args.expert_noise), horizon=args.horizon, labels=args.labels)
+                       motion_noise=expert_noise(args.expert_noise), horizon=args.horizon, labels=args.labels,
+                       mixing=args.mixing)
     preset = get_preset(args.preset)
     policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))
     summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=preset, cfg=cfg,

@@ -66,13 +66,14 @@ class _Scene:
     """One scene's env and compiled round rollout."""
 
     def __init__(self, tasks, task_idx, worlds, *, backend, image_size, policy_cfg, horizon, labels: str,
-                 progress: bool):
+                 mixing: str, progress: bool):
         self.task_idx, self.worlds = np.asarray(task_idx), worlds
         self.env = LiberoEnv(EnvConfig(tasks=tuple(tasks[i].name for i in task_idx), backend=backend,
                                        image_size=image_size, render=True))
         bar = StepBar.terminal(f"rollout ({tasks[task_idx[0]].scene}, {len(worlds)} worlds)", horizon) \
             if progress else None
-        self.run = compile_rollout(make_round_rollout(self.env, policy_cfg, horizon, labels=labels, on_step=bar))
+        self.run = compile_rollout(make_round_rollout(self.env, policy_cfg, horizon, labels=labels, mixing=mixing,
+                                                      on_step=bar))
 
     def rollout(self, params, stats, lang_table, world_task, init_idx, beta, noise, keys) -> dict:
         local = np.searchsorted(self.task_idx, world_task[self.worlds]).astype(np.int32)
@@ -194,7 +195,8 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
                                     log_every=min(base.log_every, cfg.train_steps), ckpt_every=cfg.train_steps)
     horizon = cfg.horizon or max(t.max_steps for t in tasks)
     scenes = [_Scene(tasks, idx, worlds, backend=backend, image_size=image_size, policy_cfg=policy_cfg,
-                     horizon=horizon, labels=cfg.labels, progress=progress) for idx, worlds in _scene_worlds(tasks, cfg)]
+                     horizon=horizon, labels=cfg.labels, mixing=cfg.mixing, progress=progress)
+              for idx, worlds in _scene_worlds(tasks, cfg)]
     instructions = [t.instruction for t in tasks]
     key, init_key, rollout_key = jax.random.split(jax.random.PRNGKey(seed), 3)
     run = _Run(run_dir, cfg, tasks, scenes, horizon, int(scenes[0].env.init_qpos.shape[0]), rollout_key,
