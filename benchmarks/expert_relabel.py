@@ -15,12 +15,15 @@ and grasps carry over exactly. Disturbances, each on the same stored initial sta
                 dimensions and N(0, 0.5) on the gripper; SO-101: N(0, 0.05) rad on the arm, 0.3
                 on the jaw) -- states in every phase of the plan, grasps loosened or lost
 
+Worlds are drawn per program from --seed (one program per LIBERO scene, one per SO-101 task), so
+world b of every SO-101 task gets the same k and the same disturbance draws.
+
 Success: the task's goal holds after some step in [k, k + max_steps) (the task's budget counted
 from the switch). A world whose goal already holds at the switch is counted apart (`already`)
 and left out of the disturbed success rate. Per suite the ratio is disturbed / reset success.
 
-    python benchmarks/expert_relabel.py --suites libero_spatial,libero_object,libero_goal,libero_10,so101 \\
-        --episodes 10 --prefix-steps 10,60 --backend c --out benchmarks/results/expert_relabel_cpu.json
+    python benchmarks/expert_relabel.py --suites so101,libero_spatial,libero_object,libero_goal,libero_10 \\
+        --episodes 8 --prefix-steps 10,60 --backend c --out benchmarks/results/expert_relabel_cpu.json
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ DISTURBANCES = ("reset", "random", "noisy_expert")
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 TARGET_RATIO = 0.90
 TIPPED_RAD = 0.6   # an object this far off upright at the switch counts as knocked over
+AT_LIMIT_RAD = 0.05   # an arm joint this close to its range end at the switch: the arm is folded against a limit
 
 
 def mixed_agent(mode: jax.Array, agents: tuple[Agent, ...]) -> Agent:
@@ -95,11 +99,16 @@ def _tilt(xquat) -> jax.Array:
     return jnp.arccos(jnp.clip(jax.vmap(quat_to_mat)(xquat)[:, 2, 2], -1.0, 1.0))
 
 
-def _recorder(bodies: jax.Array):
+def _recorder(bodies: jax.Array, arm_qpos_adr, q_lo, q_hi):
+    """Per step: success, the memory the expert acted with, the plan objects' tilt and the arm's
+    smallest distance to a joint limit (rad)."""
+    adr, lo, hi = jnp.asarray(arm_qpos_adr), jnp.asarray(q_lo, jnp.float32), jnp.asarray(q_hi, jnp.float32)
+
     def record(state, action, aux, next_state):
-        est = aux["then_carry"]
+        est, phys = aux["then_carry"], state.pipeline_state
+        q = phys.qpos[adr]
         return {"success": next_state.info["success"], "expert_step": est.step, "expert_phase": est.phase,
-                "tilt": _tilt(state.pipeline_state.xquat[bodies])}
+                "tilt": _tilt(phys.xquat[bodies]), "limit_margin": jnp.min(jnp.minimum(q - lo, hi - q))}
     return record
 
 
@@ -118,8 +127,8 @@ def libero_scene_program(env: LiberoEnv, n_steps: int, on_step=None):
         noisy = with_motion_noise(libero_expert_agent(cfg, row), 1.0, noise)
         disturb = mixed_agent(mode, (libero_random_agent(), libero_random_agent(), noisy))
         agent = libero_resume.switched_agent(disturb, libero_resume.resumed_expert_agent(cfg, row), prefix)
-        traj = rollout(env, agent, state, n_steps, key=key, sanitize=unit_clip, record=_recorder(row.obj),
-                       on_step=on_step)
+        record = _recorder(row.obj, env.arm.arm_qpos_adr, env.arm.q_min, env.arm.q_max)
+        traj = rollout(env, agent, state, n_steps, key=key, sanitize=unit_clip, record=record, on_step=on_step)
         return _world_result(traj)
 
     return jax.jit(jax.vmap(world))
@@ -140,8 +149,9 @@ def so101_task_program(env: So101Env, n_steps: int, on_step=None):
         disturb = mixed_agent(mode, (random, random, noisy))
         agent = libero_resume.switched_agent(disturb, so101_resume.resumed_expert_agent(cfg, plan, env.scene),
                                              prefix)
-        return _world_result(rollout(env, agent, state, n_steps, key=key, record=_recorder(bodies),
-                                     on_step=on_step))
+        record = _recorder(bodies, env.scene.robot_qpos_adr[:5], so101_robot.JOINT_RANGES_RAD[:5, 0],
+                           so101_robot.JOINT_RANGES_RAD[:5, 1])
+        return _world_result(rollout(env, agent, state, n_steps, key=key, record=record, on_step=on_step))
 
     return jax.jit(jax.vmap(world))
 
@@ -172,6 +182,7 @@ def _score(out: dict, worlds: dict, max_steps: int, task_names) -> list[dict]:
                          rebuilt_step=int(np.asarray(out["expert_step"])[b, k]),
                          rebuilt_phase=int(np.asarray(out["expert_phase"])[b, k]),
                          tipped=bool(np.asarray(out["tilt"])[b, k].max() > TIPPED_RAD),
+                         at_limit=bool(np.asarray(out["limit_margin"])[b, k] < AT_LIMIT_RAD),
                          healthy=bool(np.asarray(out["healthy"])[b])))
     return rows
 
@@ -248,11 +259,13 @@ def summarize(suite: str, rows: list[dict]) -> dict:
                already_done={d: sum(r["already"] for r in by[d]) for d in DISTURBANCES[1:]},
                reset_rebuild_is_init=all(r["rebuilt_step"] == 0 and r["rebuilt_phase"] == 0 for r in by["reset"]),
                failures=len(failures), failures_tipped=sum(r["tipped"] for r in failures),
+               failures_at_joint_limit=sum(r["at_limit"] for r in failures),
                failures_unhealthy=sum(not r["healthy"] for r in failures),
                reset_failures=[f"{r['task']}#{r['init_index']}" for r in by["reset"] if not r["success"]],
                disturbed_failures=[f"{r['task']}#{r['init_index']}:{r['disturbance']}:k={r['prefix']}"
                                    f":row{r['rebuilt_step']}/phase{r['rebuilt_phase']}"
-                                   + (":tipped" if r["tipped"] else "") for r in failures])
+                                   + (":tipped" if r["tipped"] else "") + (":at_limit" if r["at_limit"] else "")
+                                   for r in failures])
     for d in DISTURBANCES[1:]:
         out[f"{d}_success"] = rate(counted[d])
         out[f"{d}_episodes"] = len(counted[d])
@@ -299,29 +312,33 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _print_suite(s: dict) -> None:
+    print(f"{s['suite']:15s} reset {s['reset_success']:.3f}  disturbed {s['disturbed_success']:.3f} "
+          f"(random {s['random_success']:.3f}, noisy expert {s['noisy_expert_success']:.3f})  "
+          f"ratio {s['ratio']:.3f}  failures {s['failures']} (tipped {s['failures_tipped']}, "
+          f"at a joint limit {s['failures_at_joint_limit']})", flush=True)
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     n_tasks = sum(len(suite_tasks(s)) for s in args.suites if s in SUITES) + ("so101" in args.suites) * len(PLANS)
-    summaries, worlds, wall = [], [], 0.0
+    result = dict(benchmark="expert_relabel", machine=platform.node(),
+                  processor=platform.processor() or platform.machine(), cpu_count=os.cpu_count(),
+                  device=str(jax.devices()[0]), backend=args.backend, episodes=args.episodes,
+                  prefix_steps=list(args.prefix_steps), seed=args.seed, target_ratio=TARGET_RATIO, wall_s=0.0,
+                  suites=[], tasks=[])
     with tqdm(total=n_tasks, desc="tasks", unit="task", file=sys.stderr) as bar:
         for suite in args.suites:
             if suite == "so101":
                 rows, secs = measure_so101(args.episodes, args.prefix_steps, args.backend, args.seed, bar)
             else:
                 rows, secs = measure_libero(suite, args.episodes, args.prefix_steps, args.backend, args.seed, bar)
-            summaries.append({**summarize(suite, rows), "wall_s": round(secs, 1)})
-            worlds += [{"suite": suite, **t} for t in per_task(rows)]
-            wall += secs
-            s = summaries[-1]
-            print(f"{suite:15s} reset {s['reset_success']:.3f}  disturbed {s['disturbed_success']:.3f} "
-                  f"(random {s['random_success']:.3f}, noisy expert {s['noisy_expert_success']:.3f})  "
-                  f"ratio {s['ratio']:.3f}  failures {s['failures']} (tipped {s['failures_tipped']})", flush=True)
-    result = dict(benchmark="expert_relabel", machine=platform.node(),
-                  processor=platform.processor() or platform.machine(), cpu_count=os.cpu_count(), device=str(jax.devices()[0]), backend=args.backend,
-                  episodes=args.episodes, prefix_steps=list(args.prefix_steps), seed=args.seed,
-                  target_ratio=TARGET_RATIO, wall_s=round(wall, 1), suites=summaries, tasks=worlds)
-    if args.out:
-        write_json(args.out, result)
+            result["suites"].append({**summarize(suite, rows), "wall_s": round(secs, 1)})
+            result["tasks"] += [{"suite": suite, **t} for t in per_task(rows)]
+            result["wall_s"] = round(result["wall_s"] + secs, 1)
+            _print_suite(result["suites"][-1])
+            if args.out:   # after every suite: a long run keeps what it measured
+                write_json(args.out, result)
     return result
 
 
