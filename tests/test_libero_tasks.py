@@ -8,6 +8,7 @@ No MJX here, and only eager jnp (no rollouts): the experts are tested in tests/t
 from __future__ import annotations
 
 import math
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -255,14 +256,15 @@ CONJUNCTS = {
 
 
 def _near_thresholds(phys: PhysState, key) -> PhysState:
-    """Move body A close to B / the site so that the spatial tests fall on both sides often."""
+    """Move body A close to B, the site or the parent so that the spatial tests fall on both sides often."""
     k1, k2, k3 = jax.random.split(key, 3)
-    mode = jax.random.randint(k1, (), 0, 3)
-    near_b = phys.xpos[B] + jnp.array([0.0, 0.0, 0.01]) + 0.025 * jax.random.normal(k2, (3,))
+    mode = jax.random.randint(k1, (), 0, 4)
+    other = jnp.where(mode == 3, PARENT, B)                        # mode 3: A near a parent with parts
+    near_b = phys.xpos[other] + jnp.array([0.0, 0.0, 0.01]) + 0.025 * jax.random.normal(k2, (3,))
     site = phys.site_xpos[SITE]
     near_site = site + phys.site_xmat[SITE].T @ (jnp.asarray(HALF) * jax.random.uniform(k3, (3,), minval=-1.3,
                                                                                        maxval=1.3))
-    a = jnp.where(mode == 0, near_b, jnp.where(mode == 1, near_site, phys.xpos[A]))
+    a = jnp.where(mode == 1, near_site, jnp.where(mode == 2, phys.xpos[A], near_b))
     up = jnp.where(mode == 2, a.at[2].set(1.0 + 0.02 * jax.random.normal(k2)), a)
     return phys.replace(xpos=phys.xpos.at[A].set(up))
 
@@ -271,7 +273,7 @@ def _near_thresholds(phys: PhysState, key) -> PhysState:
 def test_goal_table_matches_goal_holds_per_predicate(name):
     goal = (CONJUNCTS[name],)
     table = G.build(_Model(), goal)
-    keys = jax.random.split(jax.random.PRNGKey(hash(name) % 1000), 64)
+    keys = jax.random.split(jax.random.PRNGKey(zlib.crc32(name.encode()) % 1000), 64)
     phys = jax.vmap(lambda k: _near_thresholds(_blank(k), jax.random.fold_in(k, 7)))(keys)
     expected = jax.vmap(lambda s: P.goal_holds(s, goal))(phys)
     got = jax.vmap(lambda s: G.holds(s, table))(phys)
