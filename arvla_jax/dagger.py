@@ -53,6 +53,7 @@ class DaggerConfig:
     horizon: int | None = None  # control steps per rollout (None: the tasks' longest max_steps)
     labels: str = "rebuilt"  # the expert's memory: "rebuilt" from each state | "carried" along the episode
     mixing: str = "step"  # who drives, drawn with probability beta: per "step" or per "episode"
+    init_steps: int = 0  # behaviour-cloning steps on the given demonstrations before round 0 (0: none)
 
     def beta(self, round_index: int) -> float:
         return float(self.beta0 * self.beta_decay ** round_index)
@@ -72,6 +73,8 @@ class DaggerConfig:
             raise ArvlaError(f"DaggerConfig.mixing={self.mixing!r}; valid: {', '.join(MIXING)}")
         if self.labels not in LABELS:
             raise ArvlaError(f"DaggerConfig.labels={self.labels!r}; valid: {', '.join(LABELS)}")
+        if not isinstance(self.init_steps, int) or self.init_steps < 0:
+            raise ArvlaError(f"DaggerConfig.init_steps={self.init_steps!r}: must be an integer >= 0")
         if self.horizon is not None and self.horizon < 1:
             raise ArvlaError(f"DaggerConfig.horizon={self.horizon!r}: must be >= 1 (or None)")
 
@@ -165,14 +168,30 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt"
 
 
 def empty_buffer(capacity_rounds: int, round_frames: int, image_shape: tuple[int, ...], n_frames: int,
-                 proprio_dim: int = 8, action_dim: int = 7) -> WindowedDataset:
-    """An all-invalid buffer of `capacity_rounds` blocks of `round_frames` frames each (on the device)."""
+                 proprio_dim: int = 8, action_dim: int = 7, prefix: WindowedDataset | None = None) -> WindowedDataset:
+    """An all-invalid buffer of `capacity_rounds` blocks of `round_frames` frames each (on the
+    device). With `prefix` (a WindowedDataset, e.g. expert demonstrations, actions normalised),
+    its frames come first, every one valid and never evicted; the blocks follow it (pass
+    `prefix_frames(prefix)` as `append_round`'s `offset`)."""
     cap = capacity_rounds * round_frames
-    return jax.device_put(WindowedDataset(
+    blocks = WindowedDataset(
         images=jnp.zeros((cap, *image_shape), jnp.uint8), proprio=jnp.zeros((cap, proprio_dim), jnp.float32),
         actions=jnp.zeros((cap, action_dim), jnp.float32), window_idx=jnp.zeros((cap, n_frames), jnp.int32),
         task_id=jnp.zeros((cap,), jnp.int32), valid=jnp.zeros((cap,), bool),
-        episode_last=jnp.zeros((cap,), jnp.int32)))
+        episode_last=jnp.zeros((cap,), jnp.int32))
+    if prefix is not None:
+        n = prefix_frames(prefix)
+        if prefix.images.shape[1:] != tuple(image_shape) or prefix.window_idx.shape[1] != n_frames:
+            raise ArvlaError(f"the demonstrations' frames {prefix.images.shape[1:]} with {prefix.window_idx.shape[1]}-frame "
+                             f"windows do not fit a buffer of {tuple(image_shape)} frames with {n_frames}-frame windows")
+        head = prefix._replace(valid=jnp.ones((n,), bool), actions=jnp.asarray(prefix.actions, jnp.float32))
+        blocks = WindowedDataset(*(jnp.concatenate([jnp.asarray(a).astype(b.dtype), b]) for a, b in zip(head, blocks)))
+    return jax.device_put(blocks)
+
+
+def prefix_frames(prefix: WindowedDataset | None) -> int:
+    """How many frames `empty_buffer`'s `prefix` puts before the round blocks (0 without one)."""
+    return 0 if prefix is None else int(prefix.images.shape[0])
 
 
 class RoundFrames(NamedTuple):
@@ -194,14 +213,15 @@ def round_frames(out: dict, task_ids: jax.Array, stats) -> RoundFrames:
                        jnp.repeat(jnp.asarray(task_ids, jnp.int32), t), flat(out["valid"]))
 
 
-def append_round(buffer: WindowedDataset, block: jax.Array, frames: RoundFrames, episode_steps: int
-                 ) -> WindowedDataset:
+def append_round(buffer: WindowedDataset, block: jax.Array, frames: RoundFrames, episode_steps: int,
+                 offset: int = 0) -> WindowedDataset:
     """`buffer` with block `block` (an int32 [] index < capacity_rounds) replaced by `frames`, whose
-    episodes are `episode_steps` frames each; jit it (block may be traced)."""
+    episodes are `episode_steps` frames each; the blocks start at frame `offset` (`prefix_frames`).
+    Jit it (block may be traced; `episode_steps` and `offset` static)."""
     size = frames.valid.shape[0]
     if size % episode_steps:
         raise ArvlaError(f"a round of {size} frames is not whole episodes of {episode_steps} steps")
-    base = jnp.asarray(block, jnp.int32) * size
+    base = offset + jnp.asarray(block, jnp.int32) * size
     k = buffer.window_idx.shape[1]
     f = jnp.arange(size, dtype=jnp.int32)
     t = f % episode_steps  # step within the episode

@@ -14,12 +14,13 @@ import pytest
 from brax.envs.base import State
 
 from arvla_jax import dagger as dagger_lib
-from arvla_jax.data import sample_batch
+from arvla_jax.data import WindowedDataset, demo_set_digest, sample_batch
+from arvla_jax.demos import Episode
 from arvla_jax.experiments import dagger as dagger_run
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ARVLATConfig
 from arvla_jax.presets import get_preset
-from arvla_jax.runs import load_run
+from arvla_jax.runs import DemoSet, load_run
 from envs.errors import ArvlaError
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.expert_resume import expert_label
@@ -66,6 +67,46 @@ def test_buffer_holds_the_last_rounds_in_fifo_blocks_with_episode_windows():
     np.testing.assert_array_equal(win[13], [12, 12, 13])
     np.testing.assert_array_equal(win[15], [13, 14, 15])
     np.testing.assert_array_equal(win[2], [0, 1, 2])
+
+
+def _prefix(n: int, k: int) -> WindowedDataset:
+    """n frames coded -1 - f, one episode of n frames with its K-frame windows, as demonstrations."""
+    code = -1.0 - np.arange(n)
+    t = np.arange(n)[:, None] + np.arange(-k + 1, 1)[None, :]
+    return WindowedDataset(images=np.full((n, 2, 2, 2, 3), 7, np.uint8), proprio=np.repeat(code[:, None], 8, 1),
+                           actions=np.repeat(code[:, None], 7, 1), window_idx=np.maximum(t, 0).astype(np.int32),
+                           task_id=np.zeros(n, np.int32), episode_last=np.full(n, n - 1, np.int32))
+
+
+def test_demonstrations_come_first_always_valid_and_are_never_evicted():
+    worlds, steps, k, cap, n = 2, 4, 3, 2, 5
+    prefix = _prefix(n, k)
+    buf = dagger_lib.empty_buffer(cap, worlds * steps, (2, 2, 2, 3), k, prefix=prefix)
+    assert dagger_lib.prefix_frames(prefix) == n and buf.valid.shape == (n + cap * worlds * steps,)
+    append = jax.jit(dagger_lib.append_round, static_argnums=(3, 4))
+    for r in range(3):  # round 2 overwrites round 0's block, never the demonstrations
+        buf = append(buf, jnp.int32(r % cap), _frames(r, worlds, steps), steps, n)
+    actions = np.asarray(buf.actions[:, 0])
+    np.testing.assert_array_equal(actions[:n], -1.0 - np.arange(n))
+    np.testing.assert_array_equal(actions[n:n + 8], 2000 + np.arange(8))  # block 0: round 2
+    np.testing.assert_array_equal(actions[n + 8:], 1000 + np.arange(8))  # block 1: round 1
+    valid = np.asarray(buf.valid)
+    assert valid[:n].all()
+    np.testing.assert_array_equal(valid[n:n + 8], np.asarray(_frames(2, worlds, steps).valid))
+    win, last = np.asarray(buf.window_idx), np.asarray(buf.episode_last)
+    np.testing.assert_array_equal(win[:n], prefix.window_idx)
+    np.testing.assert_array_equal(last[:n], n - 1)
+    np.testing.assert_array_equal(win[n + 12], [n + 12] * 3)  # block 1's world 1: windows start at its episode
+    np.testing.assert_array_equal(win[n + 13], [n + 12, n + 12, n + 13])
+    # a chunk drawn at a demonstration's frame stops at the demonstration's end, never in a block
+    batch = sample_batch(buf, jax.random.PRNGKey(1), 256, horizon=4)
+    in_prefix = np.asarray(batch["frame"]) < n
+    assert in_prefix.any() and (np.asarray(batch["actions"])[in_prefix, :, 0] < 0).all()
+
+
+def test_a_prefix_of_other_frames_is_refused():
+    with pytest.raises(ArvlaError, match="do not fit"):
+        dagger_lib.empty_buffer(2, 8, (2, 4, 4, 3), 3, prefix=_prefix(5, 3))
 
 
 def test_batches_draw_only_valid_windows():
@@ -230,7 +271,44 @@ def test_a_resume_with_other_round_settings_is_refused(resumed):
                               batch_size=4, policy_cfg=CFG, progress=False)
 
 
+def _demos(n_episodes: int, steps: int) -> DemoSet:
+    rng = np.random.default_rng(0)
+    eps = [Episode(actions=rng.uniform(-1, 1, (steps, 7)).astype(np.float32),
+                   agentview_rgb=rng.integers(0, 255, (steps, IMAGE, IMAGE, 3), dtype=np.uint8),
+                   eye_in_hand_rgb=rng.integers(0, 255, (steps, IMAGE, IMAGE, 3), dtype=np.uint8),
+                   ee_pos=rng.normal(size=(steps, 3)).astype(np.float32),
+                   ee_ori=np.tile(np.array([0, 0, 0, 1], np.float32), (steps, 1)),
+                   gripper_states=np.zeros((steps, 2), np.float32), joint_states=np.zeros((steps, 7), np.float32),
+                   rewards=np.zeros(steps, np.float32), dones=np.zeros(steps, np.uint8), success=True)
+           for _ in range(n_episodes)]
+    return DemoSet(eps, ["pick up the black bowl"], [0] * n_episodes, [TASK])
+
+
+def test_dagger_from_demonstrations_pretrains_on_them_and_keeps_them(tmp_path, resumed):
+    """init_steps of BC on the demonstrations, then a round whose buffer holds them and the round's
+    frames; the run records which demonstrations it started from, and a resume with others is refused."""
+    cfg = dataclasses.replace(resumed[5], rounds=1, init_steps=2)
+    demos = _demos(2, 6)
+    kw = dict(backend="c", preset=get_preset("tiny"), encoder=get_encoder("hash"), batch_size=4, policy_cfg=CFG,
+              progress=False)
+    summary = dagger_run.run_dagger(str(tmp_path), [TASK], cfg=cfg, demos=demos, **kw)
+    row = summary["rounds"][0]
+    assert summary["steps"] == cfg.init_steps + cfg.train_steps
+    assert row["buffer_frames"] == 12 + row["frames_appended"]
+    steps = [json.loads(x)["step"] for x in open(tmp_path / "train_log.jsonl")]
+    assert steps[0] <= cfg.init_steps and steps[-1] == summary["steps"]
+    run = load_run(str(tmp_path))
+    assert run.extras["dagger"]["demo_set"] == json.loads(json.dumps(demo_set_digest(demos.episodes, [0, 0])))
+    with pytest.raises(ArvlaError, match="demo_set"):
+        dagger_run.run_dagger(str(tmp_path), [TASK], cfg=cfg, demos=_demos(3, 6), **kw)
+    with pytest.raises(ArvlaError, match="libero_spatial/1"):
+        dagger_run.run_dagger(str(tmp_path / "other"), [TASK], cfg=cfg, demos=demos._replace(
+            task_names=["libero_spatial/1"]), **kw)
+
+
 def test_bad_round_settings_name_the_field():
+    with pytest.raises(ArvlaError, match="init_steps"):
+        dagger_lib.DaggerConfig(init_steps=-1).check()
     with pytest.raises(ArvlaError, match="beta_decay"):
         dagger_lib.DaggerConfig(beta_decay=1.5).check()
     with pytest.raises(ArvlaError, match="worlds"):

@@ -88,6 +88,11 @@ def add_dagger(sub) -> None:
                          "episode")
     sp.add_argument("--mixing", default="step", type=checks.one_of(known.DAGGER_MIXING, "mixing"),
                     help="draw who drives (the expert with probability beta) per step (default) or per episode")
+    sp.add_argument("--demos", default=None,
+                    help="expert demonstrations (HDF5 path, a directory of them or a comma list, as `arvla train` "
+                         "takes): DAgger's first dataset, kept in the buffer for every round")
+    sp.add_argument("--init-steps", type=flags.NON_NEGATIVE, default=0,
+                    help="behaviour-cloning steps on --demos before round 0 (default 0)")
     flags.batch_size(sp)
     flags.chunks(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")

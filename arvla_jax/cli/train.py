@@ -9,7 +9,9 @@ from arvla_jax.dagger import DaggerConfig
 from arvla_jax.experiments.dagger import run_dagger
 from arvla_jax.experiments.pipeline import train_on_demos
 from arvla_jax.language import get_encoder
+from arvla_jax.policy import ACTION_DIM
 from arvla_jax.presets import get_preset, policy_config
+from arvla_jax.runs import load_demos
 from envs.libero.suites import suite_tasks
 
 
@@ -27,12 +29,13 @@ def cmd_dagger(args) -> dict:
     cfg = DaggerConfig(rounds=args.rounds, worlds=args.worlds, train_steps=args.round_steps,
                        buffer_rounds=args.buffer_rounds, beta0=args.beta0, beta_decay=args.beta_decay,
                        motion_noise=expert_noise(args.expert_noise), horizon=args.horizon, labels=args.labels,
-                       mixing=args.mixing)
+                       mixing=args.mixing, init_steps=args.init_steps)
+    demos = None if args.demos is None else load_demos(args.demos, args.task, action_dim=ACTION_DIM)
     preset = get_preset(args.preset)
     policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))
     summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=preset, cfg=cfg,
                          encoder=get_encoder(args.encoder), batch_size=args.batch_size, policy_cfg=policy_cfg,
-                         seed=args.seed)
+                         seed=args.seed, demos=demos)
     print(f"DAgger: {len(summary['rounds'])} round(s) run, policy at step {summary['steps']} -> "
           f"{summary['checkpoint_dir']} (evaluate it with `arvla eval --run-dir {args.run_dir}`)")
     return summary

@@ -11,6 +11,11 @@ one training loop, checkpointed at the round's end. What a run directory holds:
   dagger/round_NNN.npz    each round's labelled frames, written before its training starts
   dagger/state.json       the action statistics (fitted on round 0's labels) and the rounds appended
 
+With demonstrations (`run_dagger`'s `demos`, e.g. `arvla collect` output), they are DAgger's
+first dataset: pinned at the front of the buffer (never evicted), their actions fitting the
+action statistics, and `DaggerConfig.init_steps` steps of behaviour cloning on them run before
+round 0, so the first policy-driven round starts from the BC policy.
+
 A killed run resumes from its last finished round: the buffer is rebuilt from the last
 `buffer_rounds` round files (so nothing is collected twice), the policy from the checkpoint; a
 round whose frames were written but whose training did not finish trains again on them. `arvla
@@ -31,11 +36,12 @@ import numpy as np
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax.dagger import (IDENTITY_STATS, DaggerConfig, RoundFrames, append_round, empty_buffer,
-                              make_round_rollout, round_frames)
+                              make_round_rollout, prefix_frames, round_frames)
+from arvla_jax.data import demo_set_digest
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.presets import Preset, policy_config
 from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, action_passthrough, make_optimizer,
-                             make_train_step, restore, run_config, train_loop)
+                             make_train_step, prepare_dataset, restore, run_config, train_loop)
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write, write_json
 from envs.libero.env import EnvConfig, LiberoEnv
@@ -153,6 +159,7 @@ class _Run:
     n_init: int
     key: jax.Array
     lang_table: jax.Array
+    pre_steps: int = 0  # behaviour-cloning steps on the demonstrations before round 0
 
 
 def _collect_round(run: _Run, r: int, params, stats) -> tuple[list[dict], float]:
@@ -180,17 +187,37 @@ def _fit_stats(outs: list[dict], policy_cfg) -> norm_lib.ActionStats:
     return norm_lib.fit_action_stats(labels, passthrough=action_passthrough(policy_cfg))
 
 
+def _demo_prefix(demos, tasks, policy_cfg):
+    """(the demonstrations as a WindowedDataset with normalised actions, their ActionStats, their
+    digest), or (None, None, None) without demonstrations."""
+    if demos is None:
+        return None, None, None
+    names = [t.name for t in tasks]
+    unknown = sorted(set(demos.task_names) - set(names))
+    if unknown:
+        raise ArvlaError(f"the demonstrations hold task(s) {', '.join(unknown)}, which this DAgger run does not "
+                         f"train on; its tasks: {', '.join(names)}")
+    task_ids = [names.index(demos.task_names[i]) for i in demos.task_ids]
+    ds, stats = prepare_dataset(demos.episodes, policy_cfg, task_ids=task_ids)
+    return ds, stats, demo_set_digest(demos.episodes, task_ids)
+
+
 def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: DaggerConfig, encoder,
                batch_size: int | None = None, image_size: int | None = None, policy_cfg=None, seed: int = 0,
-               progress: bool = True) -> dict:
+               progress: bool = True, demos=None) -> dict:
     """DAgger on `task_names` (LIBERO tasks, any scenes) into `run_dir` (the module docstring);
-    `image_size`, `batch_size` and `policy_cfg` (an ARVLATConfig) override the preset's."""
+    `image_size`, `batch_size` and `policy_cfg` (an ARVLATConfig) override the preset's; `demos`
+    (a `runs.DemoSet` of these tasks) seeds the dataset and `cfg.init_steps` pre-trains on it."""
     cfg.check()
+    if cfg.init_steps and demos is None:
+        raise ArvlaError(f"init_steps={cfg.init_steps} behaviour-cloning steps need demonstrations (--demos)")
     tasks = tuple(get_task(n) for n in task_names)
     image_size = policy_cfg.image_size if policy_cfg is not None else image_size or preset.image_size
     policy_cfg = policy_cfg or policy_config(preset.policy, image_size)
+    prefix, demo_stats, digest = _demo_prefix(demos, tasks, policy_cfg)
+    pre = cfg.init_steps
     base = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
-    train_cfg = dataclasses.replace(base, steps=cfg.rounds * cfg.train_steps, seed=seed,
+    train_cfg = dataclasses.replace(base, steps=pre + cfg.rounds * cfg.train_steps, seed=seed,
                                     batch_size=batch_size or base.batch_size,
                                     log_every=min(base.log_every, cfg.train_steps), ckpt_every=cfg.train_steps)
     horizon = cfg.horizon or max(t.max_steps for t in tasks)
@@ -200,35 +227,41 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     instructions = [t.instruction for t in tasks]
     key, init_key, rollout_key = jax.random.split(jax.random.PRNGKey(seed), 3)
     run = _Run(run_dir, cfg, tasks, scenes, horizon, int(scenes[0].env.init_qpos.shape[0]), rollout_key,
-               jnp.asarray(encoder.encode(instructions), jnp.float32))
+               jnp.asarray(encoder.encode(instructions), jnp.float32), pre)
     optimizer = make_optimizer(train_cfg)
     params = policy_lib.init(init_key, policy_cfg)
     appended, stats = _read_state(run_dir)
+    stats = demo_stats if stats is None else stats
     # what a resume must keep (more rounds may be asked for, as `arvla train` may train longer)
     settings = {**{k: v for k, v in dataclasses.asdict(cfg).items() if k != "rounds"}, "seed": seed,
-                "horizon": horizon, "backend": backend}
+                "horizon": horizon, "backend": backend, "demo_set": digest}
     config = run_config(policy_cfg, [t.name for t in tasks], encoder.name)
 
     def ckpt_spec(stats):
         extras = {"action_stats": norm_lib.to_dict(stats), "instructions": instructions, "dagger": settings}
-        return CheckpointSpec(os.path.join(run_dir, "checkpoints"), config, extras, every=cfg.train_steps,
+        # saved at the end of each round's (and the pre-training's) steps only, where a resume starts
+        return CheckpointSpec(os.path.join(run_dir, "checkpoints"), config, extras, every=None,
                               resume_checks=("dagger", "action_stats"),
                               resume_message="resuming DAgger from step {step} in {directory}")
 
     state = restore(ckpt_spec(stats if stats is not None else IDENTITY_STATS), params, optimizer.init(params))
-    start = state.step // cfg.train_steps
-    if state.step % cfg.train_steps or appended not in (start, start + 1):
+    start = max(state.step - pre, 0) // cfg.train_steps
+    if (state.step > pre and (state.step - pre) % cfg.train_steps) or appended not in (start, start + 1):
         raise ArvlaError(f"{run_dir}: the checkpoint (step {state.step}) and the DAgger rounds written "
                          f"({appended}) do not belong together; delete dagger/ and checkpoints/ to start over")
     write_json(os.path.join(run_dir, "run_config.json"),
                {**config, "train": dataclasses.asdict(train_cfg), "dagger": {**settings, "rounds": cfg.rounds}})
     frame_shape = (2, image_size, image_size, 3)
-    buffer = empty_buffer(cfg.buffer_rounds, cfg.worlds * horizon, frame_shape, policy_cfg.n_frames)
-    append = jax.jit(append_round, static_argnums=3)
+    buffer = empty_buffer(cfg.buffer_rounds, cfg.worlds * horizon, frame_shape, policy_cfg.n_frames, prefix=prefix)
+    offset = prefix_frames(prefix)
+    append = jax.jit(append_round, static_argnums=(3, 4))
     for r in range(max(0, appended - cfg.buffer_rounds), appended):
-        buffer = append(buffer, jnp.int32(r % cfg.buffer_rounds), _load_round(run_dir, r), horizon)
+        buffer = append(buffer, jnp.int32(r % cfg.buffer_rounds), _load_round(run_dir, r), horizon, offset)
     step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
     compiled = step_fn.lower(state.params, state.opt_state, buffer, run.lang_table, key).compile()
+    if state.step < pre:  # behaviour cloning on the demonstrations (only they are valid yet)
+        state = _train_steps(run, compiled, state, buffer, key, ckpt_spec(stats), pre, "BC on the demonstrations",
+                             "DAgger pre-training").state
     rows = []
     for r in range(start, cfg.rounds):
         row = {"round": r, "beta": cfg.beta(r)}
@@ -238,7 +271,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
             frames = _frames_of(run, outs, stats)
             _save_round(run_dir, r, frames, stats, r + 1)
             appended = r + 1
-            buffer = append(buffer, jnp.int32(r % cfg.buffer_rounds), frames, horizon)
+            buffer = append(buffer, jnp.int32(r % cfg.buffer_rounds), frames, horizon, offset)
             row = _round_row(r, cfg.beta(r), outs, frames, buffer, wall)
         state, row = _train_round(run, r, compiled, state, buffer, key, ckpt_spec(stats), row)
         _append_log(os.path.join(run_dir, "dagger_log.jsonl"), row, keep_below=r)
@@ -248,12 +281,16 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
             "checkpoint_dir": os.path.join(run_dir, "checkpoints"), "action_stats": norm_lib.to_dict(stats)}
 
 
+def _train_steps(run: _Run, compiled, state, buffer, key, ckpt: CheckpointSpec, steps: int, bar: str, name: str):
+    log = LogSpec(min(50, run.cfg.train_steps), os.path.join(run.run_dir, "train_log.jsonl"), bar=bar, name=name)
+    return train_loop(compiled, state, (buffer, run.lang_table), steps=steps,
+                      key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt)
+
+
 def _train_round(run: _Run, r: int, compiled, state, buffer, key, ckpt: CheckpointSpec, row: dict):
     cfg = run.cfg
-    log = LogSpec(min(50, cfg.train_steps), os.path.join(run.run_dir, "train_log.jsonl"),
-                  bar=f"round {r + 1}/{cfg.rounds} train", name=f"DAgger round {r}")
-    out = train_loop(compiled, state, (buffer, run.lang_table), steps=(r + 1) * cfg.train_steps,
-                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt)
+    out = _train_steps(run, compiled, state, buffer, key, ckpt, run.pre_steps + (r + 1) * cfg.train_steps,
+                       f"round {r + 1}/{cfg.rounds} train", f"DAgger round {r}")
     return out.state, {**row, "loss": out.final.get("loss"), "train_wall_s": out.wall_s, "step": out.state.step}
 
 
