@@ -144,13 +144,14 @@ def so101():
         state = env.reset_to(init_index)
         agent = switched_agent(Agent(lambda s: jnp.zeros(6, jnp.float32), random_joints),
                                so101_resume.resumed_expert_agent(cfg, plan, info), prefix)
-        record = _record(lambda s: so101_resume.expert_state_from(cfg, plan, info, s.pipeline_state,
-                                                                  s.info["goal"]))
+        record = _record(lambda s: so101_resume.expert_state_from(
+            cfg, plan, info, so101_resume.resynced(info, s.pipeline_state), s.info["goal"]))
         return rollout(env, agent, state, n_steps, key=key, record=record).steps
 
     init = jnp.array([0, 0, 1, 2, 3])
     prefix = jnp.array([0] + [PREFIX] * 4)
     out = jax.jit(jax.vmap(world))(init, prefix, jax.random.split(jax.random.PRNGKey(1), init.shape[0]))
+    out["driven"], out["first"] = out["driven"]  # the resumed agent's carry: (memory, first step)
     return jax.tree.map(np.asarray, out)
 
 
@@ -169,3 +170,22 @@ def test_so101_expert_finishes_from_random_states(so101):
     assert np.all(np.isfinite(so101["action"][1:, PREFIX]))
     assert not so101["success"][1:, :PREFIX].any()
     assert so101["success"][:, PREFIX:].any(axis=1).sum() >= 4, so101["success"].any(axis=1)
+
+
+def test_so101_plans_from_the_measured_joints_where_the_command_ran_away(so101):
+    """`resynced`: an arm command more than RESYNC_RAD from its measured joint is replaced by the
+    measured position; commands within it, and the jaw's, stay; the resumed agent does it on its
+    first step only."""
+    env = So101Env(So101EnvConfig(task="sort_blocks", render=False))
+    info = env.scene
+    phys = env.reset_to(0).pipeline_state
+    act, adr = np.asarray(info.robot_actuators), np.asarray(info.robot_qpos_adr)
+    off = np.array([0.3, -0.1, -0.4, 0.0, 0.16, 0.5], np.float32)
+    ctrl = np.asarray(phys.ctrl).copy()
+    ctrl[act] = np.asarray(phys.qpos)[adr] + off
+    got = np.asarray(so101_resume.resynced(info, phys.replace(ctrl=jnp.asarray(ctrl))).ctrl)[act]
+    q = np.asarray(phys.qpos)[adr]
+    want = np.where(np.abs(off) > so101_resume.RESYNC_RAD, q, q + off)
+    want[5] = q[5] + off[5]  # the jaw is never resynced
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert so101["first"][1:, PREFIX].all() and not so101["first"][1:, PREFIX + 1].any()

@@ -13,6 +13,13 @@ episode's goal vector, which the env keeps in `state.info["goal"]`):
   right roll -> CLOSE; otherwise APPROACH (a dropped or knocked object is grasped again). Push:
   with the jaws below the hover height LIFTOFF (lift, then approach), otherwise APPROACH.
 
+The expert plans its next joint targets from the previous command (`phys.ctrl`). A policy that
+pressed the arm into the table or an object leaves commands the arm never reached (measured:
+0.6-0.7 rad apart after random joint walks), and planning from those turned shoulder_pan to its
+range end; so at a state it takes over, each arm joint whose command is more than `RESYNC_RAD`
+from the measured joint is planned from the measured one (`resynced`). Along the expert's own
+motion the servos follow within that, and at reset command and joints agree, so nothing changes.
+
 At a reset state the rebuild is `expert_init()`: from reset the resumed expert runs exactly as
 the expert does. `resumed_expert_agent` is the expert as an `envs.rollout.Agent` whose `init`
 rebuilds; `expert_label` is the action at one state.
@@ -36,6 +43,15 @@ __all__ = ["expert_label", "expert_state_from", "primitive_state", "resumed_expe
 PLACED_XY_M = 0.02      # default `placed`: origin within this of the release point, horizontally ...
 PLACED_Z_M = 0.01       # ... and vertically
 HAND_CLEAR_M = 0.06     # the TCP this far from a placed object (or up at the carry height): the primitive is left
+RESYNC_RAD = 0.15       # an arm joint's command this far from the measured joint: plan from the measured one
+
+
+def resynced(info: sc.So101SceneInfo, phys: PhysState) -> PhysState:
+    """`phys` with each arm joint's command (`ctrl`, the expert's planning start) that is more than
+    `RESYNC_RAD` from the measured joint position replaced by the measured one."""
+    act, adr = jnp.asarray(info.robot_actuators[:5]), jnp.asarray(info.robot_qpos_adr[:5])
+    cmd, q = phys.ctrl[act], phys.qpos[adr]
+    return phys.replace(ctrl=phys.ctrl.at[act].set(jnp.where(jnp.abs(cmd - q) > RESYNC_RAD, q, cmd)))
 
 
 def _jaws_touch(info: sc.So101SceneInfo, phys: PhysState, body: int) -> tuple[jax.Array, jax.Array]:
@@ -105,20 +121,27 @@ def expert_state_from(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo, p
 
 def expert_label(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo, phys: PhysState, goal: jax.Array,
                  est: ExpertState | None = None) -> jax.Array:
-    """The expert's joint targets [6] at `phys`, with memory `est` (rebuilt from `phys` when None)."""
+    """The expert's joint targets [6] at `phys`, with memory `est` (rebuilt from `phys` when None),
+    planned from the measured joints where the command has run away from them (`resynced`)."""
+    phys = resynced(info, phys)
     est = expert_state_from(cfg, plan, info, phys, goal) if est is None else est
     return expert_step(cfg, plan, info, phys, goal, est)[0]
 
 
 def resumed_expert_agent(cfg: ExpertConfig, plan: tuple, info: sc.So101SceneInfo) -> Agent:
     """`envs.rollout.Agent` of the expert (as `experts.expert_agent`) whose `init` rebuilds its
-    memory from the state (goal from `state.info["goal"]`): it may start at any state."""
+    memory from the state (goal from `state.info["goal"]`): it may start at any state. Its first
+    step plans from the measured joints where the command ran away from them (`resynced`)."""
 
     def init(state):
-        return expert_state_from(cfg, plan, info, state.pipeline_state, state.info["goal"])
+        phys = resynced(info, state.pipeline_state)
+        return expert_state_from(cfg, plan, info, phys, state.info["goal"]), jnp.bool_(True)
 
-    def act(est, state, key):
-        action, est = expert_step(cfg, plan, info, state.pipeline_state, state.info["goal"], est)
-        return action, est, {}
+    def act(carry, state, key):
+        est, first = carry
+        phys = state.pipeline_state
+        phys = jax.tree.map(lambda a, b: jnp.where(first, a, b), resynced(info, phys), phys)
+        action, est = expert_step(cfg, plan, info, phys, state.info["goal"], est)
+        return action, (est, jnp.bool_(False)), {}
 
     return Agent(init, act)
