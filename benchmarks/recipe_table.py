@@ -27,8 +27,11 @@ RECIPES = {
     "bc_clean": "BC on 50 noise-free expert demos per task",
     "bc_noise": "BC on 50 expert demos per task with executed-motion noise 0.05 (the default)",
     "dagger": "DAgger from scratch: rounds of policy rollouts labelled by the memory-less expert",
+    "dagger_demos": "BC on the noisy demos (bc_noise), then DAgger rounds driven by that policy, demos kept",
 }
-CHUNKS = {"single": [], "chunk4": ["--action-horizon", "4", "--chunk-exec", "ensemble"]}
+CHUNKS = {"single": [], "chunk4": ["--action-horizon", "4", "--chunk-exec", "ensemble"],
+          "chunk8": ["--action-horizon", "8", "--chunk-exec", "ensemble"]}
+CHUNK_NAMES = {"single": "H=1", "chunk4": "H=4 ensemble", "chunk8": "H=8 ensemble"}
 
 
 def _arvla(*args: str, log: str) -> None:
@@ -63,9 +66,10 @@ def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
     log = os.path.join(run, "recipe.log")
     common = ["--preset", args.preset, "--run-dir", run, "--backend", args.backend]
     t0 = time.perf_counter()
+    rounds = ["--rounds", str(args.rounds), "--worlds", str(args.worlds), "--round-steps", str(args.round_steps),
+              "--seed", str(seed), *CHUNKS[chunk]]
     if recipe == "dagger":
-        _arvla("dagger", *_target(args), *common, "--rounds", str(args.rounds), "--worlds", str(args.worlds),
-               "--round-steps", str(args.round_steps), "--seed", str(seed), *CHUNKS[chunk], log=log)
+        _arvla("dagger", *_target(args), *common, *rounds, log=log)
         steps = args.rounds * args.round_steps
         demos = f"{args.rounds} rounds x {args.worlds} worlds"
     else:
@@ -73,8 +77,14 @@ def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
         out = os.path.join(run, "demos" if args.suite else "demos.hdf5")
         _arvla("collect", *_target(args), *common, "--expert-noise", noise, "--n-demos", str(args.n_demos),
                "--seed", str(seed), "--out", out, log=log)
-        _arvla("train", *common, "--demos", out, "--steps", str(args.train_steps), *CHUNKS[chunk], log=log)
         steps, demos = args.train_steps, f"{args.n_demos} per task"
+        if recipe == "dagger_demos":
+            _arvla("dagger", *_target(args), *common, *rounds, "--demos", out, "--init-steps", str(args.train_steps),
+                   "--beta0", "0", "--horizon", str(args.horizon), "--buffer-rounds", str(args.rounds), log=log)
+            steps += args.rounds * args.round_steps
+            demos += f" + {args.rounds} rounds x {args.worlds} worlds"
+        else:
+            _arvla("train", *common, "--demos", out, "--steps", str(args.train_steps), *CHUNKS[chunk], log=log)
     train_wall = time.perf_counter() - t0
     _arvla("eval", *_target(args), *common, "--episodes", str(args.episodes), "--video", "0", log=log)
     rate, episodes = _success(run, args)
@@ -91,7 +101,7 @@ def table(rows: list[dict]) -> str:
     for recipe, chunk in keys:
         rs = [r for r in rows if (r["recipe"], r["chunk"]) == (recipe, chunk)]
         rates = 100 * np.array([r["success_rate"] for r in rs])
-        lines.append(f"| {recipe} | {'H=4 ensemble' if chunk == 'chunk4' else 'H=1'} | {len(rs)} | "
+        lines.append(f"| {recipe} | {CHUNK_NAMES[chunk]} | {len(rs)} | "
                      f"{rates.mean():.1f} +- {rates.std():.1f} ({', '.join(f'{x:.0f}' for x in rates)}) | "
                      f"{rs[0]['episodes']} | {rs[0]['demos']} | {rs[0]['train_steps']} | "
                      f"{np.mean([r['wall_s'] for r in rs]) / 60:.1f} min |")
@@ -116,9 +126,10 @@ def main(argv=None) -> None:
     p.add_argument("--backend", default="c")
     p.add_argument("--n-demos", type=_positive, default=50)
     p.add_argument("--train-steps", type=_positive, default=2500)
-    p.add_argument("--rounds", type=_positive, default=8)
+    p.add_argument("--rounds", type=_positive, default=4)
     p.add_argument("--worlds", type=_positive, default=16)
-    p.add_argument("--round-steps", type=_positive, default=300)
+    p.add_argument("--round-steps", type=_positive, default=500)
+    p.add_argument("--horizon", type=_positive, default=150, help="dagger_demos: control steps per round rollout")
     p.add_argument("--episodes", type=_positive, default=50)
     p.add_argument("--runs", default="runs/recipes")
     p.add_argument("--out", default="benchmarks/results/recipes_cpu.jsonl")
