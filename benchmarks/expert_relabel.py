@@ -106,6 +106,7 @@ def _recorder(bodies: jax.Array, arm_qpos_adr, q_lo, q_hi):
 
     def record(state, action, aux, next_state):
         est, phys = aux["then_carry"], state.pipeline_state
+        est = est if hasattr(est, "phase") else est[0]  # the SO-101's resumed expert carries (memory, first step)
         q = phys.qpos[adr]
         return {"success": next_state.info["success"], "expert_step": est.step, "expert_phase": est.phase,
                 "tilt": _tilt(phys.xquat[bodies]), "limit_margin": jnp.min(jnp.minimum(q - lo, hi - q))}
