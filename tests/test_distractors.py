@@ -19,7 +19,7 @@ from envs.libero.tasks.base import init_state_path, load_init_states
 from envs.libero.tasks.init_states import footprint_radius
 
 SCENES = [("libero_spatial", None, 0), ("libero_object", None, 3), ("libero_goal", None, 5),
-          ("libero_10", "libero_10/kitchen", 1), ("libero_10", "libero_10/living_room", 2),
+          ("libero_10", "libero_10/kitchen_scene8", 0), ("libero_10", "libero_10/living_room", 2),
           ("libero_10", "libero_10/study", 0)]
 
 
@@ -92,7 +92,7 @@ def test_clutter_is_seeded_visible_clear_and_harmless(envs_by_scene, suite, scen
                 assert gap > footprint_radius(m, b) + footprint_radius(m, env.body[o]), (name, o)
         for o in task.objects:   # the task's own objects settle as they would without clutter
             np.testing.assert_allclose(d.xpos[env.body[o]], settled["clean"].xpos[env.body[o]], atol=5e-3)
-    assert placed_total >= (3 if scene != "libero_10/kitchen" else 2)
+    assert placed_total >= (3 if not scene.startswith("libero_10/kitchen") else 2)
     other = dis.distractor_qpos(env, [task_index], [0], seed=1)[0]
     assert not np.allclose(other, dis.distractor_qpos(env, [task_index], [0], seed=0)[0])
 

@@ -46,7 +46,7 @@ def models():
 
 def test_model_counts_per_suite():
     assert {name: len(s.scenes) for name, s in SUITES.items()} == {
-        "libero_spatial": 1, "libero_object": 1, "libero_goal": 1, "libero_10": 3}
+        "libero_spatial": 1, "libero_object": 1, "libero_goal": 1, "libero_10": 6}
     assert {s.name: s.max_steps for s in SUITES.values()} == {
         "libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
     for task in TASKS.values():
@@ -205,7 +205,7 @@ EXPERT_TASKS = {   # per scene (one program each): tasks whose experts work (env
     "libero_spatial": (0, 4, 7, 9),
     "libero_object": (2, 7),
     "libero_goal": (0, 3, 7, 8),
-    "libero_10/kitchen": (2, 9),
+    "libero_10/kitchen_scene6": (9,),
     "libero_10/living_room": (1,),
 }
 

@@ -17,13 +17,12 @@ How many models per suite, and why:
 * ``libero_object``: 1 (floor). The union of the ten grocery items and the basket; each task
   uses its target, five distractors and the basket, and parks the other four items.
 * ``libero_goal``: 1 (tabletop). LIBERO-Goal is one scene for all ten tasks (facts C.1).
-* ``libero_10``: 3 -- ``kitchen`` (tasks 2, 3, 8, 9), ``living_room`` (0, 1, 4, 6, 7) and
-  ``study`` (5). The arenas differ in table height, robot base and agentview pose (facts C.3),
-  and those are compiled constants. Fixture poses are compiled constants too (fixtures have no
-  joints), so the four kitchen scenes of LIBERO share ONE kitchen table on which the stove,
-  the white cabinet, the wine rack and the microwave all stand at fixed poses; a kitchen task
-  sees the other kitchen fixtures as scenery. One model per kitchen scene would be closer to
-  LIBERO's pictures but would split the kitchen tasks over four programs.
+* ``libero_10``: 6 -- LIBERO's four kitchen scenes ``kitchen_scene3`` (task 2), ``kitchen_scene4``
+  (3), ``kitchen_scene8`` (8) and ``kitchen_scene6`` (9), each with its own fixtures at the
+  centres of their BDDL init regions (envs.libero.bddl_facts), ``living_room`` (0, 1, 4, 6, 7)
+  and ``study`` (5). The arenas differ in table height, robot base and agentview pose (facts
+  C.3), and those are compiled constants; so are fixture poses (fixtures have no joints), and the
+  kitchen scenes put the stove at different places, so each kitchen scene is its own model.
 
 Parking. The table's collision surface is a plane, and MuJoCo planes are infinite half-spaces:
 anything below the surface is in penetration, so an object cannot be hidden under the table,
@@ -50,7 +49,7 @@ import dataclasses
 import math
 
 from envs.errors import ArvlaError, lookup
-from envs.libero import scene as scene_lib
+from envs.libero import bddl_facts, scene as scene_lib
 from envs.libero.objects import GROCERIES
 
 PARK_BEHIND_CAMERA_M = 2.5     # first parking row: this far behind the agentview camera (+x)
@@ -64,6 +63,8 @@ class Fixture:
     x: float        # world, m
     y: float
     yaw: float      # rad
+    region: str = ""  # LIBERO's init region the fixture stands in (envs.libero.bddl_facts), "" if none
+    footprint_by_part: bool = False  # initial states keep clear of each part's box (an open door), not their union's
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,16 +143,28 @@ GOAL = SceneSpec(
     distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
 
-KITCHEN = SceneSpec(
-    name="libero_10/kitchen", arena="kitchen_table",
-    fixtures=(Fixture("flat_stove_1", -0.25, 0.22, 0.0),
-              # drawers and the microwave door face the robot (-x)
-              Fixture("white_cabinet_1", 0.0, -0.30, -math.pi / 2),
-              Fixture("microwave_1", 0.05, 0.30, -math.pi / 2),
-              Fixture("wine_rack_1", 0.30, 0.0, 0.0)),
-    objects=("chefmate_8_frypan_1", "moka_pot_1", "moka_pot_2", "akita_black_bowl_1", "wine_bottle_1",
-             "porcelain_mug_1", "white_yellow_mug_1"),
-    distractors=("ketchup_1", "alphabet_soup_1"),
+def _libero_fixtures(task: str, arena: str, names: tuple[str, ...]) -> tuple[Fixture, ...]:
+    """`names` of LIBERO task `task` at the centres of their BDDL init regions and yaw ranges."""
+    centre = scene_lib.ARENAS[arena].table_center_xy
+    return tuple(Fixture(n, *bddl_facts.fixture_pose(task, n, centre), region=bddl_facts.init_region(task, n))
+                 for n in names)
+
+
+def _kitchen(scene: str, task: str, fixtures: tuple[str, ...], objects: tuple[str, ...]) -> SceneSpec:
+    # the open microwave door swings toward the table's centre: keep clear of the door, not of
+    # the bounding box of door and oven
+    placed = tuple(dataclasses.replace(f, footprint_by_part=f.name.startswith("microwave"))
+                   for f in _libero_fixtures(task, "kitchen_table", fixtures))
+    return SceneSpec(name=f"libero_10/{scene}", arena="kitchen_table", fixtures=placed, objects=objects,
+                     distractors=("ketchup_1", "alphabet_soup_1"))
+
+
+# LIBERO's four kitchen scenes of LIBERO-10, each with its own fixture set at its BDDL poses
+KITCHEN_SCENES = (
+    _kitchen("kitchen_scene3", "libero_10/2", ("flat_stove_1",), ("chefmate_8_frypan_1", "moka_pot_1")),
+    _kitchen("kitchen_scene4", "libero_10/3", ("white_cabinet_1", "wine_rack_1"), ("akita_black_bowl_1", "wine_bottle_1")),
+    _kitchen("kitchen_scene8", "libero_10/8", ("flat_stove_1",), ("moka_pot_1", "moka_pot_2")),
+    _kitchen("kitchen_scene6", "libero_10/9", ("microwave_1",), ("porcelain_mug_1", "white_yellow_mug_1")),
 )
 
 LIVING_ROOM = SceneSpec(
@@ -174,7 +187,7 @@ SUITES: dict[str, SuiteSpec] = {s.name: s for s in (
     SuiteSpec("libero_spatial", (SPATIAL,), 220),
     SuiteSpec("libero_object", (OBJECT,), 280),
     SuiteSpec("libero_goal", (GOAL,), 300),
-    SuiteSpec("libero_10", (KITCHEN, LIVING_ROOM, STUDY), 520),
+    SuiteSpec("libero_10", KITCHEN_SCENES + (LIVING_ROOM, STUDY), 520),
 )}
 SCENES: dict[str, SceneSpec] = {sc.name: sc for s in SUITES.values() for sc in s.scenes}
 

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from envs.errors import ArvlaError
+from envs.libero import bddl_facts
 from envs.libero.scenes import get_scene
 
 INIT_STATE_DIR = os.path.join(os.path.dirname(__file__), "init_states")
@@ -33,6 +34,15 @@ class Placement:
     on: str | None = None
     inside: bool = False
     radius: float | None = None  # clearance radius, m (default: round every geom; a pan's long handle may overhang)
+    region: str = ""  # LIBERO's BDDL region the box stands for (envs.libero.bddl_facts), "" if the project's own
+
+
+def region_placement(task: str, obj: str, centre_xy: tuple[float, float] = (0.0, 0.0), **kw) -> Placement:
+    """`obj` uniformly inside its init region of LIBERO task `task` (the table centred at
+    `centre_xy`), with the region's yaw range (LIBERO's default (0, 0) where it gives none)."""
+    region = bddl_facts.init_region(task, obj)
+    x, y = bddl_facts.region_box(task, region, centre_xy)
+    return Placement(obj, x=x, y=y, yaw=bddl_facts.region_yaw(task, region), region=region, **kw)
 
 
 @dataclasses.dataclass(frozen=True)

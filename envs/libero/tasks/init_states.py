@@ -10,7 +10,7 @@ A state is drawn as follows (host loop, once per state):
    drawer open);
 2. placements, in order: table placements are rejection-sampled so footprints stay apart (a
    circle round each movable object, a rectangle round each fixture with its drawers and door
-   as they stand); an object placed `on` another object or a region starts on its top face (or
+   as they stand, or one per part where the scene's `Fixture.footprint_by_part` says so); an object placed `on` another object or a region starts on its top face (or
    its floor);
 3. the scene's other movable objects stay parked (envs.libero.scenes);
 4. 0.5 s of physics with the arm holding LIBERO's home posture;
@@ -104,6 +104,26 @@ def fixture_footprint(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> Fixture
                 local = np.array([c * dx + s * dy, -s * dx + c * dy])
                 lo, hi = np.minimum(lo, local), np.maximum(hi, local)
     return FixtureFootprint(origin, yaw, lo, hi)
+
+
+def fixture_part_footprints(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> list[FixtureFootprint]:
+    """One rectangle per body of fixture `root` (its shell, each drawer, its door), each in the
+    fixture's frame: a door swung open blocks its own sweep only, not the union's bounding box."""
+    whole = fixture_footprint(m, d, root)
+    c, s = np.cos(whole.yaw), np.sin(whole.yaw)
+    out = []
+    for body in sorted({int(m.geom_bodyid[g]) for g in range(m.ngeom) if int(m.body_rootid[m.geom_bodyid[g]]) == root}):
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        for g in np.flatnonzero(m.geom_bodyid == body):
+            half = (np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+                    else np.full(3, m.geom_size[g, 0]))
+            for sx in (-1, 1):
+                for sy in (-1, 1):
+                    dx, dy = d.geom_xpos[g, :2] + np.array([sx * half[0], sy * half[1]]) - whole.origin
+                    local = np.array([c * dx + s * dy, -s * dx + c * dy])
+                    lo, hi = np.minimum(lo, local), np.maximum(hi, local)
+        out.append(FixtureFootprint(whole.origin, whole.yaw, lo, hi))
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,6 +245,7 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
     if unknown:
         raise ArvlaError(f"task {task.name!r}: unknown articulated joints {sorted(unknown)}; "
                          f"valid: {', '.join(j for j, _, _ in joints)}")
+    by_part = {f.name for f in get_scene(task.scene).fixtures if f.footprint_by_part}
     goal = predicates.resolve_goal(m, task.goal)
     parked_bodies = [scene.body[o] for o in scene.parked]
     out = np.zeros((n, m.nq))
@@ -238,7 +259,8 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
                 qpos[adr] = art_rng.uniform(lo, hi)
             d.qpos[:] = qpos
             mujoco.mj_forward(m, d)
-            footprints = [fixture_footprint(m, d, b) for b in fixtures.values()]
+            footprints = [f for name, b in fixtures.items() for f in (
+                fixture_part_footprints(m, d, b) if name in by_part else [fixture_footprint(m, d, b)])]
             placed = []
             ok = True
             for p in task.placements:

@@ -1,24 +1,24 @@
 """LIBERO-10 (LIBERO-Long, facts C.1-C.3): ten two-part tasks over three shared scenes.
 
-LIBERO's ten tasks come from eight scene files on three kinds of table; here they run in three
-compiled models (envs.libero.suites): the kitchen table (tasks 2, 3, 8, 9: stove, white cabinet,
-microwave and wine rack all standing, a task using some of them), the low living-room table
-(tasks 0, 1, 4, 6, 7) and the study table (task 5). Each task uses its LIBERO scene's movable
-objects (facts C.2); the others of its model are parked. Initial articulations follow the BDDL
-inits: task 3's bottom drawer starts open, task 8's stove on, task 9's microwave open; every
-other drawer starts closed and the stove off. Placement boxes are this project's own.
+LIBERO's ten tasks come from eight scene files on three kinds of table; here they run in six
+compiled models (envs.libero.suites): one per kitchen scene (tasks 2, 3, 8, 9, each with its
+BDDL file's fixtures at their BDDL poses), the low living-room table (tasks 0, 1, 4, 6, 7) and the
+study table (task 5). Each task uses its LIBERO scene's movable objects (facts C.2); the others
+of its model are parked. Initial articulations follow the BDDL inits: task 3's bottom drawer
+starts open, task 8's stove on, task 9's microwave open; every other drawer starts closed and
+the stove off. The kitchen tasks' objects start inside their BDDL init regions with the
+regions' yaw ranges (`region_placement`); the other tasks' placement boxes are this project's own.
 In the living room, "right" is -y (the robot's right), so plate_2 is the right plate.
 """
 
 from __future__ import annotations
 
-import math
 
-from envs.libero.tasks.base import Placement, Step, TaskSpec
+from envs.libero.tasks.base import Placement, Step, TaskSpec, region_placement
 
 SUITE = "libero_10"
 MAX_STEPS = 520  # OpenVLA/openpi protocol (longest LIBERO-10 demo: 505 steps)
-KITCHEN, LIVING, STUDY = "libero_10/kitchen", "libero_10/living_room", "libero_10/study"
+LIVING, STUDY = "libero_10/living_room", "libero_10/study"
 TURN = (-0.3, 0.3)
 
 # release heights of an object's origin above its target point
@@ -77,21 +77,26 @@ TASKS_DATA = (
          # two flat boxes side by side leave no room for the fingers: the butter goes on the cheese
          plan=(Step("pick_place", "cream_cheese_1", "basket_1", (0.0, 0.0, IN_BASKET)),
                Step("pick_place", "butter_1", "basket_1", (0.0, 0.0, IN_BASKET + 0.03)))),
-    # 2: KITCHEN_SCENE3 (the frypan's long handle points at the robot, over the table's edge)
-    dict(instruction="turn on the stove and put the moka pot on it", scene=KITCHEN,
+    # 2: KITCHEN_SCENE3
+    dict(instruction="turn on the stove and put the moka pot on it", scene="libero_10/kitchen_scene3",
          objects=("chefmate_8_frypan_1", "moka_pot_1"),
-         placements=(_at("chefmate_8_frypan_1", -0.28, -0.05, yaw=(math.pi - 0.2, math.pi + 0.2), radius=0.12),
-                     _at("moka_pot_1", -0.04, -0.02)),
+         placements=(region_placement("libero_10/2", "chefmate_8_frypan_1", radius=0.12),
+                     region_placement("libero_10/2", "moka_pot_1")),
          goal=(("turnon", "flat_stove_1"), ("on", "moka_pot_1", "flat_stove_1_cook_region")),
          plan=(Step("turn_on", "flat_stove_1"),
                Step("pick_place", "moka_pot_1", "flat_stove_1_cook_region", (0.0, 0.0, ON_STOVE)))),
     # 3: KITCHEN_SCENE4 (the bottom drawer starts open)
-    dict(instruction="put the black bowl in the bottom drawer of the cabinet and close it", scene=KITCHEN,
-         objects=("akita_black_bowl_1", "wine_bottle_1"),
-         placements=(_at("akita_black_bowl_1", -0.04, 0.0), _at("wine_bottle_1", -0.23, -0.02, yaw=(0.0, 0.0))),
+    dict(instruction="put the black bowl in the bottom drawer of the cabinet and close it",
+         scene="libero_10/kitchen_scene4", objects=("akita_black_bowl_1", "wine_bottle_1"),
+         # the open drawer reaches into both regions: clearance radii of the bowl's ring and the
+         # bottle's body box (not their bounding circles) leave strips of the regions free
+         placements=(region_placement("libero_10/3", "akita_black_bowl_1", radius=0.071),
+                     region_placement("libero_10/3", "wine_bottle_1", radius=0.03)),
          goal=(("close", "white_cabinet_1_bottom_region"),
                ("in", "akita_black_bowl_1", "white_cabinet_1_bottom_region")),
-         plan=(Step("pick_place", "akita_black_bowl_1", "white_cabinet_1_bottom_region", (0.0, 0.0, IN_DRAWER)),
+         # the drawer opens toward -y: the fingers close along x, parallel to the cabinet's front
+         plan=(Step("pick_place", "akita_black_bowl_1", "white_cabinet_1_bottom_region", (0.0, 0.0, IN_DRAWER),
+                    grasp_yaw=0.0),
                Step("close_drawer", "white_cabinet_1_bottom_region")),
          articulation=(("white_cabinet_1_bottom_level", DRAWER_OPEN),)),
     # 4: LIVING_ROOM_SCENE5 (left = +y)
@@ -131,21 +136,23 @@ TASKS_DATA = (
                ("in", "cream_cheese_1", "basket_1_contain_region")),
          plan=_two_in_basket("alphabet_soup", "cream_cheese")),
     # 8: KITCHEN_SCENE8 (the stove starts on; both pots go on its one burner)
-    dict(instruction="put both moka pots on the stove", scene=KITCHEN, objects=("moka_pot_1", "moka_pot_2"),
-         placements=(_at("moka_pot_1", -0.04, -0.04), _at("moka_pot_2", -0.26, -0.04)),
+    dict(instruction="put both moka pots on the stove", scene="libero_10/kitchen_scene8",
+         objects=("moka_pot_1", "moka_pot_2"),
+         placements=(region_placement("libero_10/8", "moka_pot_1"), region_placement("libero_10/8", "moka_pot_2")),
          goal=(("on", "moka_pot_1", "flat_stove_1_cook_region"), ("on", "moka_pot_2", "flat_stove_1_cook_region"),
                ("turnon", "flat_stove_1")),
          plan=(Step("pick_place", "moka_pot_1", "flat_stove_1_cook_region", (0.0, -0.042, ON_STOVE)),
                Step("pick_place", "moka_pot_2", "flat_stove_1_cook_region", (0.0, 0.042, ON_STOVE))),
          articulation=(("flat_stove_1_button", (0.6, 2.0)),)),   # LIBERO's init: (Turnon flat_stove_1)
     # 9: KITCHEN_SCENE6 (the microwave starts open)
-    dict(instruction="put the yellow and white mug in the microwave and close it", scene=KITCHEN,
+    dict(instruction="put the yellow and white mug in the microwave and close it", scene="libero_10/kitchen_scene6",
          objects=("porcelain_mug_1", "white_yellow_mug_1"),
-         placements=(_at("white_yellow_mug_1", -0.08, -0.02), _at("porcelain_mug_1", -0.26, -0.04)),
+         placements=(region_placement("libero_10/9", "white_yellow_mug_1"),
+                     region_placement("libero_10/9", "porcelain_mug_1")),
          goal=(("in", "white_yellow_mug_1", "microwave_1_heating_region"), ("close", "microwave_1")),
-         # the microwave has a roof: lower the mug in front of its opening (-x), then slide it in
+         # the microwave has a roof: lower the mug in front of its opening (-y), then slide it in
          plan=(Step("pick_place", "white_yellow_mug_1", "microwave_1_heating_region", (0.0, 0.0, -0.08 + ABOVE),
-                    entry=(-0.17, 0.0, 0.0)),
+                    entry=(0.0, -0.17, 0.0)),
                Step("close_door", "microwave_1")),
          articulation=(("microwave_1_microjoint", (-2.0, -1.4)),)),   # LIBERO's init: (Open microwave_1)
 )
