@@ -1,6 +1,6 @@
 """Soak: random actions in every scene through the one rollout; the physics must stay finite and healthy.
 
-Every compiled scene model runs here: the six LIBERO scene models (`envs.libero.scenes.SCENES`;
+Every compiled scene model runs here: the nine LIBERO scene models (`envs.libero.scenes.SCENES`;
 a world draws one of the scene's tasks and one of its 50 stored initial states, so the 40 tasks'
 initial states are all covered) and the SO-101 scene. Per scene ONE program is compiled
 (`.lower().compile()`, timed on its own): `envs.rollout.rollout` vmapped over `--worlds` worlds
