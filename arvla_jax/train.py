@@ -30,6 +30,7 @@ from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import regularizers as reg_lib
 from arvla_jax import spin_train
+from arvla_jax import tb_log
 from arvla_jax.data import demo_set_digest, make_windowed_dataset, sample_batch
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write, write_json
@@ -83,6 +84,8 @@ class LogSpec:
     bar: str | None = "train"  # tqdm description; None: no progress bar
     on_log: Callable[[int, dict], None] | None = None  # called with (step, host metrics) at each log point
     name: str = "training"  # names the run in the divergence error
+    tensorboard: bool = True  # with `path`: the same rows as TensorBoard scalars in tb_log.tb_dir_for(path)
+    learning_rate: Callable[[int], Any] | None = None  # the schedule of step (0-based); logged as "learning_rate"
 
 
 class LoopResult(NamedTuple):
@@ -169,6 +172,7 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     compile_s = time.perf_counter() - t0 if compiled is not step_fn else 0.0
     bar = tqdm(range(state.step, steps), desc=log.bar, unit="step", disable=not progress or log.bar is None,
                initial=state.step, total=steps, mininterval=2.0)
+    tb = tb_log.ScalarLog(tb_log.tb_dir_for(log.path)) if log.path and log.tensorboard else None
     params, opt_state = state.params, state.opt_state
     t0 = time.perf_counter()
     with (open(log.path, "a") if log.path else contextlib.nullcontext()) as log_file:
@@ -176,7 +180,7 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
             params, opt_state, metrics = compiled(params, opt_state, *step_args, key_for(step))
             done = step + 1
             if done % log.every == 0 or done == steps:
-                _log_point(log, bar, log_file, done, host_metrics(metrics))
+                _log_point(log, bar, log_file, tb, done, host_metrics(metrics))
             if ckpt is not None and (done == steps or (ckpt.every and done % ckpt.every == 0)):
                 extras = ckpt.extras(host_metrics(metrics)) if callable(ckpt.extras) else ckpt.extras
                 ckpt_lib.save_checkpoint(ckpt.directory, done, params=params, opt_state=opt_state,
@@ -184,15 +188,21 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     jax.block_until_ready(params)
     wall = time.perf_counter() - t0
     bar.close()
+    if tb is not None:
+        tb.close()
     return LoopResult(TrainState(steps, params, opt_state), host_metrics(metrics), compile_s, wall,
                       steps - state.step)
 
 
-def _log_point(log: LogSpec, bar, log_file, step: int, m: dict) -> None:
+def _log_point(log: LogSpec, bar, log_file, tb, step: int, m: dict) -> None:
     bar.set_postfix(loss=f"{float(np.mean(m['loss'])):.4f}")
+    if log.learning_rate is not None:  # the rate of the step just taken
+        m = {**m, "learning_rate": float(log.learning_rate(step - 1))}
     if log_file is not None:
         log_file.write(json.dumps({"step": step, **m}) + "\n")
         log_file.flush()
+    if tb is not None:
+        tb.write(step, m)
     if log.on_log is not None:
         log.on_log(step, m)
     if not np.all(np.isfinite(m["loss"])):
@@ -207,12 +217,16 @@ def action_passthrough(policy_cfg) -> tuple[int, ...]:
     return norm_lib.LIBERO_PASSTHROUGH if policy_cfg.action_dim == policy_lib.ACTION_DIM else ()
 
 
-def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
-    schedule = optim.warmup_cosine_decay_schedule(
+def make_schedule(cfg: TrainConfig):
+    """The learning rate of optimizer step k (0-based): linear warm-up, then cosine decay to the floor."""
+    return optim.warmup_cosine_decay_schedule(
         init_value=0.0, peak_value=cfg.learning_rate, warmup_steps=cfg.warmup_steps,
         decay_steps=max(cfg.steps, cfg.warmup_steps + 1), end_value=cfg.learning_rate * cfg.end_lr_fraction)
+
+
+def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
     return optim.chain(optim.clip_by_global_norm(cfg.clip_norm),
-                       optim.adamw(schedule, weight_decay=cfg.weight_decay))
+                       optim.adamw(make_schedule(cfg), weight_decay=cfg.weight_decay))
 
 
 def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None):
@@ -302,7 +316,7 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     else:
         step_fn, step_args = _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions,
                                         encoder, run_dir, bank_key)
-    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "train_log.jsonl"))
+    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "train_log.jsonl"), learning_rate=make_schedule(train_cfg))
     out = train_loop(step_fn, state, (ds, *step_args), steps=train_cfg.steps,
                      key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress)
     return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps,

@@ -31,7 +31,7 @@ from envs.libero.tasks import TASKS
 from envs.so101 import tasks as so101_tasks
 
 COMMANDS = ("collect", "expert", "train", "dagger", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
-            "pretrain-scale", "init-states", "bench")
+            "pretrain-scale", "init-states", "export-lerobot", "import-lerobot", "plot", "bench")
 
 # Every count flag, each command that takes it, and the smallest valid value.
 COUNT_FLAGS = [
@@ -142,6 +142,9 @@ def test_defaults_as_before_the_split():
                           "no_render": False, "batch": 25, "noise": 0.02, "seed": 0},
         "pretrain-scale": {"demos": "data/so101", "out": "runs/pretrain_scale", "preset": "default"},
         "init-states": {"task": "libero_spatial/0"},
+        "export-lerobot": {"overwrite": False},
+        "import-lerobot": {},
+        "plot": {},
         "bench": {"task": "libero_spatial/0", "what": "physics,render,rollout,train",
                   "suites": "libero_spatial,libero_object,libero_goal,libero_10", "episodes": 50,
                   "backends": "c,mjx", "worlds": "16,64", "image_size": 128, "policy": "tiny",
@@ -164,7 +167,7 @@ def test_every_command_has_help_and_a_command_function(capsys):
         fn = _parse(command).fn
         assert fn.__name__ == "cmd_" + command.replace("-", "_")
         modules[fn.__name__] = fn
-    for module in ("data", "evaluate", "train", "demo", "studies", "bench"):
+    for module in ("data", "evaluate", "train", "demo", "studies", "bench", "interop"):
         commands = [n for n in vars(importlib.import_module(f"arvla_jax.cli.{module}")) if n.startswith("cmd_")]
         assert commands and all(n in modules for n in commands)
 
@@ -172,7 +175,8 @@ def test_every_command_has_help_and_a_command_function(capsys):
 def test_help_does_not_import_the_command_modules():
     code = ("import sys; from arvla_jax import cli; cli.build_parser().format_help(); "
             "print(sorted(m for m in sys.modules if m.startswith('arvla_jax.cli.') and m not in "
-            "('arvla_jax.cli.parsers', 'arvla_jax.cli.flags', 'arvla_jax.cli.checks', 'arvla_jax.cli.names')))")
+            "('arvla_jax.cli.parsers', 'arvla_jax.cli.flags', 'arvla_jax.cli.checks', 'arvla_jax.cli.names', "
+            "'arvla_jax.cli.interop_checks')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 

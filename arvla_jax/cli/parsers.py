@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import importlib
 
-from arvla_jax.cli import checks, flags
+from arvla_jax.cli import checks, flags, interop_checks
 from arvla_jax.cli import names as known
 
 
@@ -225,6 +225,32 @@ def add_bench(sub) -> None:
     sp.set_defaults(fn=command("bench", "cmd_bench"))
 
 
+def add_export_lerobot(sub) -> None:
+    sp = sub.add_parser("export-lerobot", help="HDF5 demos (SO-101 or Franka) as a LeRobotDataset v3.0 directory")
+    sp.add_argument("--demos", default=None, help="HDF5 file, a directory of them or a comma list (one robot)")
+    sp.add_argument("--out", default=None, help="directory to write the dataset to (new or empty)")
+    sp.add_argument("--repo-id", default=None, help="the dataset's name for LeRobotDataset(repo_id, root=OUT)")
+    sp.add_argument("--overwrite", action="store_true", help="replace what OUT holds")
+    sp.set_defaults(fn=command("interop", "cmd_export_lerobot", interop_checks.export_lerobot))
+
+
+def add_import_lerobot(sub) -> None:
+    sp = sub.add_parser("import-lerobot", help="a LeRobotDataset v3.0's episodes as one HDF5 demo file")
+    sp.add_argument("--root", default=None, help="the dataset's directory (holding meta/info.json)")
+    sp.add_argument("--out", default=None, help="HDF5 file to write")
+    sp.add_argument("--task-index", type=flags.NON_NEGATIVE, default=None,
+                    help="the task whose episodes to import (needed when the dataset holds several)")
+    sp.set_defaults(fn=command("interop", "cmd_import_lerobot", interop_checks.import_lerobot))
+
+
+def add_plot(sub) -> None:
+    sp = sub.add_parser("plot", help="training curves and success vs step of a run, from its JSONL logs, as PNG")
+    sp.add_argument("--run-dir", default=None, help="a train, dagger or ablation run directory")
+    sp.add_argument("--out", default=None, help="PNG path (default RUN_DIR/training_curves.png)")
+    sp.set_defaults(fn=command("interop", "cmd_plot", interop_checks.plot))
+
+
 # The order of `arvla --help`.
 COMMANDS = (add_collect, add_expert, add_train, add_dagger, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
-            add_so101_collect, add_pretrain_scale, add_init_states, add_bench)
+            add_so101_collect, add_pretrain_scale, add_init_states,
+            add_export_lerobot, add_import_lerobot, add_plot, add_bench)

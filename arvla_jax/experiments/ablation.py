@@ -34,10 +34,11 @@ from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import spectral
 from arvla_jax import spin_train
+from arvla_jax import tb_log
 from arvla_jax.data import demo_set_digest, sample_batch
 from arvla_jax.evaluate import make_evaluator
-from arvla_jax.train import (CheckpointSpec, LogSpec, TrainState, load_policy, make_optimizer, prepare_dataset, restore,
-                             run_config, train_loop)
+from arvla_jax.train import (CheckpointSpec, LogSpec, TrainState, load_policy, make_optimizer, make_schedule,
+                             prepare_dataset, restore, run_config, train_loop)
 from envs.errors import ArvlaError
 from envs.fileio import write_json
 
@@ -98,7 +99,8 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     step = spin_train.make_spin_train_step(policy_cfg, all_on, optimizer, train_cfg.batch_size)
     reg_axes = reg._replace(**{f: None for f in reg._fields if f != "weights"}, weights=0)
     vstep = jax.jit(jax.vmap(step, in_axes=(0, 0, None, None, reg_axes, 0)))
-    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "stacked_train_log.jsonl"), bar=f"train {len(runs)} runs")
+    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "stacked_train_log.jsonl"), bar=f"train {len(runs)} runs",
+                  learning_rate=make_schedule(train_cfg))
     out = train_loop(vstep, state, (ds, text_emb, reg._replace(weights=weights)), steps=train_cfg.steps,
                      key_for=lambda s: jax.vmap(lambda k: jax.random.fold_in(k, s))(step_keys), log=log, ckpt=ckpt,
                      progress=progress)
@@ -156,6 +158,8 @@ def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, se
             results.append({"row": key, "label": labels[key], "seed": seed, "condition": condition,
                             "success_rate": row["success_rate"], "episodes": row["episodes"],
                             "device": row["device"]})
+            tb_log.log_scalars(run_dir, "eval", train_cfg.steps,
+                               {f"success_rate/{key}/seed{seed}/{condition}": row["success_rate"]})
             print(f"   {labels[key]:<28} seed {seed} {CONDITION_LABELS.get(condition, condition):<16} "
                   f"{100 * row['success_rate']:5.1f}%")
     table = ablation_table(results, [r[0] for r in rows], list(conditions), task=env.task.name)

@@ -35,6 +35,7 @@ import numpy as np
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
+from arvla_jax import tb_log
 from arvla_jax.dagger import (IDENTITY_STATS, DaggerConfig, RoundFrames, append_round, empty_buffer,
                               make_round_rollout, prefix_frames, round_frames)
 from arvla_jax.data import demo_set_digest
@@ -275,6 +276,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
             row = _round_row(r, cfg.beta(r), outs, frames, buffer, wall)
         state, row = _train_round(run, r, compiled, state, buffer, key, ckpt_spec(stats), row)
         _append_log(os.path.join(run_dir, "dagger_log.jsonl"), row, keep_below=r)
+        tb_log.log_scalars(run_dir, "dagger", row["step"], {k: row.get(k) for k in ("success_rate", "beta", "loss")})
         rows.append(row)
         _print_round(row, cfg.rounds)
     return {"run_dir": run_dir, "rounds": rows, "steps": state.step, "start_round": start,
