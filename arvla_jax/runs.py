@@ -140,6 +140,12 @@ def load_run(run_dir: str) -> TrainedRun:
     return TrainedRun(params, stats, extras, policy_cfg, run_cfg)
 
 
-def run_encoder(run: TrainedRun):
-    """The instruction encoder named in the run's config ("hash" when it names none)."""
-    return get_encoder(run.run_cfg.get("encoder", "hash"))
+def run_encoder(run: TrainedRun, requested: str | None = None):
+    """The instruction encoder named in the run's config ("hash" when it names none: runs from
+    before the config recorded it). `requested` (a command's --encoder) must be that one or None:
+    a policy sees instructions only through the embeddings it was trained on."""
+    trained = run.run_cfg.get("encoder", "hash")
+    if requested is not None and requested != trained:
+        raise ArvlaError(f"this run was trained with the instruction encoder {trained!r}, so it cannot be evaluated "
+                         f"with {requested!r}: drop --encoder or pass --encoder {trained}")
+    return get_encoder(trained)

@@ -99,7 +99,7 @@ def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
     """The two commands as a user runs them, CPU-sized: demos, 2 rows x 1 seed, 2 conditions, LoRA."""
     run = str(tmp_path)
     cli.main(["ablation", "--preset", "tiny", "--run-dir", run, "--n-demos", "2", "--steps", "2", "--episodes", "2",
-              "--seeds", "0", "--rows", "full,no_reg", "--conditions", "none,color"])
+              "--encoder", "hash", "--seeds", "0", "--rows", "full,no_reg", "--conditions", "none,color"])
     out = json.load(open(tmp_path / "ablation.json"))
     assert {(r["row"], r["condition"]) for r in out["results"]} == {
         ("full", "none"), ("full", "color"), ("no_reg", "none"), ("no_reg", "color")}

@@ -123,7 +123,7 @@ def test_video_zero_means_no_video_not_the_presets():
 def test_defaults_as_before_the_split():
     """Flags not given are None (the command resolves them from the preset) or these values."""
     libero = {"task": "libero_spatial/0", "preset": "tiny", "backend": "auto", "run_dir": "runs/latest",
-              "encoder": "hash"}
+              "encoder": None}
     expected = {
         "collect": {**libero, "task": None, "seed": 0},
         "expert": {**libero, "perturb": "none", "perturb_seed": 0, "render": False},

@@ -130,7 +130,8 @@ def test_expert_that_cannot_reach_n_demos_names_the_task(tmp_path):
 def test_train_on_the_directory_is_one_multitask_run(collected, tmp_path):
     out, _ = collected
     run = tmp_path / "run"
-    summary = _cli("train", "--demos", out, "--run-dir", run, "--steps", 2, "--batch-size", 4, "--preset", "tiny")
+    summary = _cli("train", "--demos", out, "--run-dir", run, "--steps", 2, "--batch-size", 4, "--preset", "tiny",
+                   "--encoder", "hash")
     assert summary["tasks"] == [t.name for t in TASKS] and np.isfinite(summary["final"]["loss"])
     # what `arvla eval --suite` loads
     _, _, extras, policy_cfg, run_cfg = load_run(str(run))

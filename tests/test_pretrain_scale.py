@@ -81,7 +81,7 @@ def tiny_run(tmp_path_factory):
     demo_dir = str(root / "demos")
     rows = sd.collect_tasks(["push_block_to_box", "pick_place_cup"], demo_dir, 2, width=32, height=24, batch_size=2,
                             progress=False)
-    cfg = dataclasses.replace(ps.PretrainScaleConfig.tiny(), pretrain_tasks=("push_block_to_box",))
+    cfg = dataclasses.replace(ps.PretrainScaleConfig.tiny(), pretrain_tasks=("push_block_to_box",), encoder="hash")
     out_dir = str(root / "out")
     return demo_dir, out_dir, cfg, rows, ps.run(demo_dir, out_dir, cfg, progress=False)
 

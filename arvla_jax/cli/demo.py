@@ -9,6 +9,7 @@ import time
 from arvla_jax.cli.common import expert_noise, given, policy_overrides, resolve_backend
 from arvla_jax.evaluate import format_table
 from arvla_jax.experiments import pipeline, reports
+from arvla_jax.language import DEFAULT_ENCODER
 from arvla_jax.presets import get_preset
 from arvla_jax.runs import load_run, run_encoder
 from envs.fileio import write_json
@@ -57,7 +58,8 @@ def cmd_demo(args) -> dict:
     _stage_done(t)
     t = _stage(3, f"train: {steps} steps of the ARVLAT policy (the step compiles first, then a progress bar)")
     train_summary = pipeline.train_on_demos(run_dir, demos, fallback_task=args.task, preset=preset, steps=args.steps,
-                                            batch_size=args.batch_size, encoder=args.encoder,
+                                            batch_size=args.batch_size,
+                                            encoder=given(args.encoder, DEFAULT_ENCODER),
                                             policy_overrides=policy_overrides(args))
     _stage_done(t)
     t = _stage(4, f"evaluate: {n_episodes} closed-loop episodes of the trained policy (one rollout of all "

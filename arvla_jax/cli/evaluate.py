@@ -35,7 +35,7 @@ def cmd_eval(args) -> list[dict]:
     for condition in conditions:
         get_perturbation(condition)
     run = load_run(args.run_dir)
-    encoder = run_encoder(run)
+    encoder = run_encoder(run, args.encoder)
     n_episodes = given(args.episodes, preset.eval_episodes)
     backend = resolve_backend(args.backend)
     if args.suite:

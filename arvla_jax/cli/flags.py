@@ -85,8 +85,9 @@ def libero(parser, *, run_dir: str = "runs/latest") -> None:
     backend(parser)
     parser.add_argument("--run-dir", default=run_dir, help="where outputs go")
     image_size(parser)
-    parser.add_argument("--encoder", default="hash", type=checks.one_of(ENCODERS, "instruction encoder"),
-                        help="instruction encoder")
+    parser.add_argument("--encoder", default=None, type=checks.one_of(ENCODERS, "instruction encoder"),
+                        help="instruction encoder: minilm (all-MiniLM-L6-v2, the default for training) or hash "
+                             "(weight-free); a trained run is evaluated with the one it was trained with")
     parser.add_argument("--expert-noise", type=std, default=None,
                         help="std of the noise added to executed expert motions while collecting (labels stay "
                              f"clean; default {TASK_EXPERT_NOISE}, with collect --suite {SUITE_EXPERT_NOISE})")

@@ -32,7 +32,7 @@ PERTURBATIONS = ("none", "light", "color", "camera", "distractor", "paraphrase")
 RENDER_PERTURBATIONS = ("none", "light", "color", "camera")
 
 # arvla_jax.language.ENCODERS.
-ENCODERS = ("hash",)
+ENCODERS = ("hash", "minilm")
 
 # arvla_jax.experiments.ablation.ABLATION_ROWS (their keys).
 ABLATION_ROWS = ("full", "no_infonce", "no_consist", "no_temporal", "no_reg")

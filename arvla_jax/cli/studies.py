@@ -9,7 +9,7 @@ import os
 from arvla_jax.cli.common import expert_noise, floats, given, ints, names, resolve_backend
 from arvla_jax.experiments import ablation, pretrain_scale, reports
 from arvla_jax.experiments.pipeline import demos_or_collect, libero_env, spin_config, train_config
-from arvla_jax.language import get_encoder
+from arvla_jax.language import DEFAULT_ENCODER, get_encoder
 from arvla_jax.presets import Preset, get_preset, lora_config, policy_config
 from arvla_jax.runs import load_run, run_encoder
 from envs.errors import ArvlaError, lookup
@@ -45,7 +45,7 @@ def cmd_ablation(args) -> dict:
         args.run_dir, env, demos.episodes, policy_cfg=policy_config(preset.policy, image_size),
         train_cfg=train_config(preset, steps=args.steps, batch_size=args.batch_size), spin=spin_config(preset),
         seeds=ints(args.seeds), conditions=conditions, n_episodes=given(args.episodes, preset.eval_episodes),
-        encoder=get_encoder(args.encoder), rows=names(args.rows) if args.rows else None)
+        encoder=get_encoder(given(args.encoder, DEFAULT_ENCODER)), rows=names(args.rows) if args.rows else None)
     print()
     print(out["table"])
     print(f"\nresults: {os.path.join(args.run_dir, 'ablation.json')} (device: {out['device']})")
@@ -69,8 +69,8 @@ def cmd_adapt(args) -> dict:
     env = libero_env(args.task, resolve_backend(args.backend), run.policy_cfg.image_size)
     out = ablation.run_adaptation(
         out_dir, env, base_run, base_demos.episodes, target.episodes, policy_cfg=run.policy_cfg, adapt_cfg=adapt_cfg,
-        lora_cfg=lora_config(preset), encoder=run_encoder(run), condition=args.condition, seeds=ints(args.seeds),
-        n_episodes=given(args.episodes, preset.eval_episodes))
+        lora_cfg=lora_config(preset), encoder=run_encoder(run, args.encoder), condition=args.condition,
+        seeds=ints(args.seeds), n_episodes=given(args.episodes, preset.eval_episodes))
     print()
     print(out["table"])
     print(f"\nresults: {os.path.join(out_dir, 'adaptation.json')} (device: {out['device']})")

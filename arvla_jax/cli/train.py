@@ -8,7 +8,7 @@ from arvla_jax.cli.common import expert_noise, given, names, policy_overrides, r
 from arvla_jax.dagger import DaggerConfig
 from arvla_jax.experiments.dagger import run_dagger
 from arvla_jax.experiments.pipeline import train_on_demos
-from arvla_jax.language import get_encoder
+from arvla_jax.language import DEFAULT_ENCODER, get_encoder
 from arvla_jax.policy import ACTION_DIM
 from arvla_jax.presets import get_preset, policy_config
 from arvla_jax.runs import load_demos
@@ -20,7 +20,8 @@ def cmd_train(args) -> dict:
     file, named by its problem info (see `runs.load_demo_files`), one multi-task policy."""
     return train_on_demos(args.run_dir, given(args.demos, os.path.join(args.run_dir, "demos.hdf5")),
                           fallback_task=args.task, preset=get_preset(args.preset), steps=args.steps,
-                          batch_size=args.batch_size, encoder=args.encoder, policy_overrides=policy_overrides(args))
+                          batch_size=args.batch_size, encoder=given(args.encoder, DEFAULT_ENCODER),
+                          policy_overrides=policy_overrides(args))
 
 
 def cmd_dagger(args) -> dict:
@@ -34,8 +35,8 @@ def cmd_dagger(args) -> dict:
     preset = get_preset(args.preset)
     policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))
     summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=preset, cfg=cfg,
-                         encoder=get_encoder(args.encoder), batch_size=args.batch_size, policy_cfg=policy_cfg,
-                         seed=args.seed, demos=demos)
+                         encoder=get_encoder(given(args.encoder, DEFAULT_ENCODER)), batch_size=args.batch_size,
+                         policy_cfg=policy_cfg, seed=args.seed, demos=demos)
     print(f"DAgger: {len(summary['rounds'])} round(s) run, policy at step {summary['steps']} -> "
           f"{summary['checkpoint_dir']} (evaluate it with `arvla eval --run-dir {args.run_dir}`)")
     return summary

@@ -51,7 +51,7 @@ from arvla_jax.agents import policy_agent
 from arvla_jax.demos import read_demos
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.experiments import so101_collect
-from arvla_jax.language import get_encoder
+from arvla_jax.language import DEFAULT_ENCODER, get_encoder
 from arvla_jax.train import CheckpointSpec, LogSpec, TrainConfig, TrainState, make_optimizer, make_train_step
 from arvla_jax.train import prepare_dataset, train_loop
 from envs import rollout as rollout_lib
@@ -77,7 +77,7 @@ class PretrainScaleConfig:
     n_finetune_demos: int = 50  # demos of the downstream task used for fine-tuning
     eval_episodes: int = 50  # initial states 0..n-1 of the task's table
     policy: str = "default"  # "default" or "tiny" ARVLATConfig
-    encoder: str = "hash"  # instruction encoder
+    encoder: str = DEFAULT_ENCODER  # instruction encoder ("minilm"; "hash" needs no weights)
     backend: str = "c"  # So101Env physics for evaluation: "c" (CPU) or "mjx" (GPU)
     seed: int = 0
 
