@@ -27,6 +27,18 @@ class Preset:
     train_steps: int  # optimizer steps
     eval_episodes: int  # LIBERO: 50
     video_episodes: int  # episodes written to the MP4
+    recipe: str = "bc"  # what `arvla demo` trains: "bc" on the demos, or "dagger" rounds after BC on them (RECIPES)
+    dagger_rounds: int = 4  # recipe "dagger": policy-driven rounds after the BC steps
+    dagger_worlds: int = 16  # worlds rolled out per round
+    dagger_round_steps: int = 500  # optimizer steps per round
+    dagger_horizon: int = 150  # control steps per round rollout (the expert needs about 70 on libero_spatial/0)
+
+
+RECIPES = {
+    "bc": "behaviour cloning on the expert demos (executed-motion noise, clean labels)",
+    "dagger": "behaviour cloning on the demos, then DAgger rounds: the policy drives, the expert labels every "
+              "state it visits, the demos stay in the dataset",
+}
 
 
 PRESETS = {

@@ -130,7 +130,7 @@ def test_defaults_as_before_the_split():
         "train": libero,
         "dagger": {**libero, "run_dir": "runs/dagger", "rounds": 8, "worlds": 16, "round_steps": 300,
                    "buffer_rounds": 8, "beta0": 1.0, "beta_decay": 0.5, "labels": "rebuilt", "mixing": "step",
-                   "seed": 0},
+                   "seed": 0, "init_steps": 0},
         "eval": {**libero, "perturb": "none", "perturb_seed": 0},
         "demo": {**libero, "run_dir": "runs/demo"},
         "ablation": {**libero, "run_dir": "runs/ablation", "seeds": "0,1,2", "conditions": "none,color,light",
@@ -287,6 +287,8 @@ def test_light_names_match_the_registries():
     assert known.CHUNK_EXECS == tuple(policy_lib.CHUNK_EXEC)
     assert known.DAGGER_LABELS == tuple(dagger.LABELS)
     assert known.DAGGER_MIXING == dagger.MIXING
+    assert known.DEMO_RECIPES == tuple(presets.RECIPES)
+    assert {p.recipe for p in PRESETS.values()} <= set(presets.RECIPES)
     assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
     assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))
     assert set(known.POLICY_SIZES) == {p.policy for p in PRESETS.values()}

@@ -59,3 +59,5 @@ CHUNK_EXECS = ("receding", "ensemble")
 DAGGER_LABELS = ("rebuilt", "carried")
 # arvla_jax.dagger.MIXING: how often beta's coin is drawn.
 DAGGER_MIXING = ("step", "episode")
+# arvla_jax.presets.RECIPES: what `arvla demo` trains.
+DEMO_RECIPES = ("bc", "dagger")

@@ -122,6 +122,9 @@ def add_demo(sub) -> None:
     flags.episodes(sp)
     flags.video(sp)
     flags.chunks(sp)
+    sp.add_argument("--recipe", default=None, type=checks.one_of(known.DEMO_RECIPES, "recipe"),
+                    help="bc: behaviour cloning on the demos; dagger: BC, then DAgger rounds driven by the "
+                         "policy and labelled by the expert (default: the preset's)")
     sp.set_defaults(fn=command("demo", "cmd_demo"))
 
 

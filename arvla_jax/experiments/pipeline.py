@@ -12,8 +12,10 @@ import dataclasses
 import os
 from typing import Sequence
 
+from arvla_jax.dagger import DaggerConfig
 from arvla_jax.data import DemoFile, read_demos
 from arvla_jax.experiments.collect import collect_demos, collect_suite
+from arvla_jax.experiments.dagger import run_dagger
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ACTION_DIM
 from arvla_jax.presets import Preset, policy_config
@@ -34,6 +36,14 @@ def train_config(preset: Preset, *, steps: int | None = None, batch_size: int | 
     if batch_size is not None:
         cfg = dataclasses.replace(cfg, batch_size=batch_size)
     return cfg
+
+
+def dagger_config(preset: Preset, *, init_steps: int, motion_noise: float) -> DaggerConfig:
+    """The preset's DAgger rounds after `init_steps` of BC on the demos: the policy drives every
+    episode (beta 0), every round stays in the dataset beside the demos."""
+    return DaggerConfig(rounds=preset.dagger_rounds, worlds=preset.dagger_worlds, train_steps=preset.dagger_round_steps,
+                        buffer_rounds=preset.dagger_rounds, beta0=0.0, motion_noise=motion_noise,
+                        horizon=preset.dagger_horizon, init_steps=init_steps)
 
 
 def spin_config(preset: Preset) -> SpinTrainConfig:
@@ -86,6 +96,22 @@ def demos_or_collect(path: str, *, task: str, backend: str, image_size: int, n_d
 def throughput(samples_per_s: float | None) -> str:
     """"N samples/s", or what happened when no step ran (a finished run reports None or 0)."""
     return f"{samples_per_s:.0f} samples/s" if samples_per_s else "no new steps (the run was already finished)"
+
+
+def dagger_on_demos(run_dir: str, demos: str, *, task: str, backend: str, preset: Preset, steps: int | None,
+                    batch_size: int | None, encoder: str, motion_noise: float,
+                    policy_overrides: dict | None = None) -> dict:
+    """The "dagger" recipe on one task: `steps` (default the preset's) of BC on the demo file
+    `demos`, then the preset's DAgger rounds (`dagger_config`) in the same run; `arvla eval` opens it."""
+    demo_set = load_demos(demos, task, action_dim=ACTION_DIM)
+    image_size = demo_set.episodes[0].agentview_rgb.shape[1]
+    cfg = dagger_config(preset, init_steps=preset.train_steps if steps is None else steps, motion_noise=motion_noise)
+    summary = run_dagger(run_dir, list(demo_set.task_names), backend=backend, preset=preset, cfg=cfg,
+                         encoder=get_encoder(encoder), batch_size=batch_size, demos=demo_set,
+                         policy_cfg=policy_config(preset.policy, image_size, **(policy_overrides or {})))
+    print(f"BC {cfg.init_steps} steps + DAgger {cfg.rounds} rounds x {cfg.worlds} worlds x {cfg.train_steps} steps: "
+          f"policy at step {summary['steps']} -> {summary['checkpoint_dir']}")
+    return summary
 
 
 def train_on_demos(run_dir: str, demos: str, *, fallback_task: str, preset: Preset, steps: int | None,
