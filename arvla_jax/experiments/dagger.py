@@ -42,7 +42,7 @@ from arvla_jax.data import demo_set_digest
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.presets import Preset, policy_config
 from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, action_passthrough, make_optimizer,
-                             make_train_step, prepare_dataset, restore, run_config, train_loop)
+                             make_schedule, make_train_step, prepare_dataset, restore, run_config, train_loop)
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write, write_json
 from envs.libero.env import EnvConfig, LiberoEnv
@@ -161,6 +161,7 @@ class _Run:
     key: jax.Array
     lang_table: jax.Array
     pre_steps: int = 0  # behaviour-cloning steps on the demonstrations before round 0
+    learning_rate: object = None  # the optimizer's schedule of step, logged at each log point (train.LogSpec)
 
 
 def _collect_round(run: _Run, r: int, params, stats) -> tuple[list[dict], float]:
@@ -228,7 +229,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     instructions = [t.instruction for t in tasks]
     key, init_key, rollout_key = jax.random.split(jax.random.PRNGKey(seed), 3)
     run = _Run(run_dir, cfg, tasks, scenes, horizon, int(scenes[0].env.init_qpos.shape[0]), rollout_key,
-               jnp.asarray(encoder.encode(instructions), jnp.float32), pre)
+               jnp.asarray(encoder.encode(instructions), jnp.float32), pre, make_schedule(train_cfg))
     optimizer = make_optimizer(train_cfg)
     params = policy_lib.init(init_key, policy_cfg)
     appended, stats = _read_state(run_dir)
@@ -284,7 +285,8 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
 
 
 def _train_steps(run: _Run, compiled, state, buffer, key, ckpt: CheckpointSpec, steps: int, bar: str, name: str):
-    log = LogSpec(min(50, run.cfg.train_steps), os.path.join(run.run_dir, "train_log.jsonl"), bar=bar, name=name)
+    log = LogSpec(min(50, run.cfg.train_steps), os.path.join(run.run_dir, "train_log.jsonl"), bar=bar, name=name,
+                  learning_rate=run.learning_rate)
     return train_loop(compiled, state, (buffer, run.lang_table), steps=steps,
                       key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt)
 
