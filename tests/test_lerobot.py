@@ -4,8 +4,10 @@ Checked against LeRobot's documented v3.0 schema (meta/info.json, meta/tasks.par
 meta/episodes, meta/stats.json, data/ and videos/ path templates, column names and dtypes), not
 by loading the export with `lerobot` itself: `pip install lerobot` (0.4.4 on Python 3.11) takes
 about 5 minutes and pins numpy < 2.3, protobuf 6 and opencv-python-headless 4.12, below this
-project's, so it cannot be a test extra here. The same export was opened once with LeRobot 0.4.4's
-`LeRobotDataset` in a separate environment (frames, states, actions and task strings read back).
+project's, so it cannot be a test extra here. An export of `arvla so101-collect` demos was checked
+once with LeRobot 0.4.4 in a separate environment: `LeRobotDataset` (PyAV video backend) reads its
+states and actions exactly, its task string and frames, with `delta_timestamps` and through a
+DataLoader, and `lerobot-train --policy.type=act` ran 3 steps on it.
 """
 
 import json
@@ -154,3 +156,21 @@ def test_refusals(exported, so101_demos, tmp_path):
         import_lerobot(tmp_path, tmp_path / "x.hdf5")
     with pytest.raises(ArvlaError, match="task_index 3"):
         import_lerobot(out, tmp_path / "x.hdf5", task_index=3)
+
+
+def test_franka_round_trip_puts_the_fingers_in_the_state(tmp_path):
+    rng = np.random.default_rng(1)
+    src_path = tmp_path / "libero_spatial_0.hdf5"
+    write_demos(src_path, [_episode(rng, 5, 7, 7), _episode(rng, 4, 7, 7)], instruction="pick up the black bowl",
+                env_args={"task": "libero_spatial/0", "control_hz": 20.0}, problem_name="libero_spatial/0")
+    out = tmp_path / "franka"
+    summary = export_lerobot(src_path, out)
+    assert summary["fps"] == 20 and summary["robot_type"] == "franka_panda"
+    assert summary["cameras"] == ["observation.images.agentview", "observation.images.eye_in_hand"]
+    feats = json.loads((out / "meta/info.json").read_text())["features"]
+    assert feats["observation.state"]["names"][7:] == ["finger_joint1.pos", "finger_joint2.pos"]
+    assert feats["action"]["shape"] == [7] and "observation.gripper_states" not in feats
+    src, back = read_demos(src_path), read_demos(import_lerobot(out, tmp_path / "back.hdf5")["out"])
+    for a, b in zip(src.episodes, back.episodes):
+        for key in ("actions", "joint_states", "ee_pos", "ee_ori", "gripper_states", "rewards", "dones"):
+            np.testing.assert_array_equal(getattr(b, key), getattr(a, key), err_msg=key)
