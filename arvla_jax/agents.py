@@ -31,9 +31,25 @@ def libero_frame(obs: dict) -> tuple[jax.Array, jax.Array]:
     return jnp.stack([obs[k] for k in LIBERO_CAMERA_KEYS], 0), obs["proprio"]
 
 
+def policy_chunk(params, policy_cfg, stats, images: jax.Array, proprio: jax.Array, lang_emb: jax.Array) -> jax.Array:
+    """The policy's actions on one window, physical units `[H, A]` (H = `action_horizon`; a
+    single-step policy's `apply`, H = 1). images uint8 [K, C, S, S, 3], proprio [K, P], lang_emb [Dl]."""
+    if policy_cfg.action_horizon == 1:
+        action_n = policy_lib.apply(params, policy_cfg, images[None], proprio[None], lang_emb[None])  # [1, A]
+    else:
+        action_n = policy_lib.apply_chunk(params, policy_cfg, images[None], proprio[None], lang_emb[None])[0]
+    return norm_lib.denormalize(stats, action_n)
+
+
 def policy_agent(params, policy_cfg, stats, lang_emb: jax.Array,
                  frame: Callable[[dict], tuple[jax.Array, jax.Array]] = libero_frame) -> Agent:
-    """The policy `params` (normalised actions, de-normalised with `stats`) fed `lang_emb` [Dl]."""
+    """The policy `params` (normalised actions, de-normalised with `stats`) fed `lang_emb` [Dl].
+
+    A `policy_cfg` with a `make_agent(params, stats, lang_emb, frame) -> Agent` method is a policy
+    of another kind and builds its own agent (`arvla_jax.remote_policy.RemotePolicy`: a policy
+    server), so every evaluator runs it unchanged."""
+    if hasattr(policy_cfg, "make_agent"):
+        return policy_cfg.make_agent(params, stats, lang_emb, frame)
     n_frames = policy_cfg.n_frames
 
     def init(state):
@@ -48,14 +64,12 @@ def policy_agent(params, policy_cfg, stats, lang_emb: jax.Array,
     if policy_cfg.action_horizon == 1:
         def act(window, state, key):
             window = push(window, state)
-            action_n = policy_lib.apply(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
-            return norm_lib.denormalize(stats, action_n), window, {}
+            return policy_chunk(params, policy_cfg, stats, window[0], window[1], lang_emb)[0], window, {}
 
         return Agent(init, act)
 
     def chunk(window):  # [H, A], physical units
-        c = policy_lib.apply_chunk(params, policy_cfg, window[0][None], window[1][None], lang_emb[None])[0]
-        return norm_lib.denormalize(stats, c)
+        return policy_chunk(params, policy_cfg, stats, window[0], window[1], lang_emb)
 
     executor = _ensemble if policy_cfg.chunk_exec == "ensemble" else _receding
     return executor(policy_cfg, init, push, chunk)

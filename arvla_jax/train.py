@@ -330,13 +330,21 @@ def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None
     """(params, ActionStats, extras, config) from a run's latest checkpoint that reads back; only the
     parameters are restored (evaluation needs no optimizer state)."""
     ckpt_dir = os.path.join(run_dir, "checkpoints")
-    template = policy_lib.init(jax.random.PRNGKey(0), policy_cfg)
     spin_reg = _spin_reg_config(run_dir)
-    if spin_reg is not None:
-        # SpinVLA checkpoints also hold the training-only contrastive head; the policy is its own subtree
-        head = reg_lib.contrastive_head_init(jax.random.PRNGKey(0), policy_cfg.d_model, spin_reg["head_hidden"],
-                                             spin_reg["head_dim"])
-        template = {"policy": template, "contrastive": head}
+
+    def build_template(key):
+        template = policy_lib.init(key, policy_cfg)
+        if spin_reg is not None:
+            # SpinVLA checkpoints also hold the training-only contrastive head; the policy is its own subtree
+            head = reg_lib.contrastive_head_init(key, policy_cfg.d_model, spin_reg["head_hidden"], spin_reg["head_dim"])
+            template = {"policy": template, "contrastive": head}
+        return template
+
+    # shapes only (eval_shape computes and compiles nothing: an eager init compiles each of its
+    # random ops, tens of seconds on a CPU), restored onto the default device
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    template = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=device),
+                            jax.eval_shape(build_template, jax.random.PRNGKey(0)))
     step, params, _, config, extras = ckpt_lib.load_checkpoint(
         ckpt_dir, expected_config=expected_config, params_template=template, with_opt_state=False)
     if "spinvla" in config:

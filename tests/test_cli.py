@@ -31,7 +31,7 @@ from envs.libero.tasks import TASKS
 from envs.so101 import tasks as so101_tasks
 
 COMMANDS = ("collect", "expert", "train", "dagger", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
-            "pretrain-scale", "init-states", "export-lerobot", "import-lerobot", "plot", "bench")
+            "pretrain-scale", "init-states", "export-lerobot", "import-lerobot", "plot", "bench", "serve")
 
 # Every count flag, each command that takes it, and the smallest valid value.
 COUNT_FLAGS = [
@@ -42,6 +42,7 @@ COUNT_FLAGS = [
     ("dagger", "--rounds", 1), ("dagger", "--worlds", 1), ("dagger", "--round-steps", 1),
     ("dagger", "--buffer-rounds", 1), ("dagger", "--horizon", 1), ("dagger", "--batch-size", 1),
     ("eval", "--episodes", 1), ("eval", "--video", 0), ("eval", "--batch-worlds", 1),
+    ("eval", "--replan-steps", 1), ("eval", "--resize-size", 1), ("serve", "--port", 1),
     ("demo", "--n-demos", 1), ("demo", "--steps", 1), ("demo", "--batch-size", 1), ("demo", "--episodes", 1),
     ("demo", "--video", 0),
     ("ablation", "--n-demos", 1), ("ablation", "--steps", 1), ("ablation", "--batch-size", 1),
@@ -149,6 +150,7 @@ def test_defaults_as_before_the_split():
                   "suites": "libero_spatial,libero_object,libero_goal,libero_10", "episodes": 50,
                   "backends": "c,mjx", "worlds": "16,64", "image_size": 128, "policy": "tiny",
                   "out": "benchmarks/results.jsonl"},
+        "serve": {"run_dir": "runs/latest", "host": "127.0.0.1", "port": 8000},
     }
     for command in COMMANDS:
         parsed = {k: v for k, v in vars(_parse(command)).items() if k not in ("fn", "command")}

@@ -16,6 +16,7 @@ from typing import Sequence
 
 from arvla_jax.cli import names as known
 from arvla_jax.demos import resolve_demo_paths
+from arvla_jax.openpi_protocol import parse_address
 from envs.errors import ArvlaError
 
 
@@ -124,7 +125,16 @@ def train(args) -> None:
 
 
 def evaluate(args) -> None:
+    if args.policy_server:
+        parse_address(args.policy_server)
+    else:
+        trained_run(args.run_dir)
+
+
+def serve(args) -> None:
     trained_run(args.run_dir)
+    if args.port > 65535:
+        raise ArvlaError(f"--port {args.port} is not a port (1..65535)")
 
 
 def ablation(args) -> None:

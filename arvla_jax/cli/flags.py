@@ -138,6 +138,18 @@ def seeds(parser) -> None:
     parser.add_argument("--seeds", default="0,1,2", type=checks.int_list(0))
 
 
+def policy_server(parser) -> None:
+    """`eval`: a policy behind an openpi-protocol websocket server instead of RUN_DIR's checkpoint."""
+    parser.add_argument("--policy-server", default=None, metavar="HOST:PORT",
+                        help="evaluate the policy an openpi-protocol server serves there (openpi's serve_policy.py, "
+                             "`arvla serve`) instead of RUN_DIR's; outputs still go to RUN_DIR, and --image-size is "
+                             "the cameras' render size (default 256, openpi's LIBERO example)")
+    parser.add_argument("--replan-steps", type=POSITIVE, default=None,
+                        help="with --policy-server: actions executed from each returned chunk (default 5)")
+    parser.add_argument("--resize-size", type=POSITIVE, default=None,
+                        help="with --policy-server: images are resized to this before sending (default 224)")
+
+
 def chunks(parser) -> None:
     """The policy's action chunks: H actions per prediction and how they are executed."""
     parser.add_argument("--action-horizon", type=POSITIVE, default=None,

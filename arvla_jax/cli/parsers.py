@@ -110,7 +110,16 @@ def add_eval(sub) -> None:
     flags.perturb_seed(sp)
     flags.suite(sp, help="comma list of suites to evaluate instead of --task (per-task and per-suite table, JSON, "
                          "an MP4 per task of --video episodes, default 1)")
+    flags.policy_server(sp)
     sp.set_defaults(fn=command("evaluate", "cmd_eval", checks.evaluate))
+
+
+def add_serve(sub) -> None:
+    sp = sub.add_parser("serve", help="serve a trained run over openpi's websocket policy protocol (LIBERO layout)")
+    sp.add_argument("--run-dir", default="runs/latest", help="the trained run to serve")
+    sp.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0: every interface)")
+    sp.add_argument("--port", type=flags.POSITIVE, default=8000, help="port to listen on (openpi's default 8000)")
+    sp.set_defaults(fn=command("serve", "cmd_serve", checks.serve))
 
 
 def add_demo(sub) -> None:
@@ -256,4 +265,4 @@ def add_plot(sub) -> None:
 # The order of `arvla --help`.
 COMMANDS = (add_collect, add_expert, add_train, add_dagger, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
             add_so101_collect, add_pretrain_scale, add_init_states,
-            add_export_lerobot, add_import_lerobot, add_plot, add_bench)
+            add_export_lerobot, add_import_lerobot, add_plot, add_bench, add_serve)

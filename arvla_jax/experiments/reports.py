@@ -56,19 +56,23 @@ def expert_task(task: str, backend: str, n_episodes: int | None = None) -> dict:
 
 def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder, n_episodes: int,
               conditions: Sequence[str] = ("none",), perturb_seed: int = 0, video_episodes: int = 0,
-              print_table: bool = True) -> list[dict]:
+              print_table: bool = True, policy_name: str = "arvlat", row_fields=None) -> list[dict]:
     """The trained policy `run` on `task` under each condition: a row each, written to
     RUN_DIR/eval_<task>[_<condition>].json, with an MP4 of the first `video_episodes` episodes.
-    Prints the rows' table unless `print_table` is off (a caller that prints them in its own)."""
+    Prints the rows' table unless `print_table` is off (a caller that prints them in its own).
+    `row_fields()`, when given, adds its fields to each row before it is written (e.g. a policy
+    server's timing). A run whose extras name no instructions (a policy server) gets no note."""
     env = libero_env(task, backend, run.policy_cfg.image_size)
-    if env.task.instruction not in run.extras["instructions"]:
+    trained_on = run.extras.get("instructions")
+    if trained_on is not None and env.task.instruction not in trained_on:
         print(f"note: task {env.task.name!r} was not in the training set {run.extras['instructions']}")
     n = min(n_episodes, env.init_qpos.shape[0])
     bar = StepBar.terminal(f"evaluate {env.task.name} ({n} worlds)", env.task.max_steps)
     evaluate = make_evaluator(env, run.policy_cfg, encoder, n, record=True, on_step=bar)
     rows = []
     for condition in conditions:
-        row, result = evaluate(run.params, run.stats, condition, perturb_seed)
+        row, result = evaluate(run.params, run.stats, condition, perturb_seed, policy_name)
+        row.update(row_fields() if row_fields is not None else {})
         stem = f"eval_{env.task.file_stem}{'' if condition == 'none' else '_' + condition}"
         n_vid = min(video_episodes, n)
         if n_vid:
@@ -107,7 +111,8 @@ def _print_task_row(r: dict) -> None:
 
 
 def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, backend: str, conditions, perturb_seed,
-                        batch_worlds, image_size: int, render: bool, video_episodes: int, max_steps) -> dict:
+                        batch_worlds, image_size: int, render: bool, video_episodes: int, max_steps,
+                        policy_name: str = "arvlat") -> dict:
     """evaluate_suite for the experts (policy None) or a policy (params, stats, policy_cfg, encoder),
     with the policy's MP4s written and named in their rows as each scene finishes. Finished scenes
     are kept in RUN_DIR (evaluate_suite's `resume_dir`): a rerun skips them."""
@@ -126,7 +131,7 @@ def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, bac
 
     return evaluate_suite(name, image_size=policy_cfg.image_size, policy_cfg=policy_cfg, params=params, stats=stats,
                           encoder=encoder, video_episodes=min(video_episodes, n_episodes), on_scene=write_videos,
-                          **common)
+                          policy_name=policy_name, **common)
 
 
 def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
@@ -142,10 +147,11 @@ def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
 def suite_report(run_dir: str, suites: Sequence[str], *, n_episodes: int, backend: str, policy=None,
                  conditions: Sequence[str] = ("none",), perturb_seed: int = 0, batch_worlds: int | None = None,
                  image_size: int = 128, render: bool = False, video_episodes: int = 1,
-                 max_steps: int | None = None) -> dict:
+                 max_steps: int | None = None, policy_name: str = "arvlat", suite_fields=None) -> dict:
     """Every task of `suites` under every condition: the experts (policy None; `image_size` and
-    `render` apply) or a policy `(params, stats, policy_cfg, encoder)` (an MP4 of
-    `video_episodes` per task). Prints the table; writes RUN_DIR/<kind>_<suite>.json and
+    `render` apply) or a policy `(params, stats, policy_cfg, encoder)` named `policy_name` (an
+    MP4 of `video_episodes` per task). Prints the table; writes RUN_DIR/<kind>_<suite>.json (with
+    the fields of `suite_fields()` when given, e.g. a policy server's timing) and
     <kind>_timing.json, kind "expert" or "eval". Returns rows, timing, per-condition summaries
     and their mean success."""
     for name in suites:
@@ -157,13 +163,14 @@ def suite_report(run_dir: str, suites: Sequence[str], *, n_episodes: int, backen
         out = _evaluate_one_suite(name, run_dir, policy=policy, n_episodes=n_episodes, backend=backend,
                                   conditions=conditions, perturb_seed=perturb_seed, batch_worlds=batch_worlds,
                                   image_size=image_size, render=render, video_episodes=video_episodes,
-                                  max_steps=max_steps)
+                                  max_steps=max_steps, **({} if policy is None else {"policy_name": policy_name}))
         rows += out["rows"]
         conds = out.get("conditions", {"none": out["suite"]})
         summaries += list(conds.values())
         per_suite.append(dict(out["suite"], episodes=sum(c["episodes"] for c in conds.values())))
         json_path = os.path.join(run_dir, f"{kind}_{name}.json")
-        write_json(json_path, {"suite": out["suite"], "conditions": conds, "tasks": out["rows"]})
+        write_json(json_path, {"suite": out["suite"], "conditions": conds, "tasks": out["rows"],
+                               **(suite_fields() if suite_fields is not None else {})})
         for c, summ in conds.items():
             summ["json"] = json_path
             label = "" if c == "none" else f" [{c}]"
