@@ -92,7 +92,7 @@ def test_clutter_is_seeded_visible_clear_and_harmless(envs_by_scene, suite, scen
                 assert gap > footprint_radius(m, b) + footprint_radius(m, env.body[o]), (name, o)
         for o in task.objects:   # the task's own objects settle as they would without clutter
             np.testing.assert_allclose(d.xpos[env.body[o]], settled["clean"].xpos[env.body[o]], atol=5e-3)
-    assert placed_total >= (3 if not scene.startswith("libero_10/kitchen") else 2)
+    assert placed_total >= (3 if not (scene or "").startswith("libero_10/kitchen") else 2)
     other = dis.distractor_qpos(env, [task_index], [0], seed=1)[0]
     assert not np.allclose(other, dis.distractor_qpos(env, [task_index], [0], seed=0)[0])
 

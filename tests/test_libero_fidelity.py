@@ -21,8 +21,8 @@ from envs.libero.tasks.base import Placement, TaskSpec, load_init_states
 from envs.libero.tasks.fidelity import differences, project_init
 
 KNOWN = pathlib.Path(__file__).with_name("libero_fidelity_known.txt")
-# suites and scenes whose placements come from LIBERO's regions: no difference may remain there
-MATCHED = ("libero_object/", "libero_10/2", "libero_10/3", "libero_10/8", "libero_10/9")
+# tasks whose placements and fixtures come from LIBERO's regions: no difference may remain there
+MATCHED = ("libero_object/",) + tuple(f"libero_10/{i}:" for i in (0, 1, 2, 3, 4, 6, 7, 8, 9))
 
 
 def _known() -> list[str]:
@@ -83,7 +83,7 @@ def test_initial_articulation_reads_as_libero_s_predicates():
     assert ("open", "wooden_cabinet_1_top_region") in project_init(TASKS["libero_spatial/4"])
 
 
-@pytest.mark.parametrize("name", ["libero_object/4", "libero_10/3", "libero_10/9"])
+@pytest.mark.parametrize("name", ["libero_object/4", "libero_10/3", "libero_10/4", "libero_10/9"])
 def test_stored_states_start_inside_libero_s_regions(name):
     """All 50 stored states: each region-placed object's settled origin inside its region (+1.5 cm,
     the generator's settling slack) and its yaw inside the region's range (+-0.05 rad)."""

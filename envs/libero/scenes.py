@@ -159,6 +159,11 @@ def _kitchen(scene: str, task: str, fixtures: tuple[str, ...], objects: tuple[st
                      distractors=("ketchup_1", "alphabet_soup_1"))
 
 
+def _region_bounds(task: str, region: str) -> tuple[float, float, float, float]:
+    (x0, x1), (y0, y1) = bddl_facts.region_box(task, region)
+    return (x0, y0, x1, y1)
+
+
 # LIBERO's four kitchen scenes of LIBERO-10, each with its own fixture set at its BDDL poses
 KITCHEN_SCENES = (
     _kitchen("kitchen_scene3", "libero_10/2", ("flat_stove_1",), ("chefmate_8_frypan_1", "moka_pot_1")),
@@ -172,8 +177,9 @@ LIVING_ROOM = SceneSpec(
     objects=("alphabet_soup_1", "cream_cheese_1", "tomato_sauce_1", "ketchup_1", "orange_juice_1", "milk_1",
              "butter_1", "basket_1", "porcelain_mug_1", "red_coffee_mug_1", "white_yellow_mug_1", "plate_1",
              "plate_2", "chocolate_pudding_1"),
-    # right of plate_1's spot in LIVING_ROOM_SCENE6 (right = -y from the robot)
-    regions=(Region("living_room_table_plate_right_region", (-0.05, -0.15, 0.05, -0.06)),),
+    # LIVING_ROOM_SCENE6's region (task 6's goal; SCENE5's region of that name only places a plate)
+    regions=(Region("living_room_table_plate_right_region",
+                    _region_bounds("libero_10/6", "living_room_table_plate_right_region")),),
     fixture_contacts=False,
 )
 

@@ -1,4 +1,4 @@
-"""LIBERO-10 (LIBERO-Long, facts C.1-C.3): ten two-part tasks over three shared scenes.
+"""LIBERO-10 (LIBERO-Long, facts C.1-C.3): ten two-part tasks over six scene models.
 
 LIBERO's ten tasks come from eight scene files on three kinds of table; here they run in six
 compiled models (envs.libero.suites): one per kitchen scene (tasks 2, 3, 8, 9, each with its
@@ -6,9 +6,10 @@ BDDL file's fixtures at their BDDL poses), the low living-room table (tasks 0, 1
 study table (task 5). Each task uses its LIBERO scene's movable objects (facts C.2); the others
 of its model are parked. Initial articulations follow the BDDL inits: task 3's bottom drawer
 starts open, task 8's stove on, task 9's microwave open; every other drawer starts closed and
-the stove off. The kitchen tasks' objects start inside their BDDL init regions with the
-regions' yaw ranges (`region_placement`); the other tasks' placement boxes are this project's own.
-In the living room, "right" is -y (the robot's right), so plate_2 is the right plate.
+the stove off. Every task's objects start inside their BDDL init regions with the regions' yaw
+ranges (`region_placement`), fixtures at the centres of theirs, except in the study (task 5),
+which keeps this project's own caddy pose and placement boxes.
+LIVING_ROOM_SCENE5 puts plate_1 on its plate_left_region (y = -0.3) and plate_2 on its right one (y = +0.3).
 """
 
 from __future__ import annotations
@@ -40,14 +41,9 @@ def _at(obj, x, y, yaw=TURN, half=0.02, **kw):
     return Placement(obj, x=xs, y=ys, yaw=yaw, **kw)
 
 
-# living room: the basket near the robot's left, items on a grid in front of it
-BASKET = _at("basket_1", 0.08, 0.24, yaw=(0.0, 0.0), half=0.01)
-LIVING_SLOTS = ((-0.13, -0.22), (0.01, -0.22), (0.15, -0.22), (-0.13, -0.06), (0.01, -0.06), (0.15, -0.06),
-                (-0.13, 0.10))
-
-
-def _grocery_scene(items):
-    return (BASKET,) + tuple(_at(f"{item}_1", x, y, half=0.01) for item, (x, y) in zip(items, LIVING_SLOTS))
+def _in_regions(task: str, objects) -> tuple[Placement, ...]:
+    """`objects` (supports first) inside their BDDL init regions of LIBERO task `task`."""
+    return tuple(region_placement(task, o) for o in objects)
 
 
 def _two_in_basket(a, b):
@@ -63,16 +59,14 @@ TASKS_DATA = (
     # 0: LIVING_ROOM_SCENE2
     dict(instruction="put both the alphabet soup and the tomato sauce in the basket", scene=LIVING,
          objects=tuple(f"{i}_1" for i in SCENE2) + ("basket_1",),
-         placements=_grocery_scene(("tomato_sauce", "ketchup", "milk", "alphabet_soup", "butter", "orange_juice",
-                                    "cream_cheese")),
+         placements=_in_regions("libero_10/0", ("basket_1",) + tuple(f"{i}_1" for i in SCENE2)),
          goal=(("in", "alphabet_soup_1", "basket_1_contain_region"),
                ("in", "tomato_sauce_1", "basket_1_contain_region")),
          plan=_two_in_basket("alphabet_soup", "tomato_sauce")),
     # 1: LIVING_ROOM_SCENE2
     dict(instruction="put both the cream cheese box and the butter in the basket", scene=LIVING,
          objects=tuple(f"{i}_1" for i in SCENE2) + ("basket_1",),
-         placements=_grocery_scene(("milk", "cream_cheese", "alphabet_soup", "ketchup", "tomato_sauce", "butter",
-                                    "orange_juice")),
+         placements=_in_regions("libero_10/1", ("basket_1",) + tuple(f"{i}_1" for i in SCENE2)),
          goal=(("in", "cream_cheese_1", "basket_1_contain_region"), ("in", "butter_1", "basket_1_contain_region")),
          # two flat boxes side by side leave no room for the fingers: the butter goes on the cheese
          plan=(Step("pick_place", "cream_cheese_1", "basket_1", (0.0, 0.0, IN_BASKET)),
@@ -103,26 +97,27 @@ TASKS_DATA = (
     dict(instruction="put the white mug on the left plate and put the yellow and white mug on the right plate",
          scene=LIVING,
          objects=("porcelain_mug_1", "red_coffee_mug_1", "white_yellow_mug_1", "plate_1", "plate_2"),
-         placements=(_at("plate_1", 0.02, 0.20, yaw=(0.0, 0.0)), _at("plate_2", 0.02, -0.20, yaw=(0.0, 0.0)),
-                     _at("porcelain_mug_1", -0.16, 0.04), _at("white_yellow_mug_1", 0.17, 0.0),
-                     _at("red_coffee_mug_1", -0.18, -0.34)),
+         placements=_in_regions("libero_10/4", ("plate_1", "plate_2", "porcelain_mug_1", "white_yellow_mug_1",
+                                                "red_coffee_mug_1")),
          goal=(("on", "porcelain_mug_1", "plate_1"), ("on", "white_yellow_mug_1", "plate_2")),
          plan=(Step("pick_place", "porcelain_mug_1", "plate_1", (0.0, 0.0, PLATE_TOP)),
                Step("pick_place", "white_yellow_mug_1", "plate_2", (0.0, 0.0, PLATE_TOP)))),
     # 5: STUDY_SCENE1 (the book must go in square to the caddy)
     dict(instruction="pick up the book and place it in the back compartment of the caddy", scene=STUDY,
          objects=("black_book_1", "white_yellow_mug_1"),
+         # the project's own layout: with the caddy and book in LIBERO's regions (the caddy 35 cm in
+         # front of the robot) this expert succeeded in 7-8 of 10 episodes
          placements=(_at("black_book_1", -0.38, -0.16, yaw=(-0.04, 0.04)), _at("white_yellow_mug_1", -0.26, -0.32)),
          goal=(("in", "black_book_1", "desk_caddy_1_back_contain_region"),),
          # carried well over the caddy's 15 cm back wall: the book, pinched high, swings a little
          plan=(Step("pick_place", "black_book_1", "desk_caddy_1_back_contain_region", (0.0, 0.0, IN_CADDY),
                     grasp_yaw=0.0, clearance=0.06),)),
-    # 6: LIVING_ROOM_SCENE6 (plate_1 just left of living_room_table_plate_right_region)
+    # 6: LIVING_ROOM_SCENE6 (living_room_table_plate_right_region: 10 cm to plate_1's +y)
     dict(instruction="put the white mug on the plate and put the chocolate pudding to the right of the plate",
          scene=LIVING,
          objects=("porcelain_mug_1", "red_coffee_mug_1", "plate_1", "chocolate_pudding_1"),
-         placements=(_at("plate_1", 0.0, 0.06, yaw=(0.0, 0.0), half=0.01), _at("porcelain_mug_1", -0.16, 0.24),
-                     _at("chocolate_pudding_1", 0.16, 0.22), _at("red_coffee_mug_1", 0.16, -0.30)),
+         placements=_in_regions("libero_10/6", ("plate_1", "porcelain_mug_1", "chocolate_pudding_1",
+                                                "red_coffee_mug_1")),
          goal=(("on", "porcelain_mug_1", "plate_1"),
                ("on", "chocolate_pudding_1", "living_room_table_plate_right_region")),
          plan=(Step("pick_place", "porcelain_mug_1", "plate_1", (0.0, 0.0, PLATE_TOP)),
@@ -131,7 +126,7 @@ TASKS_DATA = (
     # 7: LIVING_ROOM_SCENE1
     dict(instruction="put both the alphabet soup and the cream cheese box in the basket", scene=LIVING,
          objects=tuple(f"{i}_1" for i in SCENE1) + ("basket_1",),
-         placements=_grocery_scene(("ketchup", "alphabet_soup", "tomato_sauce", "cream_cheese")),
+         placements=_in_regions("libero_10/7", ("basket_1",) + tuple(f"{i}_1" for i in SCENE1)),
          goal=(("in", "alphabet_soup_1", "basket_1_contain_region"),
                ("in", "cream_cheese_1", "basket_1_contain_region")),
          plan=_two_in_basket("alphabet_soup", "cream_cheese")),
