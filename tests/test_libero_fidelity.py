@@ -8,6 +8,7 @@ tests/libero_fidelity_known.txt; the test requires exactly that list, so a new d
 fixed one both fail it, and the message names each line.
 """
 
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -17,7 +18,7 @@ from envs.libero import bddl_facts
 from envs.libero.scenes import get_scene
 from envs.libero.suites import build_suite_scene
 from envs.libero.tasks import TASKS
-from envs.libero.tasks.base import Placement, TaskSpec, load_init_states
+from envs.libero.tasks.base import Placement, load_init_states
 from envs.libero.tasks.fidelity import differences, project_init
 
 KNOWN = pathlib.Path(__file__).with_name("libero_fidelity_known.txt")
@@ -57,23 +58,26 @@ def test_libero_object_and_kitchen_tasks_use_libero_s_lists():
     assert fixtures == {2: {"flat_stove_1"}, 3: {"white_cabinet_1", "wine_rack_1"}, 8: {"flat_stove_1"},
                         9: {"microwave_1"}}
     stove = {t: next(f for f in get_scene(TASKS[f"libero_10/{t}"].scene).fixtures) for t in (2, 8)}
-    assert (stove[2].x, stove[2].y) == pytest.approx((-0.2, 0.2)) and (stove[8].x, stove[8].y) == pytest.approx((-0.2, -0.2))
+    assert (stove[2].x, stove[2].y) == pytest.approx((-0.2, 0.2))
+    assert (stove[8].x, stove[8].y) == pytest.approx((-0.2, -0.2))
 
 
 def test_a_changed_task_is_reported_field_by_field():
     task = TASKS["libero_object/1"]
     first = task.placements[1]
     moved = Placement(first.obj, x=(first.x[0] + 0.01, first.x[1]), y=first.y, yaw=(0.0, 0.3), region=first.region)
-    other = TaskSpec(**{**task.__dict__, "instruction": "pick the cheese", "objects": task.objects[:-2] + ("ketchup_1", "basket_1"),
-                        "placements": (task.placements[0], moved) + task.placements[2:-1],
-                        "goal": (("in", "basket_1", "cream_cheese_1"),)})
+    other = dataclasses.replace(task, instruction="pick the cheese", objects=task.objects[:-2] + ("ketchup_1", "basket_1"),
+                                placements=(task.placements[0], moved) + task.placements[2:-1],
+                                goal=(("in", "basket_1", "cream_cheese_1"),))
     lines = differences(other)
     assert f"libero_object/1: instruction: project 'pick the cheese', LIBERO '{task.instruction}'" in lines
-    assert any(line.startswith("libero_object/1: goal: project [['in', 'basket_1', 'cream_cheese_1']]") for line in lines)
+    assert any(line.startswith("libero_object/1: goal: project [['in', 'basket_1', 'cream_cheese_1']]")
+               for line in lines)
     assert any(line.startswith("libero_object/1: objects: ") and "'ketchup_1': 'ketchup'" in line for line in lines)
     assert any("LIBERO has ('on', 'orange_juice_1', 'floor_other_object_region_4'), the project does not" in line
                for line in lines)
-    assert any(f"{first.obj} x range" in line for line in lines) and any(f"{first.obj} yaw range" in line for line in lines)
+    assert any(f"{first.obj} x range" in line for line in lines)
+    assert any(f"{first.obj} yaw range" in line for line in lines)
 
 
 def test_initial_articulation_reads_as_libero_s_predicates():
@@ -94,7 +98,8 @@ def test_stored_states_start_inside_libero_s_regions(name):
     for p in task.placements:
         (x0, x1), (y0, y1) = bddl_facts.region_box(name, p.region)
         q = qpos[:, adr[p.obj]:adr[p.obj] + 7]
-        assert np.all((q[:, 0] > x0 - 0.015) & (q[:, 0] < x1 + 0.015) & (q[:, 1] > y0 - 0.015) & (q[:, 1] < y1 + 0.015)), p.obj
+        inside = (q[:, 0] > x0 - 0.015) & (q[:, 0] < x1 + 0.015) & (q[:, 1] > y0 - 0.015) & (q[:, 1] < y1 + 0.015)
+        assert np.all(inside), p.obj
         yaw = 2 * np.arctan2(q[:, 6], q[:, 3])
         lo, hi = bddl_facts.region_yaw(name, p.region)
         assert np.all((yaw > lo - 0.05) & (yaw < hi + 0.05)), (p.obj, yaw.min(), yaw.max())

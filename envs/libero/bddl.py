@@ -150,7 +150,8 @@ def problem_to_json(p: BddlProblem) -> dict:
     """A JSON-ready dict of `p` (lists for tuples)."""
     return {
         "problem": p.problem, "language": p.language, "objects": dict(p.objects), "fixtures": dict(p.fixtures),
-        "regions": {name: {"target": r.target, "ranges": [list(b) for b in r.ranges], "yaw_rotation": [list(y) for y in r.yaw]}
-                    for name, r in p.regions.items()},
-        "obj_of_interest": list(p.obj_of_interest), "init": [list(i) for i in p.init], "goal": [list(g) for g in p.goal],
+        "regions": {name: {"target": r.target, "ranges": [list(b) for b in r.ranges],
+                           "yaw_rotation": [list(y) for y in r.yaw]} for name, r in p.regions.items()},
+        "obj_of_interest": list(p.obj_of_interest), "init": [list(i) for i in p.init],
+        "goal": [list(g) for g in p.goal],
     }

@@ -167,7 +167,8 @@ def _region_bounds(task: str, region: str) -> tuple[float, float, float, float]:
 # LIBERO's four kitchen scenes of LIBERO-10, each with its own fixture set at its BDDL poses
 KITCHEN_SCENES = (
     _kitchen("kitchen_scene3", "libero_10/2", ("flat_stove_1",), ("chefmate_8_frypan_1", "moka_pot_1")),
-    _kitchen("kitchen_scene4", "libero_10/3", ("white_cabinet_1", "wine_rack_1"), ("akita_black_bowl_1", "wine_bottle_1")),
+    _kitchen("kitchen_scene4", "libero_10/3", ("white_cabinet_1", "wine_rack_1"),
+             ("akita_black_bowl_1", "wine_bottle_1")),
     _kitchen("kitchen_scene8", "libero_10/8", ("flat_stove_1",), ("moka_pot_1", "moka_pot_2")),
     _kitchen("kitchen_scene6", "libero_10/9", ("microwave_1",), ("porcelain_mug_1", "white_yellow_mug_1")),
 )

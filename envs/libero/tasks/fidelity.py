@@ -68,7 +68,8 @@ def _box_differences(task: TaskSpec, centre: tuple[float, float]) -> list[str]:
             continue
         (x0, x1), (y0, y1) = bddl_facts.region_box(task.name, f.region, centre)
         lo, hi = bddl_facts.region_yaw(task.name, f.region)
-        if not (x0 - TOL_M <= f.x <= x1 + TOL_M and y0 - TOL_M <= f.y <= y1 + TOL_M and lo - TOL_M <= f.yaw <= hi + TOL_M):
+        inside = x0 - TOL_M <= f.x <= x1 + TOL_M and y0 - TOL_M <= f.y <= y1 + TOL_M
+        if not (inside and lo - TOL_M <= f.yaw <= hi + TOL_M):
             out.append(f"{task.name}: fixture {f.name} at {(f.x, f.y, f.yaw)} is outside region {f.region} "
                        f"({(x0, x1)}, {(y0, y1)}, yaw {(lo, hi)})")
     return out

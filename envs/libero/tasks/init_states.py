@@ -10,8 +10,8 @@ A state is drawn as follows (host loop, once per state):
    drawer open);
 2. placements, in order: table placements are rejection-sampled so footprints stay apart (a
    circle round each movable object, a rectangle round each fixture with its drawers and door
-   as they stand, or one per part where the scene's `Fixture.footprint_by_part` says so); an object placed `on` another object or a region starts on its top face (or
-   its floor);
+   as they stand, or one per part where the scene's `Fixture.footprint_by_part` says so); an
+   object placed `on` another object or a region starts on its top face (or its floor);
 3. the scene's other movable objects stay parked (envs.libero.scenes);
 4. 0.5 s of physics with the arm holding LIBERO's home posture;
 5. the state is kept only if every object still satisfies its placement (on the table inside its
