@@ -26,6 +26,7 @@ as a runtime error); the ArvlaError describing it is kept in `error` for the cal
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import threading
 import time
 
@@ -140,9 +141,9 @@ class RemotePolicy:
         n = ee_pos.shape[0]
         actions = np.zeros((n, self.replan_steps, self.action_dim), np.float32)
         active = [b for b in range(n) if not bool(np.asarray(done)[b])]
-        t0 = time.perf_counter()
         try:
-            self._grow(n)
+            self._grow(n)  # (not timed: connecting is not a round trip)
+            t0 = time.perf_counter()
             obs = {b: self._observation(agentview[b], wrist[b], ee_pos[b], ee_ori[b], gripper[b], int(prompt_id[b]),
                                         int(np.asarray(t)[b]) == 0) for b in active}
             replies = list(self._pool.map(lambda b: self._request(b, obs[b]), active))
@@ -202,7 +203,7 @@ class RemotePolicy:
         rtt_ms = 1e3 * sum(r[2] for r in rounds) / requests if requests else None
         infer_ms = sum(r[3] for r in rounds) / n_infer if n_infer else None
         round_ms = 1e3 * wall / len(rounds) if rounds else None
-        return {"address": self.address, "metadata": {str(k): repr(v) for k, v in self.metadata.items()},
+        return {"address": self.address, "metadata": {str(k): _jsonable(v) for k, v in self.metadata.items()},
                 "replan_steps": self.replan_steps, "resize_size": self.resize_size, "rounds": len(rounds),
                 "requests": requests, "connections": len(self._clients), "round_trip_ms": rtt_ms,
                 "server_infer_ms": infer_ms,
@@ -222,6 +223,15 @@ class RemotePolicy:
                 client._ws.close()
             except Exception:  # already closed by the server
                 pass
+
+
+def _jsonable(value):
+    """`value` where JSON can hold it as it is, else its repr (metadata may hold arrays)."""
+    try:
+        json.dumps(value)
+        return value
+    except (TypeError, ValueError):
+        return repr(value)
 
 
 def format_timing(timing: dict) -> str:

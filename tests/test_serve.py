@@ -7,13 +7,15 @@ import os
 import socket
 import subprocess
 import sys
-import time
+import threading
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import State
 from openpi_client import image_tools, msgpack_numpy, websocket_client_policy
+from websockets.sync import server as ws_server
 
 from arvla_jax import checkpoint as ckpt_lib
 from arvla_jax import normalize as norm_lib
@@ -203,3 +205,53 @@ def test_served_actions_equal_the_in_process_policy(server, window_policy):
     assert not np.allclose(in_process(w1, w2), in_process(w2, w2), atol=1e-4)  # the window matters
     with pytest.raises(RuntimeError, match="observation/wrist_image"):
         fresh.infer({k: v for k, v in o1.items() if k != proto.WRIST_KEY})
+
+
+class ChunkServer:
+    """An openpi-protocol server in a thread whose n-th reply on a connection is the chunk
+    [[n, 0.1 k, ...] for k < 3] (so an executed action names its request and position); it keeps
+    what it received."""
+
+    def __init__(self):
+        self.received = []
+        self.server = ws_server.serve(self._handle, "127.0.0.1", 0, compression=None, max_size=None)
+        self.port = self.server.socket.getsockname()[1]
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def _handle(self, connection):
+        connection.send(msgpack_numpy.packb({"reset_key": "reset", "action_horizon": 3}))
+        for n, message in enumerate(connection):
+            self.received.append(msgpack_numpy.unpackb(message))
+            chunk = np.zeros((3, 7), np.float32)
+            chunk[:, 0], chunk[:, 1] = n, 0.1 * np.arange(3)
+            connection.send(msgpack_numpy.packb({"actions": chunk}))
+
+
+def test_the_agent_executes_the_first_replan_steps_of_each_chunk():
+    chunks = ChunkServer()
+    remote = RemotePolicy(f"127.0.0.1:{chunks.port}", image_size=8, resize_size=8, replan_steps=2)
+    prompt = remote.encoder.encode(["stack the blocks"])
+    agent = remote.make_agent(None, None, prompt[0], None)
+    rng = np.random.default_rng(2)
+    world, _ = _obs(rng, size=8)
+
+    def episode(success):  # one world, 5 steps; a world whose goal held is not asked again
+        state = State(pipeline_state=None, obs={k: jnp.asarray(v) for k, v in world.items()}, reward=jnp.float32(0),
+                      done=jnp.float32(0), metrics={}, info={"success": success})
+
+        def step(carry, _):
+            action, carry, _ = agent.act(carry, state, None)
+            return carry, action
+
+        return jax.lax.scan(step, agent.init(state), None, length=5)[1]
+
+    actions = np.asarray(jax.jit(jax.vmap(episode))(jnp.array([False, True])))
+    # requests at steps 0, 2, 4, each chunk's first two actions in order
+    np.testing.assert_allclose(actions[0, :, :2], [[0, 0], [0, 0.1], [1, 0], [1, 0.1], [2, 0]], atol=1e-6)
+    assert np.all(actions[1] == 0) and len(chunks.received) == 3
+    assert [bool(r.get("reset", False)) for r in chunks.received] == [True, False, False]
+    assert all(r["prompt"] == "stack the blocks" for r in chunks.received)
+    timing = remote.take_timing()
+    assert (timing["rounds"], timing["requests"], timing["server_infer_ms"]) == (3, 3, None)
+    remote.close()
+    chunks.server.shutdown()
