@@ -23,8 +23,10 @@ is that raw frame rotated as the example rotates it: `frame[::-1][::-1, ::-1]`, 
 `frame[:, ::-1]` - the picture a policy trained through openpi's LIBERO pipeline was shown.
 `from_openpi_obs` undoes it exactly (then resizes to the policy's size, when R differs).
 
-The state's gripper part is the two finger joints (`gripper_states`); this project's policies
-read their width instead, sum |q| (envs.env.proprio_from_obs), and the quaternion (x, y, z, w).
+The state's gripper part is robosuite's `robot0_gripper_qpos`: its PandaGripper's finger joints
+range over 0 .. 0.04 and -0.04 .. 0 (open: about (0.04, -0.04)), while this env's two finger joints
+(`gripper_states`) both range over 0 .. 0.04, so the second is sent negated. This project's
+policies read the width instead, sum |q| (envs.env.proprio_from_obs), and the quaternion.
 Nothing here imports JAX: the command line parses an address before importing anything slow.
 """
 
@@ -117,9 +119,10 @@ def _resized(image: np.ndarray, size: int) -> np.ndarray:
 def to_openpi_obs(agentview: np.ndarray, wrist: np.ndarray, ee_pos, ee_ori, gripper_states, prompt: str,
                   resize_size: int = RESIZE_SIZE) -> dict:
     """One world's observation in openpi's LIBERO layout (module docstring). agentview, wrist: uint8
-    [S, S, 3] with row 0 at the top; ee_pos [3]; ee_ori [4] (x, y, z, w); gripper_states [2]."""
-    state = np.concatenate([np.asarray(ee_pos, np.float64), quat_to_axis_angle(ee_ori),
-                            np.asarray(gripper_states, np.float64)])
+    [S, S, 3] with row 0 at the top; ee_pos [3]; ee_ori [4] (x, y, z, w); gripper_states [2] (this
+    env's finger joints, both >= 0)."""
+    fingers = np.asarray(gripper_states, np.float64) * np.array([1.0, -1.0])  # robosuite's signs
+    state = np.concatenate([np.asarray(ee_pos, np.float64), quat_to_axis_angle(ee_ori), fingers])
     return {IMAGE_KEY: _resized(np.ascontiguousarray(np.asarray(agentview)[:, ::-1]), resize_size),
             WRIST_KEY: _resized(np.ascontiguousarray(np.asarray(wrist)[:, ::-1]), resize_size),
             STATE_KEY: state.astype(np.float32), PROMPT_KEY: str(prompt)}

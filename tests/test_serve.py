@@ -115,7 +115,7 @@ def _obs(rng, size=IMAGE):
              "eye_in_hand_rgb": rng.integers(0, 256, (size, size, 3), np.uint8),
              "ee_pos": rng.normal(size=3).astype(np.float32),
              "ee_ori": (quat / np.linalg.norm(quat)).astype(np.float32),
-             "gripper_states": np.array([0.03, -0.028], np.float32)}
+             "gripper_states": np.array([0.03, 0.028], np.float32)}
     sent = proto.to_openpi_obs(world["agentview_rgb"], world["eye_in_hand_rgb"], world["ee_pos"], world["ee_ori"],
                                world["gripper_states"], INSTRUCTION, size)
     return world, sent
@@ -134,8 +134,9 @@ def test_observation_layout_is_openpis_libero_example():
     # robosuite's quat2axisangle, as the example copies it, on the (x, y, z, w) quaternion
     q = world["ee_ori"].astype(np.float64)
     axis_angle = q[:3] * 2.0 * np.arccos(q[3]) / np.sqrt(1.0 - q[3] ** 2)
-    np.testing.assert_allclose(sent[proto.STATE_KEY], np.concatenate([world["ee_pos"], axis_angle,
-                                                                     world["gripper_states"]]), rtol=1e-6)
+    # and robot0_gripper_qpos's signs (robosuite's second finger joint runs over -0.04 .. 0)
+    np.testing.assert_allclose(sent[proto.STATE_KEY], np.concatenate([world["ee_pos"], axis_angle, [0.03, -0.028]]),
+                               rtol=1e-6)
     assert sent[proto.PROMPT_KEY] == INSTRUCTION and sent[proto.STATE_KEY].shape == (8,)
     np.testing.assert_array_equal(proto.quat_to_axis_angle(np.array([0.0, 0.0, 0.0, 1.0])), np.zeros(3))
     # and back: the images exactly, the policy's proprio up to float32 rounding of the axis-angle
