@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
+from arvla_jax import rotations
 from envs.rollout import Agent
 
 LIBERO_CAMERA_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
@@ -66,13 +67,27 @@ def policy_agent(params, policy_cfg, stats, lang_emb: jax.Array,
             window = push(window, state)
             return policy_chunk(params, policy_cfg, stats, window[0], window[1], lang_emb)[0], window, {}
 
-        return Agent(init, act)
+        return env_actions(policy_cfg, Agent(init, act))
 
     def chunk(window):  # [H, A], physical units
         return policy_chunk(params, policy_cfg, stats, window[0], window[1], lang_emb)
 
     executor = _ensemble if policy_cfg.chunk_exec == "ensemble" else _receding
-    return executor(policy_cfg, init, push, chunk)
+    return env_actions(policy_cfg, executor(policy_cfg, init, push, chunk))
+
+
+def env_actions(policy_cfg, agent: Agent) -> Agent:
+    """`agent` acting in the env's action space: a rot6d policy's 10-D action (its step's target
+    orientation) becomes the 7-D LIBERO delta at the current end-effector orientation
+    (`state.obs["ee_ori"]`, x y z w); other policies' actions pass unchanged."""
+    if policy_cfg.action_space != "rot6d":
+        return agent
+
+    def act(carry, state, key):
+        action, carry, aux = agent.act(carry, state, key)
+        return rotations.rot6d_to_actions(action, state.obs["ee_ori"]), carry, aux
+
+    return Agent(agent.init, act)
 
 
 def _receding(cfg, init_window, push, chunk) -> Agent:

@@ -2,7 +2,8 @@
 
 Follows the ARVLAT paper (§4.2) with two adaptations for simulation without pretrained weights:
 a small trainable conv encoder per camera stands in for frozen CLIP (a different backbone plugs
-in through `VISION_BACKBONES`), and rotation is LIBERO's 3-D axis-angle delta instead of 6-D.
+in through `VISION_BACKBONES`), and rotation is LIBERO's 3-D axis-angle delta unless
+`action_space="rot6d"` (the paper's 6-D rotation, 10-D actions: `arvla_jax/rotations.py`).
 
     images [B, K, C, H, W, 3] --encode_images--> E_v [B, K, C*Dv]
     lang_emb [B, Dl] --repeat over K--> E_l [B, K, Dl]
@@ -11,7 +12,7 @@ in through `VISION_BACKBONES`), and rotation is LIBERO's 3-D axis-angle delta in
     g    = sigmoid(W_g [F_vl; E_p])                      [B, K, d]
     F'   = g * W_v F_vl + (1 - g) * W_p' E_p + PE(K)     [B, K, d]
     F    = Encoder^n_rec (F')   one encoder, tied weights [B, K, d]
-    h    = F[:, -1];  action = [tanh(pos(h)) 3, tanh(rot(h)) 3, tanh(grip(h)) 1]
+    h    = F[:, -1];  action = [tanh(pos(h)) 3, tanh(rot(h)) 3 (rot6d: 6), tanh(grip(h)) 1]
 
 With `head="flow"` the three tanh heads give way to a flow-matching head (`flow.py`) that reads
 the same `h` and models a chunk of `action_horizon` actions: trained with the flow-matching loss,
@@ -31,11 +32,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import flow, nn
+from arvla_jax.rotations import ACTION_SPACES, action_slices, check_action_space, libero_layout
 from arvla_jax.vision import POOLS, VISION_BACKBONES
 from envs.errors import ArvlaError, lookup
 
 ACTION_DIM = 7  # pos 3 + axis-angle rot 3 + gripper 1
-POS, ROT, GRIP = slice(0, 3), slice(3, 6), slice(6, 7)
 CAMERA_ORDER = ("agentview", "eye_in_hand")  # the camera axis of `images`, in this order
 _HEAD_INIT_SCALE = 0.01  # variance scale of the action heads at init (output std about 0.1)
 
@@ -64,6 +65,7 @@ class ARVLATConfig:
     lambda_grip: float = 0.5  # loss weight on gripper squared error
     head: str = "tanh"  # action head, key into ACTION_HEADS: "tanh" | "flow"
     action_dim: int = ACTION_DIM  # 7: LIBERO's (pos 3, rot 3, gripper 1), weighted loss; else one head (e.g. SO-101's 6 joints)
+    action_space: str = "axis_angle"  # LIBERO rotation: "axis_angle" (3-D delta) | "rot6d" (6-D target, action_dim 10)
     action_horizon: int = 1  # H, actions per predicted chunk (1: the paper's single-step policy)
     chunk_exec: str = "receding"  # H > 1: "receding" (the first chunk_steps of each chunk) | "ensemble" (ACT's)
     chunk_steps: int = 0  # receding: actions executed from each chunk before the next (0: all H)
@@ -83,6 +85,7 @@ class ARVLATConfig:
         if not isinstance(self.action_horizon, (int, np.integer)) or self.action_horizon < 1:
             raise ArvlaError(f"action_horizon must be an int >= 1, got {self.action_horizon!r}")
         lookup(CHUNK_EXEC, self.chunk_exec, "chunk execution")
+        check_action_space(self.action_space, self.action_dim)
         if not 0 <= self.chunk_steps <= self.action_horizon:
             raise ArvlaError(f"chunk_steps={self.chunk_steps} must be in 0..action_horizon={self.action_horizon}")
         if self.head == "flow":
@@ -174,11 +177,11 @@ def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
         return params
     # small heads: actions start near 0 (the normalised mean), off tanh's flat tails
     h = cfg.action_horizon  # each head predicts its dimensions for every step of the chunk
-    if cfg.action_dim != ACTION_DIM:
+    if not libero_layout(cfg.action_space, cfg.action_dim):  # another robot's actions
         params["head_act"] = nn.linear_init(k_pos, d, h * cfg.action_dim, scale=_HEAD_INIT_SCALE)
         return params
     params["head_pos"] = nn.linear_init(k_pos, d, 3 * h, scale=_HEAD_INIT_SCALE)
-    params["head_rot"] = nn.linear_init(k_rot, d, 3 * h, scale=_HEAD_INIT_SCALE)
+    params["head_rot"] = nn.linear_init(k_rot, d, ACTION_SPACES[cfg.action_space][0] * h, scale=_HEAD_INIT_SCALE)
     params["head_grip"] = nn.linear_init(k_grip, d, h, scale=_HEAD_INIT_SCALE)
     return params
 
@@ -252,7 +255,7 @@ def _heads(params: dict, h: jax.Array, horizon: int) -> jax.Array:
 
     if "head_act" in params:  # action_dim != 7: one head over every action dimension
         return head("head_act")  # [B, H, A]
-    return jnp.concatenate([head("head_pos"), head("head_rot"), head("head_grip")], axis=-1)  # [B, H, 7]
+    return jnp.concatenate([head("head_pos"), head("head_rot"), head("head_grip")], axis=-1)  # [B, H, 7 or 10]
 
 
 _FLOW_DEFAULT_SEED = 0  # noise seed of the flow head's samples when the caller passes no key
@@ -480,11 +483,12 @@ def bc_loss(cfg: ARVLATConfig, pred_actions: jax.Array, target_actions: jax.Arra
     squared error summed over the dimensions.
     """
     sq_err = jnp.square(pred_actions - target_actions.astype(jnp.float32))  # [B, (H,) A]
-    if cfg.action_dim != ACTION_DIM:
+    if not libero_layout(cfg.action_space, cfg.action_dim):
         loss = jnp.mean(jnp.sum(sq_err, axis=-1))
         return loss, {"loss": loss, "sq_err": loss}
-    pos = jnp.mean(jnp.sum(sq_err[..., POS], axis=-1))
-    rot = jnp.mean(jnp.sum(sq_err[..., ROT], axis=-1))
-    grip = jnp.mean(jnp.sum(sq_err[..., GRIP], axis=-1))
+    pos_dims, rot_dims, grip_dims = action_slices(cfg.action_space)
+    pos = jnp.mean(jnp.sum(sq_err[..., pos_dims], axis=-1))
+    rot = jnp.mean(jnp.sum(sq_err[..., rot_dims], axis=-1))
+    grip = jnp.mean(jnp.sum(sq_err[..., grip_dims], axis=-1))
     loss = cfg.lambda_pos * pos + cfg.lambda_rot * rot + cfg.lambda_grip * grip
     return loss, {"loss": loss, "pos_sq_err": pos, "rot_sq_err": rot, "grip_sq_err": grip}

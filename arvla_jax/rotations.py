@@ -20,12 +20,37 @@ All functions are jnp, batched over leading axes, and trace under jit.
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import dataclasses
 
+import jax.numpy as jnp
+import numpy as np
+
+from envs.errors import ArvlaError, lookup
 from envs.geometry import mat_to_axis_angle, quat_to_mat
 
 ROT6D_ACTION_DIM = 10  # dpos 3 + 6-D target orientation + gripper 1
+# LIBERO action spaces (ARVLATConfig.action_space) -> (rotation width, action width)
+ACTION_SPACES = {"axis_angle": (3, 7), "rot6d": (6, ROT6D_ACTION_DIM)}
 ROT_SCALE_RAD = 0.5  # envs.libero.controller.ControllerConfig.rot_scale_rad: radians per unit action
+
+
+def action_slices(action_space: str) -> tuple[slice, slice, slice]:
+    """(position, rotation, gripper) dimensions of a LIBERO action in `action_space`."""
+    rot = ACTION_SPACES[action_space][0]
+    return slice(0, 3), slice(3, 3 + rot), slice(3 + rot, 4 + rot)
+
+
+def check_action_space(action_space: str, action_dim: int) -> None:
+    """ArvlaError for an unknown action space, or a rot6d policy whose actions are not 10-D."""
+    _, width = lookup(ACTION_SPACES, action_space, "action space")
+    if action_space != "axis_angle" and action_dim != width:
+        raise ArvlaError(f"action_space={action_space!r} has {width}-D actions, not action_dim={action_dim}")
+
+
+def libero_layout(action_space: str, action_dim: int) -> bool:
+    """Whether `action_dim`-wide actions in `action_space` are LIBERO's (position, rotation, gripper);
+    axis_angle actions of another width are another robot's (one head, plain loss)."""
+    return action_dim == ACTION_SPACES[action_space][1]
 
 
 def axis_angle_to_matrix(rotvec):
@@ -93,3 +118,16 @@ def rot6d_to_actions(actions10, ee_ori, rot_scale: float = ROT_SCALE_RAD):
     env executes, its rotation clipped to [-1, 1] (what the controller does with it anyway)."""
     drot = jnp.clip(rot6d_to_delta(actions10[..., 3:9], ee_ori, rot_scale), -1.0, 1.0)
     return jnp.concatenate([actions10[..., :3], drot, actions10[..., 9:10]], axis=-1)
+
+
+def rot6d_episodes(episodes) -> list:
+    """Demo episodes (`data.Episode`: actions [T, 7], ee_ori [T, 4] x y z w) with their actions in
+    the 10-D rot6d form, each step's target orientation from the orientation it was taken at."""
+    if not episodes:
+        return []
+    lengths = [len(ep.actions) for ep in episodes]
+    actions = np.concatenate([np.asarray(ep.actions, np.float32) for ep in episodes])  # [sum T, 7]
+    ee_ori = np.concatenate([np.asarray(ep.ee_ori, np.float32) for ep in episodes])  # [sum T, 4]
+    a10 = np.asarray(actions_to_rot6d(jnp.asarray(actions), jnp.asarray(ee_ori)), np.float32)
+    rows = np.split(a10, np.cumsum(lengths)[:-1])
+    return [dataclasses.replace(ep, actions=row) for ep, row in zip(episodes, rows)]

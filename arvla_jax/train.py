@@ -32,6 +32,7 @@ from arvla_jax import regularizers as reg_lib
 from arvla_jax import spin_train
 from arvla_jax import tb_log
 from arvla_jax.data import demo_set_digest, make_windowed_dataset, sample_batch
+from arvla_jax.rotations import ROT6D_ACTION_DIM, rot6d_episodes
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write, write_json
 
@@ -213,7 +214,10 @@ def _log_point(log: LogSpec, bar, log_file, tb, step: int, m: dict) -> None:
 
 
 def action_passthrough(policy_cfg) -> tuple[int, ...]:
-    """Action dims left unnormalised: LIBERO's +-1 gripper command for 7-D actions, none otherwise."""
+    """Action dims left unnormalised: LIBERO's +-1 gripper command for 7-D actions, with rot6d
+    also the 6-D orientation (rotation-matrix entries, already in [-1, 1]); none otherwise."""
+    if policy_cfg.action_space == "rot6d":
+        return tuple(range(3, ROT6D_ACTION_DIM))
     return norm_lib.LIBERO_PASSTHROUGH if policy_cfg.action_dim == policy_lib.ACTION_DIM else ()
 
 
@@ -231,7 +235,10 @@ def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
 
 def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None):
     """(WindowedDataset on the device with normalised actions, ActionStats). `stats` defaults to
-    those fitted on every action of `episodes` (`action_passthrough` dims left as they are)."""
+    those fitted on every action of `episodes` (`action_passthrough` dims left as they are). A
+    rot6d policy trains on the 10-D form of the episodes' 7-D LIBERO actions (`rot6d_episodes`)."""
+    if policy_cfg.action_space == "rot6d":
+        episodes = rot6d_episodes(episodes)
     ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio=proprio)
     if ds.actions.shape[1] != policy_cfg.action_dim:
         raise ArvlaError(f"the demos have {ds.actions.shape[1]}-wide actions but the policy outputs "

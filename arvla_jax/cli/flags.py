@@ -11,8 +11,8 @@ import argparse
 import math
 
 from arvla_jax.cli import checks
-from arvla_jax.cli.names import (BACKENDS, CHUNK_EXECS, ENCODERS, LIBERO_SUITES, LIBERO_TASKS, PERTURBATIONS, PRESETS,
-                                  SUITE_EXPERT_NOISE, TASK_EXPERT_NOISE)
+from arvla_jax.cli.names import (ACTION_SPACES, BACKENDS, CHUNK_EXECS, ENCODERS, LIBERO_SUITES, LIBERO_TASKS,
+                                  PERTURBATIONS, PRESETS, SUITE_EXPERT_NOISE, TASK_EXPERT_NOISE)
 
 TASK_HELP = "task name (see envs.libero.tasks.TASKS)"
 SUITE_BATCH_WORLDS_HELP = "with --suite: run the worlds in calls of this many (bounds device memory)"
@@ -148,6 +148,14 @@ def policy_server(parser) -> None:
                         help="with --policy-server: actions executed from each returned chunk (default 5)")
     parser.add_argument("--resize-size", type=POSITIVE, default=None,
                         help="with --policy-server: images are resized to this before sending (default 224)")
+
+
+def action_space(parser) -> None:
+    """`train`: how the policy predicts rotation (arvla_jax.policy.ACTION_SPACES)."""
+    parser.add_argument("--action-space", default=None, type=checks.one_of(ACTION_SPACES, "action space"),
+                        help="axis_angle (default: LIBERO's 3-D rotation delta) or rot6d (the step's target "
+                             "orientation as 6 numbers, 10-D actions, turned back into LIBERO's 7-D action "
+                             "where the policy acts)")
 
 
 def chunks(parser) -> None:

@@ -55,6 +55,8 @@ SO101_TASKS = SO101_TABLE2_TASKS + SO101_DOWNSTREAM_TASKS
 SO101_TASK_SETS = ("all", "table2", "downstream")
 # arvla_jax.policy.CHUNK_EXEC: how a policy predicting action chunks executes them.
 CHUNK_EXECS = ("receding", "ensemble")
+# arvla_jax.policy.ACTION_SPACES: how a LIBERO policy predicts rotation.
+ACTION_SPACES = ("axis_angle", "rot6d")
 # arvla_jax.dagger.LABELS: where the labelling expert's memory comes from.
 DAGGER_LABELS = ("rebuilt", "carried")
 # arvla_jax.dagger.MIXING: how often beta's coin is drawn.

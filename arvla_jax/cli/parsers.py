@@ -64,6 +64,7 @@ def add_train(sub) -> None:
     flags.steps(sp)
     flags.batch_size(sp)
     flags.chunks(sp)
+    flags.action_space(sp)
     sp.set_defaults(fn=command("train", "cmd_train", checks.train))
 
 

@@ -9,10 +9,15 @@ from arvla_jax.dagger import DaggerConfig
 from arvla_jax.experiments.dagger import run_dagger
 from arvla_jax.experiments.pipeline import train_on_demos
 from arvla_jax.language import DEFAULT_ENCODER, get_encoder
-from arvla_jax.policy import ACTION_DIM
+from arvla_jax.policy import ACTION_DIM, ACTION_SPACES
 from arvla_jax.presets import get_preset, policy_config
 from arvla_jax.runs import load_demos
 from envs.libero.suites import suite_tasks
+
+
+def action_space_fields(name: str | None) -> dict:
+    """The ARVLATConfig fields `--action-space` sets (none when it is not given)."""
+    return {} if name is None else {"action_space": name, "action_dim": ACTION_SPACES[name][1]}
 
 
 def cmd_train(args) -> dict:
@@ -21,7 +26,7 @@ def cmd_train(args) -> dict:
     return train_on_demos(args.run_dir, given(args.demos, os.path.join(args.run_dir, "demos.hdf5")),
                           fallback_task=args.task, preset=get_preset(args.preset), steps=args.steps,
                           batch_size=args.batch_size, encoder=given(args.encoder, DEFAULT_ENCODER),
-                          policy_overrides=policy_overrides(args))
+                          policy_overrides={**policy_overrides(args), **action_space_fields(args.action_space)})
 
 
 def cmd_dagger(args) -> dict:
