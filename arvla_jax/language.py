@@ -128,6 +128,27 @@ class MiniLMEncoder:
         return np.stack([self._seen[t] for t in texts]) if texts else np.zeros((0, self.dim), np.float32)
 
 
+class CachedEncoder:
+    """Encoder `name`'s embeddings of the instructions a run trained on, as the run keeps them
+    (`train.train`'s extras), so evaluation sees the very vectors training saw without loading
+    the encoder; a text not among them (a paraphrase) is embedded by `name`, built on first need."""
+
+    def __init__(self, name: str, texts: Sequence[str], rows):
+        rows = np.asarray(rows, np.float32).reshape(len(texts), -1)
+        self.name, self.dim = name, rows.shape[1]
+        self._rows = dict(zip(texts, rows))  # text -> float32 [dim]
+        self.encoder = None  # the encoder itself, once a new text needs it
+
+    def encode(self, texts: Sequence[str]) -> np.ndarray:
+        """float32 `[N, dim]`, rows L2-normalised."""
+        texts = _check_texts(texts)
+        new = [t for t in dict.fromkeys(texts) if t not in self._rows]
+        if new:
+            self.encoder = self.encoder or get_encoder(self.name, dim=self.dim)
+            self._rows.update(zip(new, self.encoder.encode(new)))
+        return np.stack([self._rows[t] for t in texts]) if texts else np.zeros((0, self.dim), np.float32)
+
+
 DEFAULT_ENCODER = "minilm"  # what LIBERO and SO-101 runs embed instructions with unless told otherwise
 ENCODERS: dict[str, Callable[..., InstructionEncoder]] = {"hash": HashingEncoder, "minilm": MiniLMEncoder}
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from arvla_jax.data import read_demo_info, read_demos, resolve_demo_paths
-from arvla_jax.language import get_encoder
+from arvla_jax.language import CachedEncoder, get_encoder
 from arvla_jax.policy import ARVLATConfig
 from arvla_jax.train import load_policy
 from envs.errors import ArvlaError
@@ -142,10 +142,14 @@ def load_run(run_dir: str) -> TrainedRun:
 
 def run_encoder(run: TrainedRun, requested: str | None = None):
     """The instruction encoder named in the run's config ("hash" when it names none: runs from
-    before the config recorded it). `requested` (a command's --encoder) must be that one or None:
-    a policy sees instructions only through the embeddings it was trained on."""
+    before the config recorded it), serving the embeddings training kept (`CachedEncoder`).
+    `requested` (a command's --encoder) must be that one or None: a policy sees instructions only
+    through the embeddings it was trained on."""
     trained = run.run_cfg.get("encoder", "hash")
     if requested is not None and requested != trained:
         raise ArvlaError(f"this run was trained with the instruction encoder {trained!r}, so it cannot be evaluated "
                          f"with {requested!r}: drop --encoder or pass --encoder {trained}")
+    table = run.extras.get("instruction_embeddings")  # what training embedded (runs since it was kept)
+    if table is not None and table.get("encoder") == trained:
+        return CachedEncoder(trained, run.extras["instructions"], table["rows"])
     return get_encoder(trained)

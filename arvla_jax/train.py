@@ -311,15 +311,17 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
         params = policy_lib.init(init_key, policy_cfg)
     else:
         params = spin_train.init_params(init_key, policy_cfg, spin)
+    lang_table = encoder.encode(instructions)  # [n_tasks, Dl], once per run; kept in the extras for eval
     extras = {"action_stats": norm_lib.to_dict(stats), "instructions": instructions,
-              "demo_set": demo_set_digest(episodes, task_ids)}
+              "demo_set": demo_set_digest(episodes, task_ids),
+              "instruction_embeddings": {"encoder": encoder.name, "rows": lang_table}}
     ckpt = CheckpointSpec(os.path.join(run_dir, "checkpoints"), config, extras, every=train_cfg.ckpt_every,
                           resume_checks=("demo_set", "action_stats"))
     state = restore(ckpt, params, optimizer.init(params))
     write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
     if spin is None:
         step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
-        step_args = (jnp.asarray(encoder.encode(instructions), jnp.float32),)
+        step_args = (jnp.asarray(lang_table, jnp.float32),)
     else:
         step_fn, step_args = _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions,
                                         encoder, run_dir, bank_key)

@@ -94,3 +94,21 @@ def test_training_defaults_to_minilm(monkeypatch, tmp_path):
     assert seen["encoder"] == language.DEFAULT_ENCODER == "minilm"
     cli_main(["train", "--demos", str(demos), "--run-dir", str(tmp_path), "--encoder", "hash"])
     assert seen["encoder"] == "hash"
+
+
+def test_a_run_serves_the_embeddings_it_was_trained_on():
+    """train.train keeps its instruction table in the checkpoint extras (JSON); run_encoder serves
+    those very float32 rows and builds the encoder only for a text it has not seen."""
+    texts = TEXTS[:3]
+    rows = language.get_encoder("hash").encode(texts)
+    kept = json.loads(json.dumps({"encoder": "hash", "rows": rows.tolist()}))  # as the extras store it
+    run = runs.TrainedRun(params={}, stats=None, extras={"instructions": texts, "instruction_embeddings": kept},
+                          policy_cfg=None, run_cfg={"encoder": "hash"})
+    enc = runs.run_encoder(run)
+    assert isinstance(enc, language.CachedEncoder) and enc.name == "hash" and enc.dim == 384
+    np.testing.assert_array_equal(enc.encode(texts[::-1]), rows[::-1])
+    assert enc.encoder is None  # nothing was embedded again
+    np.testing.assert_array_equal(enc.encode([TEXTS[5]]), language.HashingEncoder().encode([TEXTS[5]]))
+    assert enc.encoder.name == "hash"
+    other = run._replace(extras={**run.extras, "instruction_embeddings": {**kept, "encoder": "minilm"}})
+    assert isinstance(runs.run_encoder(other), language.HashingEncoder)  # a table of another encoder is not used
