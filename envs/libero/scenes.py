@@ -22,7 +22,9 @@ How many models per suite, and why:
   centres of their BDDL init regions (envs.libero.bddl_facts), ``living_room`` (0, 1, 4, 6, 7)
   and ``study`` (5). The arenas differ in table height, robot base and agentview pose (facts
   C.3), and those are compiled constants; so are fixture poses (fixtures have no joints), and the
-  kitchen scenes put the stove at different places, so each kitchen scene is its own model.
+  kitchen scenes put the stove at different places, so each kitchen scene is its own model. That
+  costs compile time: a libero_10 suite program set compiled in 78.1 s with 6 models against
+  37.7 s with 3 (2-core CPU, empty XLA cache, envs/libero/tasks/EXPERTS.md).
 
 Parking. The table's collision surface is a plane, and MuJoCo planes are infinite half-spaces:
 anything below the surface is in penetration, so an object cannot be hidden under the table,
