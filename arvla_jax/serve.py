@@ -7,7 +7,9 @@ server sends its metadata; each message is one observation in openpi's LIBERO la
 and the reply is {"actions": float32 [H, 7], "server_timing": {"infer_ms": ...}}: the policy's
 chunk in physical units (`agents.policy_chunk`; H = the run's action_horizon, 1 for the paper's
 single-step policy), whatever the run's own chunk execution (receding or ensembling is the
-client's choice). Serialisation is openpi_client's msgpack_numpy, the server `websockets`'.
+client's choice). A rot6d run's 10-D chunk is sent as LIBERO's 7-D actions, each converted at the
+observed orientation (`rotations.rot6d_to_actions`): exact for the chunk's first action, and for
+the later ones as far as the orientation has not moved since the observation. Serialisation is openpi_client's msgpack_numpy, the server `websockets`'.
 
 Observation window: each connection keeps the policy's K-frame window (K = n_frames). Its first
 observation fills the window with K copies, as an in-process episode starts; every later one is
@@ -33,6 +35,7 @@ import numpy as np
 from websockets.sync import server as ws_server
 
 from arvla_jax import openpi_protocol as proto
+from arvla_jax import rotations
 from arvla_jax.agents import policy_chunk
 from arvla_jax.runs import TrainedRun, run_encoder
 from envs.errors import ArvlaError
@@ -64,7 +67,8 @@ class ServedPolicy:
         self._apply = jax.jit(lambda params, stats, images, proprio, lang:
                               policy_chunk(params, cfg, stats, images, proprio, lang))
         self.metadata = {"server": "arvla serve", "policy": name, "head": cfg.head,
-                         "action_horizon": int(cfg.action_horizon), "action_dim": int(cfg.action_dim),
+                         "action_horizon": int(cfg.action_horizon), "action_dim": 7 if cfg.action_space == "rot6d"
+                         else int(cfg.action_dim), "action_space": "axis_angle",
                          "n_frames": int(cfg.n_frames), "image_size": int(cfg.image_size),
                          "reset_key": proto.RESET_KEY, "observation_keys": [proto.IMAGE_KEY, proto.WRIST_KEY,
                                                                              proto.STATE_KEY, proto.PROMPT_KEY],
@@ -97,7 +101,10 @@ class ServedPolicy:
             session.images = np.concatenate([session.images[1:], images[None]], 0)
             session.proprio = np.concatenate([session.proprio[1:], proprio[None]], 0)
         session.requests += 1
-        chunk = np.asarray(self._chunk(session.images, session.proprio, self._embedding(prompt)), np.float32)
+        chunk = self._chunk(session.images, session.proprio, self._embedding(prompt))
+        if self.cfg.action_space == "rot6d":  # LIBERO's 7-D action, every chunk step at the observed orientation
+            chunk = rotations.rot6d_to_actions(chunk, jnp.asarray(proprio[3:7]))
+        chunk = np.asarray(chunk, np.float32)
         return {proto.ACTIONS_KEY: chunk, "server_timing": {"infer_ms": 1e3 * (time.perf_counter() - t0)}}
 
 

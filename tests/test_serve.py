@@ -21,11 +21,14 @@ from arvla_jax import checkpoint as ckpt_lib
 from arvla_jax import normalize as norm_lib
 from arvla_jax import openpi_protocol as proto
 from arvla_jax import policy as policy_lib
+from arvla_jax import rotations
 from arvla_jax.agents import policy_chunk
 from arvla_jax.cli import main as cli_main
 from arvla_jax.evaluate import make_evaluator
 from arvla_jax.language import get_encoder
 from arvla_jax.remote_policy import RemotePolicy
+from arvla_jax.runs import TrainedRun
+from arvla_jax.serve import ServedPolicy, Session
 from arvla_jax.train import run_config
 from envs.env import proprio_from_obs
 from envs.errors import ArvlaError
@@ -256,3 +259,26 @@ def test_the_agent_executes_the_first_replan_steps_of_each_chunk():
     assert (timing["rounds"], timing["requests"], timing["server_infer_ms"]) == (3, 3, None)
     remote.close()
     chunks.server.shutdown()
+
+
+def test_a_rot6d_run_is_served_in_liberos_7d_actions():
+    """A rot6d policy's 10-D chunk goes out as LIBERO's 7-D action, converted at the observed
+    orientation (`rotations.rot6d_to_actions`), and the metadata says so."""
+    cfg = dataclasses.replace(CFG, action_space="rot6d", action_dim=10)
+    rng = np.random.default_rng(5)
+    shapes = jax.eval_shape(lambda key: policy_lib.init(key, cfg), jax.random.PRNGKey(0))
+    params = jax.tree.map(lambda x: (0.3 * rng.normal(size=x.shape)).astype(np.float32), shapes)
+    stats = norm_lib.from_dict({"p01": [-1.0] * 10, "p99": [1.0] * 10, "passthrough": [9]})
+    run = TrainedRun(params, stats, {"instructions": [INSTRUCTION]}, cfg, run_config(cfg, ["libero_spatial/0"], "hash"))
+    served = ServedPolicy(run)
+    assert served.metadata["action_dim"] == 7
+    world, sent = _obs(rng)
+    got = served.infer(Session(), sent)[proto.ACTIONS_KEY]
+    images, proprio, _ = proto.from_openpi_obs(sent, IMAGE)
+    lang = jnp.asarray(get_encoder("hash").encode([INSTRUCTION])[0], jnp.float32)
+    window = np.repeat(images[None], cfg.n_frames, 0), np.repeat(proprio[None], cfg.n_frames, 0)
+    chunk10 = policy_chunk(params, cfg, stats, *window, lang)
+    want = np.asarray(rotations.rot6d_to_actions(chunk10, jnp.asarray(proprio[3:7])))
+    assert got.shape == (cfg.action_horizon, 7)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got[:, 3:6], np.clip(got[:, 3:6], -1, 1))
