@@ -14,6 +14,7 @@ On disk, one shard file holds the demos of one task::
         obs/ee_ori             float32 [T, 4]         quaternion (x, y, z, w)
         obs/gripper_states     float32 [T, 2]
         obs/joint_states       float32 [T, J]   J = 7 for the Franka
+        sim_qpos               float32 [T, nq]  optional: the scene model's MuJoCo qpos (arvla collect writes it)
       demo_1/ ...
 
 LIBERO's own files store `obs/ee_ori` as axis-angle [T, 3] and their low-dim arrays as float64;
@@ -63,6 +64,8 @@ _DEMO_KEYS = {
     "obs/joint_states": (-1,),  # the robot's joint count
 }
 _EXPECTED = ", ".join(_DEMO_KEYS)
+# optional: this project's own simulator state (LIBERO's `states` are robosuite's and are not read)
+_OPTIONAL_KEYS = {"sim_qpos": (-1,)}
 _COUNT_KEYS = ("rewards", "dones")  # LIBERO stores both as uint8; every other array is float
 _DATA_CRC_ATTRS = ("instruction", "problem_info", "env_args", "arvla_format_version", "total")
 _DEMO_CRC_ATTRS = ("num_samples", "success")
@@ -82,6 +85,7 @@ class Episode:
     rewards: np.ndarray  # float32 [T]
     dones: np.ndarray  # uint8 [T]
     success: bool
+    sim_qpos: np.ndarray | None = None  # float32 [T, nq] MuJoCo qpos of the scene model per frame (optional)
 
     @property
     def num_steps(self) -> int:
@@ -107,7 +111,7 @@ class DemoFile:
 def _check_array(arr, key: str, where: str, length: int | None) -> np.ndarray:
     """`arr` as float32 / uint8 with the shape `_DEMO_KEYS[key]` prescribes, else ArvlaError."""
     arr = np.asarray(arr)
-    trailing = _DEMO_KEYS[key]
+    trailing = {**_DEMO_KEYS, **_OPTIONAL_KEYS}[key]
     want = "[T, H, W, 3]" if trailing is None else "[T" + "".join(f", {'D' if n == -1 else n}" for n in trailing) + "]"
     if trailing is None:  # image
         if arr.dtype != np.uint8:
@@ -144,6 +148,7 @@ def _episode_arrays(ep: Episode) -> dict[str, np.ndarray]:
         "obs/ee_ori": ep.ee_ori,
         "obs/gripper_states": ep.gripper_states,
         "obs/joint_states": ep.joint_states,
+        **({} if ep.sim_qpos is None else {"sim_qpos": ep.sim_qpos}),
     }
 
 
@@ -240,7 +245,7 @@ def write_demos(
                 demo.attrs["arvla_crc32"] = _crc32([_attr_value(demo.attrs, n) for n in _DEMO_CRC_ATTRS]
                                                    + list(arrays.values()))
                 for key, arr in arrays.items():
-                    if _DEMO_KEYS[key] is None:
+                    if _DEMO_KEYS.get(key, ()) is None:
                         demo.create_dataset(
                             key, data=arr, chunks=(1, *arr.shape[1:]), compression="gzip",
                             compression_opts=IMAGE_GZIP_LEVEL,
@@ -282,7 +287,7 @@ def _read_demo(demo, where: str) -> Episode:
     if missing:
         raise ArvlaError(f"{where} is missing {', '.join(repr(k) for k in missing)}; expected keys: {_EXPECTED}")
     arrays = {}
-    for key in _DEMO_KEYS:
+    for key in (*_DEMO_KEYS, *(k for k in _OPTIONAL_KEYS if k in demo)):
         obj = demo[key]
         if not isinstance(obj, h5py.Dataset):
             raise ArvlaError(f"{where}: '{key}' is a group, expected a dataset; expected keys: {_EXPECTED}")
@@ -309,6 +314,7 @@ def _read_demo(demo, where: str) -> Episode:
         rewards=arrays["rewards"],
         dones=arrays["dones"],
         success=success,
+        sim_qpos=arrays.get("sim_qpos"),
     )
 
 

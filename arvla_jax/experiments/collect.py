@@ -35,9 +35,9 @@ SUITE_BATCH_WORLDS = 100  # worlds per sweep of `collect_suite` (each holds both
 
 
 def _record_demo(state, action, aux, next_state) -> dict:
-    """A demo step: the observation the expert acted on, its clean action (the label) and whether
-    the goal held after the step."""
-    return {**state.obs, "actions": aux["label"], "success": next_state.info["success"]}
+    """A demo step: the observation the expert acted on, its clean action (the label), whether
+    the goal held after the step, and the simulator qpos (for re-rendering, e.g. keypoints)."""
+    return {**state.obs, "actions": aux["label"], "success": next_state.info["success"], "sim_qpos": state.pipeline_state.qpos}
 
 
 def make_collect_fn(env, max_steps: int, noise_std: float = 0.0):
@@ -111,7 +111,8 @@ def _world_episode(traj: dict, b: int, keep_failures: bool = False) -> Episode |
         ee_ori=np.asarray(traj["ee_ori"][b, :length], np.float32),
         gripper_states=np.asarray(traj["gripper_states"][b, :length], np.float32),
         joint_states=np.asarray(traj["joint_states"][b, :length], np.float32),
-        rewards=rewards, dones=dones, success=t_succ >= 0)
+        rewards=rewards, dones=dones, success=t_succ >= 0, sim_qpos=None if "sim_qpos" not in traj else
+        np.asarray(traj["sim_qpos"][b, :length], np.float32))
 
 
 def partial_path(out_path: str | os.PathLike) -> Path:
