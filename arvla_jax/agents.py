@@ -43,12 +43,15 @@ def policy_chunk(params, policy_cfg, stats, images: jax.Array, proprio: jax.Arra
 
 
 def policy_agent(params, policy_cfg, stats, lang_emb: jax.Array,
-                 frame: Callable[[dict], tuple[jax.Array, jax.Array]] = libero_frame) -> Agent:
+                 frame: Callable[[dict], tuple[jax.Array, jax.Array]] = libero_frame, env=None) -> Agent:
     """The policy `params` (normalised actions, de-normalised with `stats`) fed `lang_emb` [Dl].
 
     A `policy_cfg` with a `make_agent(params, stats, lang_emb, frame) -> Agent` method is a policy
     of another kind and builds its own agent (`arvla_jax.remote_policy.RemotePolicy`: a policy
-    server), so every evaluator runs it unchanged."""
+    server), so every evaluator runs it unchanged. One that also has `bind(env)` (a wrapper that
+    reads the scene, `arvla_jax.retrieval.RetrievalPolicy`) is bound to `env` first."""
+    if env is not None and hasattr(policy_cfg, "bind"):
+        policy_cfg = policy_cfg.bind(env)
     if hasattr(policy_cfg, "make_agent"):
         return policy_cfg.make_agent(params, stats, lang_emb, frame)
     n_frames = policy_cfg.n_frames

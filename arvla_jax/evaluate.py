@@ -124,7 +124,7 @@ def make_suite_rollout(env, policy_cfg, max_steps: int, *, record: bool = False,
         if expert:
             agent = expert_agent(expert_cfg, jax.tree.map(lambda x: x[task_id], expert_plans))
         else:
-            agent = policy_agent(params, policy_cfg, stats, lang_emb, libero_frame)
+            agent = policy_agent(params, policy_cfg, stats, lang_emb, libero_frame, env=env)
         traj = rollout_lib.rollout(env, agent, state, max_steps, stop_on_success=True,
                                    sanitize=rollout_lib.unit_clip, record=_record_cameras if cameras else None,
                                    on_step=on_step)
