@@ -147,12 +147,13 @@ def _read_kept(paths, min_frames: int) -> tuple[list, list, list, dict]:
 
 
 def convert(demos: str, out_dir: str, *, seed: int = 0, heldout_fraction: float = HELDOUT_FRACTION,
-            min_frames: int = 4) -> dict:
+            min_frames: int = 4, image_size: int = IMAGE_SIZE) -> dict:
     """Writes the dataset of the HDF5 demos named by `demos` (a file, directory or comma list) to
     `out_dir` (replaced whole, written beside it first and renamed); returns its meta.
 
     Episodes with `success` False, fewer than `min_frames` steps or a non-finite array are dropped
     (counted in meta["filter"]); the statistics are fitted on the training trajectories only.
+    `image_size` other than the paper's 128 is for tests (smaller programs to compile).
     """
     paths = resolve_demo_paths(demos)
     episodes, tasks, instructions, dropped = _read_kept(paths, min_frames)
@@ -170,10 +171,10 @@ def convert(demos: str, out_dir: str, *, seed: int = 0, heldout_fraction: float 
     shutil.rmtree(tmp, ignore_errors=True)
     os.makedirs(tmp)
     images = np.lib.format.open_memmap(os.path.join(tmp, "images.npy"), "w+", np.uint8,
-                                       (int(starts[-1]), len(CAMERAS), IMAGE_SIZE, IMAGE_SIZE, 3))
+                                       (int(starts[-1]), len(CAMERAS), image_size, image_size, 3))
     for i, ep in enumerate(episodes):  # host loop over episodes: conversion, not a measured path
         images[starts[i]:starts[i + 1]] = np.stack(
-            [resize_frames(ep.agentview_rgb), resize_frames(ep.eye_in_hand_rgb)], axis=1)
+            [resize_frames(ep.agentview_rgb, image_size), resize_frames(ep.eye_in_hand_rgb, image_size)], axis=1)
     images.flush()
     del images
     np.save(os.path.join(tmp, "proprio.npy"), np.concatenate([droid_proprio(ep) for ep in episodes]))
@@ -182,8 +183,8 @@ def convert(demos: str, out_dir: str, *, seed: int = 0, heldout_fraction: float 
     np.save(os.path.join(tmp, "episode_task.npy"), np.asarray(tasks, np.int32))
     np.save(os.path.join(tmp, "heldout.npy"), heldout)
     meta = {"format": FORMAT, "sources": [str(p) for p in paths], "instructions": instructions,
-            "cameras": list(CAMERAS), "image_size": IMAGE_SIZE,
-            "resized_from": [list(s) for s in sizes if s != (IMAGE_SIZE, IMAGE_SIZE)],
+            "cameras": list(CAMERAS), "image_size": image_size,
+            "resized_from": [list(s) for s in sizes if s != (image_size, image_size)],
             "proprio": list(PROPRIO_NAMES), "actions": list(ACTION_NAMES),
             "action_stats": norm_lib.to_dict(stats), "split": {"seed": seed, "heldout_fraction": heldout_fraction,
                                                                "n_train": int((~heldout).sum()),

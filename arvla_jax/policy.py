@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax import flow, nn
+from arvla_jax import flow, fusion, nn
 from arvla_jax.rotations import ACTION_SPACES, action_slices, check_action_space, libero_layout
 from arvla_jax.vision import POOLS, VISION_BACKBONES
 from envs.errors import ArvlaError, lookup
@@ -58,6 +58,7 @@ class ARVLATConfig:
     n_heads: int = 8  # H, attention heads
     ff_mult: int = 4  # feed-forward hidden size = ff_mult * d_model
     n_rec: int = 2  # recursive applications of the tied encoder (1 = non-recursive)
+    fusion: str = "gated"  # key into fusion.FUSIONS: "gated" (paper §4.2) | "concat" (the single-pass baseline)
     early_exit_tau: float | None = None  # cosine-similarity early exit at inference (paper 4.3); None = off
     dropout: float = 0.0  # transformer dropout during training (needs a key); 0 = off
     lambda_pos: float = 1.0  # loss weight on position squared error
@@ -80,6 +81,7 @@ class ARVLATConfig:
     def __post_init__(self):
         lookup(VISION_BACKBONES, self.vision_backbone, "vision backbone")
         lookup(ACTION_HEADS, self.head, "action head")
+        lookup(fusion.FUSIONS, self.fusion, "fusion")
         if not isinstance(self.action_dim, (int, np.integer)) or self.action_dim < 1:
             raise ArvlaError(f"action_dim must be an int >= 1, got {self.action_dim!r}")
         if not isinstance(self.action_horizon, (int, np.integer)) or self.action_horizon < 1:
@@ -167,9 +169,7 @@ def init(key: jax.Array, cfg: ARVLATConfig) -> dict:
         "vision_lang_norm": nn.layer_norm_init(d),
         "proprio": nn.linear_init(k_prop, cfg.proprio_dim, cfg.proprio_hidden),  # W_p, b_p
         "proprio_norm": nn.layer_norm_init(cfg.proprio_hidden),
-        "gate": nn.linear_init(k_gate, d + cfg.proprio_hidden, d),  # W_g
-        "gate_vision": nn.linear_init(k_wv, d, d, bias=False),  # W_v
-        "gate_proprio": nn.linear_init(k_wp, cfg.proprio_hidden, d, bias=False),  # W_p'
+        **fusion.init((k_gate, k_wv, k_wp), cfg.fusion, d, cfg.proprio_hidden),  # W_g, W_v, W_p' (or W_c)
         "encoder": nn.transformer_encoder_init(k_enc, d, cfg.n_layers, cfg.ff_mult),
     }
     if cfg.head == "flow":
@@ -231,15 +231,14 @@ def _check_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
 
 
 def fuse(params: dict, cfg: ARVLATConfig, images, proprio, lang_emb) -> jax.Array:
-    """Gated fusion plus position code, the encoder's input F': float32 `[B, K, d_model]`."""
+    """Fusion (`cfg.fusion`) plus position code, the encoder's input F': float32 `[B, K, d_model]`."""
     vision = encode_images(params, cfg, images)  # [B, K, C*Dv]
     lang = jnp.broadcast_to(lang_emb[:, None, :], vision.shape[:2] + lang_emb.shape[-1:])  # [B, K, Dl]
     vis_lang = jnp.concatenate([vision, lang.astype(jnp.float32)], axis=-1)  # [B, K, C*Dv + Dl]
     f_vl = jax.nn.relu(nn.layer_norm(params["vision_lang_norm"], nn.linear(params["vision_lang"], vis_lang)))
     e_p = nn.linear(params["proprio"], proprio.astype(jnp.float32))  # [B, K, Dp]
     e_p = jax.nn.relu(nn.layer_norm(params["proprio_norm"], e_p))  # [B, K, Dp]
-    gate = jax.nn.sigmoid(nn.linear(params["gate"], jnp.concatenate([f_vl, e_p], axis=-1)))  # [B, K, d]
-    fused = gate * nn.linear(params["gate_vision"], f_vl) + (1 - gate) * nn.linear(params["gate_proprio"], e_p)
+    fused = fusion.apply(params, cfg.fusion, f_vl, e_p)  # [B, K, d], gated (paper) or concatenated
     return fused + nn.sinusoidal_position_encoding(cfg.n_frames, cfg.d_model)  # [B, K, d]
 
 

@@ -21,7 +21,7 @@ from arvla_jax import policy as policy_lib
 from arvla_jax import presets
 from arvla_jax.cli import names as known
 from arvla_jax.cli.studies import PRETRAIN_SCALE_PRESETS
-from arvla_jax.experiments import ablation, bench, so101_collect
+from arvla_jax.experiments import ablation, arvlat_report, bench, so101_collect
 from arvla_jax.experiments.pipeline import throughput, train_config
 from arvla_jax.presets import PRESETS, get_preset
 from envs import perturb, physics
@@ -31,7 +31,8 @@ from envs.libero.tasks import TASKS
 from envs.so101 import tasks as so101_tasks
 
 COMMANDS = ("collect", "expert", "train", "dagger", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
-            "pretrain-scale", "init-states", "export-lerobot", "import-lerobot", "plot", "bench", "serve")
+            "pretrain-scale", "arvlat-report", "init-states", "export-lerobot", "import-lerobot", "plot", "bench",
+            "serve")
 
 # Every count flag, each command that takes it, and the smallest valid value.
 COUNT_FLAGS = [
@@ -290,6 +291,7 @@ def test_light_names_match_the_registries():
     assert known.DAGGER_LABELS == tuple(dagger.LABELS)
     assert known.DAGGER_MIXING == dagger.MIXING
     assert known.DEMO_RECIPES == tuple(presets.RECIPES)
+    assert known.ARVLAT_CONFIGS == tuple(arvlat_report.VARIANTS)
     assert {p.recipe for p in PRESETS.values()} <= set(presets.RECIPES)
     assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
     assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))

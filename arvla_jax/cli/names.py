@@ -63,3 +63,5 @@ DAGGER_LABELS = ("rebuilt", "carried")
 DAGGER_MIXING = ("step", "episode")
 # arvla_jax.presets.RECIPES: what `arvla demo` trains.
 DEMO_RECIPES = ("bc", "dagger")
+# arvla_jax.experiments.arvlat_report.VARIANTS: the configurations `arvlat-report` trains and measures.
+ARVLAT_CONFIGS = ("old", "new", "recursive", "n_rec3", "exit_0.95", "exit_0.99")

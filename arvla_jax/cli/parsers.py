@@ -211,6 +211,27 @@ def add_pretrain_scale(sub) -> None:
     sp.set_defaults(fn=command("studies", "cmd_pretrain_scale", checks.pretrain_scale))
 
 
+def add_arvlat_report(sub) -> None:
+    sp = sub.add_parser("arvlat-report", help="ARVLAT paper Tables 3-7: old / new / recursive / N=3 / early exit "
+                                              "trained on one DROID-style dataset, measured on held-out windows")
+    sp.add_argument("--demos", default=None, help="LIBERO-layout HDF5 demos (file, directory or comma list), "
+                                                  "converted to RUN_DIR/dataset on the first run")
+    sp.add_argument("--run-dir", default="runs/arvlat_report")
+    flags.preset(sp, help="policy size and training schedule: tiny or default")
+    sp.add_argument("--configs", default=",".join(known.ARVLAT_CONFIGS),
+                    type=checks.list_of(known.ARVLAT_CONFIGS, "configuration"),
+                    help=f"comma list, the tables' column order (default: {','.join(known.ARVLAT_CONFIGS)})")
+    flags.seeds(sp)
+    flags.steps(sp, help="optimizer steps per configuration and seed (default: the preset's)")
+    flags.batch_size(sp)
+    sp.add_argument("--eval-windows", type=flags.POSITIVE, default=1500, help="held-out windows measured")
+    sp.add_argument("--timing-batches", default="1,256", type=checks.int_list(1),
+                    help="batch sizes timed (the largest also runs the predictions)")
+    sp.add_argument("--encoder", default=None, type=checks.one_of(known.ENCODERS, "encoder"),
+                    help="instruction encoder (default minilm)")
+    sp.set_defaults(fn=command("studies", "cmd_arvlat_report"))
+
+
 def add_init_states(sub) -> None:
     sp = sub.add_parser("init-states", help="regenerate a task's (or a whole suite's) stored initial states")
     flags.task(sp, help=None)
@@ -265,5 +286,5 @@ def add_plot(sub) -> None:
 
 # The order of `arvla --help`.
 COMMANDS = (add_collect, add_expert, add_train, add_dagger, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
-            add_so101_collect, add_pretrain_scale, add_init_states,
+            add_so101_collect, add_pretrain_scale, add_arvlat_report, add_init_states,
             add_export_lerobot, add_import_lerobot, add_plot, add_bench, add_serve)

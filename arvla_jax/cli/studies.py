@@ -7,8 +7,9 @@ import dataclasses
 import os
 
 from arvla_jax.cli.common import expert_noise, floats, given, ints, names, resolve_backend
-from arvla_jax.experiments import ablation, pretrain_scale, reports
+from arvla_jax.experiments import ablation, arvlat_report, pretrain_scale, reports
 from arvla_jax.experiments.pipeline import demos_or_collect, libero_env, spin_config, train_config
+from arvla_jax.train import TrainConfig
 from arvla_jax.language import DEFAULT_ENCODER, get_encoder
 from arvla_jax.presets import Preset, get_preset, lora_config, policy_config
 from arvla_jax.runs import load_run, run_encoder
@@ -100,3 +101,17 @@ def cmd_pretrain_scale(args) -> dict:
     out = pretrain_scale.run(args.demos, args.out, cfg)
     print(out["markdown"])
     return out
+
+
+def cmd_arvlat_report(args) -> dict:
+    """The ARVLAT paper's configurations on one DROID-style dataset: Tables 3-7, t-tests, timing."""
+    base = TrainConfig.tiny() if args.preset == "tiny" else TrainConfig()
+    train = dataclasses.replace(base, steps=given(args.steps, base.steps), batch_size=given(args.batch_size,
+                                                                                           base.batch_size))
+    cfg = arvlat_report.ReportConfig(policy=get_preset(args.preset).policy, train=train, seeds=ints(args.seeds),
+                                     variants=names(args.configs), max_eval_windows=args.eval_windows,
+                                     timing_batches=ints(args.timing_batches))
+    report = arvlat_report.run(args.run_dir, cfg, get_encoder(given(args.encoder, DEFAULT_ENCODER)), demos=args.demos)
+    print(arvlat_report.markdown(report))
+    print(f"results: {os.path.join(args.run_dir, 'report.md')} and report.json (device: {report['device']})")
+    return report
