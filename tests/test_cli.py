@@ -30,7 +30,7 @@ from envs.libero.scenes import SUITES
 from envs.libero.tasks import TASKS
 from envs.so101 import tasks as so101_tasks
 
-COMMANDS = ("collect", "expert", "train", "dagger", "eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
+COMMANDS = ("collect", "expert", "train", "dagger", "eval", "retrieval-eval", "demo", "ablation", "adapt", "joint-variance", "so101-collect",
             "pretrain-scale", "arvlat-report", "init-states", "export-lerobot", "import-lerobot", "plot", "bench",
             "serve")
 
@@ -43,6 +43,7 @@ COUNT_FLAGS = [
     ("dagger", "--rounds", 1), ("dagger", "--worlds", 1), ("dagger", "--round-steps", 1),
     ("dagger", "--buffer-rounds", 1), ("dagger", "--horizon", 1), ("dagger", "--batch-size", 1),
     ("eval", "--episodes", 1), ("eval", "--video", 0), ("eval", "--batch-worlds", 1),
+    ("retrieval-eval", "--n-per-task", 1), ("retrieval-eval", "--keypoint-size", 1),
     ("eval", "--replan-steps", 1), ("eval", "--resize-size", 1), ("serve", "--port", 1),
     ("demo", "--n-demos", 1), ("demo", "--steps", 1), ("demo", "--batch-size", 1), ("demo", "--episodes", 1),
     ("demo", "--video", 0),
@@ -152,6 +153,9 @@ def test_defaults_as_before_the_split():
                   "backends": "c,mjx", "worlds": "16,64", "image_size": 128, "policy": "tiny",
                   "out": "benchmarks/results.jsonl"},
         "serve": {"run_dir": "runs/latest", "host": "127.0.0.1", "port": 8000},
+        "retrieval-eval": {**libero, "perturb": "none", "n_per_task": 20, "lambdas": "5,10,20,30", "seeds": "0",
+                           "progress_pointer": False, "keypoint_size": 64, "keypoint_radius": 0.03,
+                           "no_gripper_keypoints": False},
     }
     for command in COMMANDS:
         parsed = {k: v for k, v in vars(_parse(command)).items() if k not in ("fn", "command")}
@@ -225,6 +229,7 @@ UNKNOWN_NAMES = [
     (("bench", "--suites", "libero_90"), "--suites", "unknown suite 'libero_90'"),
     (("bench", "--policy", "huge"), "--policy", "unknown policy size 'huge'"),
     (("joint-variance", "--set", "a="), "--set", "expected NAME=GLOB[,GLOB...], got 'a='"),
+    (("retrieval-eval", "--lambdas", "5,-1"), "--lambdas", "expected a comma list of finite numbers >= 0, got '5,-1'"),
 ]
 
 
@@ -248,6 +253,7 @@ def test_missing_paths_and_clashing_flags_are_refused_before_the_command_runs(ca
         (("joint-variance",), "give at least one --set NAME=GLOB"),
         (("pretrain-scale", "--demos", missing), f"demo directory {missing!r} does not exist"),
         (("collect", "--suite", "libero_goal", "--task", "libero_goal/0"), "not both"),
+        (("retrieval-eval", "--run-dir", missing), f"run directory {missing!r} does not exist: train there first"),
     ]
     for argv, message in cases:
         code, err = _run(capsys, *argv)

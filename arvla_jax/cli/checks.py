@@ -79,6 +79,18 @@ def fraction_list(text: str) -> str:
     return text
 
 
+def non_negative_list(text: str) -> str:
+    """argparse type: a comma list of finite numbers >= 0 (the text is kept)."""
+    for item in _items(text, "numbers >= 0"):
+        try:
+            value = float(item)
+        except ValueError:
+            value = None
+        if value is None or not 0.0 <= value < float("inf"):
+            raise argparse.ArgumentTypeError(f"expected a comma list of finite numbers >= 0, got {text!r}")
+    return text
+
+
 def so101_tasks(text: str) -> str:
     """argparse type of `so101-collect --tasks`: a task set (all, table2, downstream) or a comma
     list of HeteroMotion task names."""
@@ -129,6 +141,17 @@ def evaluate(args) -> None:
         parse_address(args.policy_server)
     else:
         trained_run(args.run_dir)
+
+
+def retrieval_eval(args) -> None:
+    trained_run(args.run_dir)
+    if args.suite and args.task:
+        raise ArvlaError(f"give either --suite ({args.suite!r}) or --task ({args.task!r}), not both")
+    if args.memory is None or not os.path.isfile(args.memory):
+        if args.demos is None:
+            raise ArvlaError("name the demonstrations the retrieval memory is built from (--demos) or a built "
+                             "memory (--memory)")
+        resolve_demo_paths(args.demos)
 
 
 def serve(args) -> None:

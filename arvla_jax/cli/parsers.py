@@ -115,6 +115,32 @@ def add_eval(sub) -> None:
     sp.set_defaults(fn=command("evaluate", "cmd_eval", checks.evaluate))
 
 
+def add_retrieval_eval(sub) -> None:
+    sp = sub.add_parser("retrieval-eval", help="Retrieval-VLA: the trained policy in RUN_DIR vs the same policy "
+                                               "blended with a retrieved demonstration's actions (LIBERO protocol)")
+    flags.libero(sp)
+    flags.suite(sp, help="comma list of suites to evaluate instead of --task (one compiled program per scene)")
+    sp.add_argument("--demos", default=None, help="HDF5 demos of `arvla collect` (file, directory or glob) the "
+                                                  "retrieval memory is built from, beside them, on first use")
+    sp.add_argument("--memory", default=None, help="the memory file (default: retrieval_memory.npz beside --demos)")
+    sp.add_argument("--n-per-task", type=flags.POSITIVE, default=20, help="demos per task in the memory")
+    sp.add_argument("--lambdas", default="5,10,20,30", type=checks.non_negative_list,
+                    help="interpolation temperatures of eq. 1 (comma list)")
+    sp.add_argument("--seeds", default="0", type=checks.int_list(0), help="perturbation seeds (comma list)")
+    flags.episodes(sp)
+    flags.perturb(sp, help="comma list of perturbations: none, light, color, camera, distractor, paraphrase")
+    flags.batch_worlds(sp)
+    sp.add_argument("--progress-pointer", action="store_true",
+                    help="match only frames at or after the last matched one (a departure from the paper)")
+    sp.add_argument("--keypoint-size", type=flags.POSITIVE, default=64, help="keypoint camera image size")
+    sp.add_argument("--keypoint-radius", type=flags.std, default=0.03,
+                    help="k-means radius r (m): clusters are added until every point lies within r of a centre")
+    sp.add_argument("--no-gripper-keypoints", action="store_true",
+                    help="keypoints of the task's objects only (the paper's); default: the gripper too")
+    sp.add_argument("--out", default=None, help="where retrieval_eval.json goes (default RUN_DIR)")
+    sp.set_defaults(fn=command("retrieval", "cmd_retrieval_eval", checks.retrieval_eval))
+
+
 def add_serve(sub) -> None:
     sp = sub.add_parser("serve", help="serve a trained run over openpi's websocket policy protocol (LIBERO layout)")
     sp.add_argument("--run-dir", default="runs/latest", help="the trained run to serve")
@@ -285,6 +311,6 @@ def add_plot(sub) -> None:
 
 
 # The order of `arvla --help`.
-COMMANDS = (add_collect, add_expert, add_train, add_dagger, add_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
+COMMANDS = (add_collect, add_expert, add_train, add_dagger, add_eval, add_retrieval_eval, add_demo, add_ablation, add_adapt, add_joint_variance,
             add_so101_collect, add_pretrain_scale, add_arvlat_report, add_init_states,
             add_export_lerobot, add_import_lerobot, add_plot, add_bench, add_serve)
