@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from arvla_jax import scene_records
+from arvla_jax import scene_records, sharding
+from arvla_jax.eval_tables import SUITE_COLUMNS, format_suite_table, format_table  # noqa: F401 (re-exported)
 from arvla_jax.agents import LIBERO_CAMERA_KEYS, libero_frame, policy_agent
 from envs import perturb
 from envs import rollout as rollout_lib
@@ -55,8 +56,8 @@ def timed(fn, *args):
     return out, time.perf_counter() - t0
 
 
-def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = None
-                    ) -> Callable[..., tuple[dict, dict]]:
+def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = None, mesh=None,
+                    n_shared: int = 3) -> Callable[..., tuple[dict, dict]]:
     """The one evaluator core: `run(*args) -> (result, timing)` for any batched closed-loop rollout.
 
     `rollout(*args) -> dict` is an un-jitted, batched rollout over worlds (e.g. the function
@@ -70,13 +71,18 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
     With `nan_context` (what ran, e.g. "task 'libero_spatial/0'"), a NaN/inf action in any world
     raises an ArvlaError naming the worlds (`check_actions_finite`); without it such worlds come
     back as reported by the rollout (e.g. `healthy` False, for `summarize`). `result` stays on the
-    device.
+    device. With `mesh` (a `jax.sharding.Mesh`), the worlds are split over its `data` axis
+    (`sharding.shard_worlds`: the first `n_shared` arguments go whole to every device, the others
+    are per world, padded to a multiple of the device count, the padding cut off) and `result`
+    comes back replicated, so every process of a multi-host run holds all of it.
     """
-    jitted = jax.jit(rollout)
+    jitted = jax.jit(rollout) if mesh is None else jax.jit(sharding.shard_worlds(rollout, mesh, n_shared),
+                                                           out_shardings=sharding.replicated(mesh))
     program = {}
 
     def run(*args) -> tuple[dict, dict]:
         timing = {}
+        args = args if mesh is None else sharding.put_replicated(mesh, args)
         if "compiled" not in program:
             t0 = time.perf_counter()
             program["compiled"] = jitted.lower(*args).compile()
@@ -194,36 +200,20 @@ def summarize(task_name: str, result: dict, wall_s: float, *, policy_name: str) 
             "unhealthy_steps": steps[bad].tolist()}
 
 
-def _pct(rate) -> str:
-    return "-" if rate is None else f"{100 * rate:.1f}%"
-
-
-def _num(value) -> str:
-    return "-" if value is None else f"{value:.1f}"
-
-
-def format_table(rows: list[dict]) -> str:
-    """A small success table: one row per (policy, task); `unhealthy` worlds are not in success."""
-    header = (f"{'policy':<10} {'task':<20} {'condition':<11} {'episodes':>8} {'success':>9} {'mean len':>9} "
-              f"{'unhealthy':>9}")
-    lines = [header, "-" * len(header)]
-    for r in rows:
-        lines.append(f"{r['policy']:<10} {r['task']:<20} {r.get('condition', 'none'):<11} {r['episodes']:>8d} "
-                     f"{_pct(r['success_rate']):>9} {_num(r['mean_length']):>9} {r.get('unhealthy', 0):>9d}")
-    return "\n".join(lines)
-
-
-def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = False, on_step=None):
+def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = False, on_step=None, mesh=None):
     """`evaluate(params, stats, condition="none", seed=0) -> (row, result)` over episodes 0..n-1.
 
     One compiled rollout (`compile_rollout`) serves every checkpoint and every perturbation
     (params, stats, instruction embedding, per-episode looks and initial states are all
     arguments); it is compiled on the first call, whose row carries `compile_s`. `condition` names
     an `envs.perturb` perturbation; `row` is `summarize`'s plus condition, seed, instruction,
-    device and episodes/min. `on_step`: envs.rollout's per-step host hook (e.g. a `StepBar`).
+    device and episodes/min. `on_step`: envs.rollout's per-step host hook (e.g. a `StepBar`; not
+    under a `mesh`, whose devices would each report). `mesh`: the episodes split over devices.
     """
     n = min(n_episodes, int(env.init_qpos.shape[0]))
-    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record, on_step=on_step))
+    rollout = make_policy_rollout(env, policy_cfg, env.task.max_steps, record=record,
+                                  on_step=on_step if mesh is None else None)
+    run = compile_rollout(rollout, mesh=mesh)
 
     def evaluate(params, stats, condition: str = "none", seed: int = 0, policy_name: str = "arvlat"):
         instruction = perturb.instruction_for(env.task.instruction, condition, seed)
@@ -234,7 +224,8 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
         wall = timing["wall_s"]
         row = summarize(env.task.name, {k: result[k] for k in _RESULT_KEYS}, wall, policy_name=policy_name)
         row.update(condition=condition, seed=seed, instruction=instruction, episodes_per_min=60 * n / wall,
-                   device=str(jax.devices()[0].device_kind), backend=env.cfg.backend)
+                   device=str(jax.devices()[0].device_kind), backend=env.cfg.backend,
+                   devices=1 if mesh is None else mesh.size)
         if "compile_s" in timing:
             row["compile_s"] = timing["compile_s"]
         return row, result
@@ -244,10 +235,6 @@ def make_evaluator(env, policy_cfg, encoder, n_episodes: int, *, record: bool = 
 
 # ------------------------------------------------------------------------------------------------
 # whole suites: one program per scene, vmapped over (task, episode)
-
-SUITE_COLUMNS = (("libero_spatial", "LIBERO-Spatial"), ("libero_object", "LIBERO-Object"),
-                 ("libero_goal", "LIBERO-Goal"), ("libero_10", "LIBERO-Long"))
-
 
 def _check_suite_request(expert: bool, policy_cfg, encoder, conditions, batch_worlds) -> tuple[str, ...]:
     """The conditions to evaluate, after refusing what `evaluate_suite` cannot run."""
@@ -362,7 +349,8 @@ def _condition_summary(rows: list[dict], suite: str, policy_name: str, condition
 
 def _eval_scene(req: dict, scene, tasks, env, n: int, worlds: dict, lang) -> tuple[list[dict], dict, float, float]:
     """(rows, videos, compile_s, wall_s) of one scene: its one compiled program over all worlds."""
-    run = compile_rollout(make_suite_rollout(env, req["policy_cfg"], req["steps"], expert=req["expert"]))
+    run = compile_rollout(make_suite_rollout(env, req["policy_cfg"], req["steps"], expert=req["expert"]),
+                          mesh=req["mesh"])
     result, compile_s, wall = _run_worlds(run, worlds, req["params"], req["stats"], lang, req["batch_worlds"],
                                           f"{scene.name} ({len(tasks)} tasks)")
     scene_fields = {"scene": scene.name, "backend": req["backend"], "device": req["device"],
@@ -414,7 +402,8 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                    video_episodes: int = 0, policy_name: str = "arvlat", progress=None,
                    max_steps: int | None = None, render: bool | None = None,
                    conditions: tuple[str, ...] = ("none",), perturb_seed: int = 0,
-                   batch_worlds: int | None = None, resume_dir: str | None = None, on_scene=None) -> dict:
+                   batch_worlds: int | None = None, resume_dir: str | None = None, on_scene=None,
+                   mesh=None) -> dict:
     """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
 
     Each scene of the suite (envs.libero.suites) is one compiled rollout over all (condition, task,
@@ -422,7 +411,8 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     initial state k % n_episodes. `conditions` are `envs.perturb` perturbations; each gets its
     own looks, initial states or instruction rows per world, all arguments of the same program,
     so evaluating under five perturbations costs one compile per scene. `batch_worlds` splits
-    the worlds into equal calls of that many (the last padded) to bound device memory.
+    the worlds into equal calls of that many (the last padded) to bound device memory; `mesh`
+    splits each call's worlds over devices (`compile_rollout`).
     With `video_episodes` > 0, a second, recording rollout runs the first episodes of every task
     (first condition) and their frames come back per task. `max_steps` overrides the suite's step
     budget (LIBERO's protocol: leave it None). `render` forces the cameras on or off (default: on
@@ -446,7 +436,8 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
            "n_episodes": n_episodes, "perturb_seed": perturb_seed, "batch_worlds": batch_worlds,
            "backend": backend, "image_size": image_size, "cameras": bool(cameras), "expert": expert,
            "policy_cfg": policy_cfg, "params": params, "stats": stats, "encoder": encoder,
-           "policy_name": policy_name, "video_episodes": video_episodes, "device": str(jax.devices()[0].device_kind)}
+           "policy_name": policy_name, "video_episodes": video_episodes, "device": str(jax.devices()[0].device_kind),
+           "mesh": mesh}
     rows, videos, scene_walls, scene_compiles = [], {}, [], []
     for scene in spec.scenes:  # host loop: one compiled program per scene
         scene_rows, scene_videos, compile_s, wall = _suite_scene(req, scene, resume_dir, on_scene)
@@ -467,34 +458,3 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     summaries = {c: _condition_summary([r for r in rows if r["condition"] == c], suite, policy_name, c, run_fields)
                  for c in conditions}
     return {"rows": rows, "suite": summaries[conditions[0]], "conditions": summaries, "videos": videos}
-
-
-def _method(summary: dict) -> str:
-    c = summary.get("condition", "none")
-    return summary["policy"] if c == "none" else f"{summary['policy']} [{c}]"
-
-
-def format_suite_table(rows: list[dict], summaries: list[dict]) -> str:
-    """Per-task success, then one line per (policy, condition) in the layout of SpinVLA's Table 1
-    (suites as columns, success in %, '-' for suites not evaluated), with the unhealthy worlds
-    (not counted in success) in a column of their own."""
-    perturbed = any(r.get("condition", "none") != "none" for r in rows)
-    cond = f" {'condition':<11}" if perturbed else ""
-    header = f"{'task':<18}{cond} {'success':>9} {'episodes':>8} {'mean len':>9} {'unhealthy':>9}  instruction"
-    lines = [header, "-" * len(header)]
-    for r in rows:
-        c = f" {r.get('condition', 'none'):<11}" if perturbed else ""
-        lines.append(f"{r['task']:<18}{c} {_pct(r['success_rate']):>9} {r['episodes']:>8d} "
-                     f"{_num(r['mean_length']):>9} {r.get('unhealthy', 0):>9d}  {r.get('instruction', '')}")
-    lines.append("")
-    width = max([12] + [len(_method(s)) + 1 for s in summaries])
-    head = f"{'Method':<{width}}" + "".join(f"{title:>16}" for _, title in SUITE_COLUMNS) + f"{'unhealthy':>11}"
-    lines += [head, "-" * len(head)]
-    for method in dict.fromkeys(_method(s) for s in summaries):
-        by_suite = {s["suite"]: s for s in summaries if _method(s) == method}
-        rates = {name: s["success_rate"] for name, s in by_suite.items()}
-        cells = "".join(f"{_num(None if rates.get(name) is None else 100 * rates[name]):>16}"
-                        for name, _ in SUITE_COLUMNS)
-        unhealthy = sum(s.get("unhealthy", 0) for s in by_suite.values())
-        lines.append(f"{method:<{width}}" + cells + f"{unhealthy:>11d}")
-    return "\n".join(lines)

@@ -29,6 +29,7 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import optim
 from arvla_jax import policy as policy_lib
 from arvla_jax import regularizers as reg_lib
+from arvla_jax import sharding
 from arvla_jax import spin_train
 from arvla_jax import tb_log
 from arvla_jax.data import demo_set_digest, make_windowed_dataset, sample_batch
@@ -149,7 +150,7 @@ def _drop_log_rows_after(path: str | None, step: int) -> None:
 
 
 def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_for: Callable[[int], jax.Array],
-               log: LogSpec, ckpt: CheckpointSpec | None = None, progress: bool = True) -> LoopResult:
+               log: LogSpec, ckpt: CheckpointSpec | None = None, progress: bool = True, mesh=None) -> LoopResult:
     """Runs `step_fn` from `state.step` to `steps` (host loop; see the module doc).
 
     `step_fn(params, opt_state, *step_args, key) -> (params, opt_state, metrics)` is a `jax.jit`
@@ -160,10 +161,14 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     uninterrupted one. A non-finite loss at a log point raises FloatingPointError after the log
     line is written. With `ckpt`, the state is saved every `ckpt.every` steps and at the last.
     Log rows past `state.step` (left by a run killed before its next checkpoint) are dropped
-    before the steps are redone, so every step appears in the log once.
+    before the steps are redone, so every step appears in the log once. With `mesh`, the state and
+    `step_args` are replicated over its devices first (a step built with that mesh splits its batch).
     """
     if state.step >= steps:
         return LoopResult(state, {}, 0.0, 0.0, 0)
+    if mesh is not None:
+        params, opt_state, step_args = sharding.put_replicated(mesh, (state.params, state.opt_state, step_args))
+        state = TrainState(state.step, params, opt_state)
     _drop_log_rows_after(log.path, state.step)
     t0 = time.perf_counter()
     if isinstance(step_fn, jax.stages.Compiled):
@@ -249,12 +254,14 @@ def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee",
     return jax.device_put(ds), stats
 
 
-def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_size: int):
-    """`train_step(params, opt_state, dataset, lang_table [n_tasks, Dl], key) -> (params, opt_state, metrics)`."""
+def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_size: int, mesh=None):
+    """`train_step(params, opt_state, dataset, lang_table [n_tasks, Dl], key) -> (params, opt_state, metrics)`.
+    With `mesh`, the sampled batch is split over its `data` axis (`sharding.constrain_batch`)."""
+    sharding.check_batch(batch_size, mesh)
 
     def train_step(params, opt_state, dataset, lang_table, key):
         batch_key, loss_key = jax.random.split(key)
-        batch = sample_batch(dataset, batch_key, batch_size, policy_cfg.action_horizon)
+        batch = sharding.constrain_batch(sample_batch(dataset, batch_key, batch_size, policy_cfg.action_horizon), mesh)
         lang = lang_table[batch["task_id"]]
 
         def loss(p):  # loss_key: dropout, and the flow head's noise and tau
@@ -291,11 +298,12 @@ def _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instruct
 
 
 def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instructions: list[str],
-          task_ids, task_names, encoder, progress: bool = True, spin=None, proprio: str = "ee") -> dict:
+          task_ids, task_names, encoder, progress: bool = True, spin=None, proprio: str = "ee", mesh=None) -> dict:
     """Trains on `episodes` (list of data.Episode), resuming from `run_dir`'s latest checkpoint.
 
     `spin` (a `spin_train.SpinTrainConfig`) adds SpinVLA's regularizers to the same jitted step.
     `proprio` ("ee" or "joints", see `data.make_windowed_dataset`) must match `policy_cfg.proprio_dim`.
+    `mesh`: BC's batch split over its devices, the parameters replicated (`sharding`).
     A resume with another `run_config`, other demos (`data.demo_set_digest`) or other action
     statistics is refused before anything in `run_dir` is written.
     Returns a summary with the final loss, samples/s and `steps_run` (the steps this call ran, from
@@ -320,14 +328,14 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     state = restore(ckpt, params, optimizer.init(params))
     write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
     if spin is None:
-        step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
+        step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size, mesh))
         step_args = (jnp.asarray(lang_table, jnp.float32),)
     else:
         step_fn, step_args = _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions,
                                         encoder, run_dir, bank_key)
     log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "train_log.jsonl"), learning_rate=make_schedule(train_cfg))
     out = train_loop(step_fn, state, (ds, *step_args), steps=train_cfg.steps,
-                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress)
+                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress, mesh=mesh)
     return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps,
             "start_step": state.step, "steps_run": out.n_steps, "final": out.final,
             "compile_s": out.compile_s, "train_wall_s": out.wall_s,
