@@ -108,7 +108,9 @@ def pixel_points(spec: render_lib.RenderSpec, depth: jax.Array, cam_pos: jax.Arr
 
 def _nearest(points, centres, active):
     """(squared distance [P], index [P]) of each point's nearest active centre."""
-    d2 = jnp.sum((points[:, None, :] - centres[None, :, :]) ** 2, -1)  # [P, K]
+    # |p|^2 - 2 p.c + |c|^2 as one matmul: XLA:CPU runs a [P, K, 3] difference several times slower
+    d2 = (jnp.sum(points * points, 1)[:, None] - 2.0 * points @ centres.T + jnp.sum(centres * centres, 1)[None, :])
+    d2 = jnp.maximum(d2, 0.0)  # [P, K]
     d2 = jnp.where(active[None, :], d2, jnp.inf)
     return jnp.min(d2, 1), jnp.argmin(d2, 1)
 
@@ -120,6 +122,7 @@ def adaptive_kmeans(points: jax.Array, weight: jax.Array, cfg: KeypointConfig) -
     mask = weight > 0
     total = jnp.maximum(jnp.sum(weight), 1e-9)
     centroid = jnp.sum(points * weight[:, None], 0) / total
+    points = points - centroid  # distances about the object's centre keep float32's precision
     slots = jnp.arange(k_max)
 
     def lloyd(centres, count):
@@ -141,9 +144,9 @@ def adaptive_kmeans(points: jax.Array, weight: jax.Array, cfg: KeypointConfig) -
         refined = jax.lax.fori_loop(0, cfg.iters, lambda _, c: lloyd(c, new_count), seeded)
         return jnp.where(grow, refined, centres), new_count, done
 
-    centres0 = jnp.broadcast_to(centroid, (k_max, 3))
+    centres0 = jnp.zeros((k_max, 3), points.dtype)
     centres, count, _ = jax.lax.fori_loop(0, k_max, stage, (centres0, jnp.int32(1), jnp.bool_(False)))
-    return centres, jnp.where(jnp.any(mask), count, 0)
+    return centres + centroid, jnp.where(jnp.any(mask), count, 0)
 
 
 def keypoints_from_frame(spec: render_lib.RenderSpec, depth: jax.Array, segmentation: jax.Array,
