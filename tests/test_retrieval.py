@@ -12,7 +12,7 @@ from arvla_jax import keypoints as kp_lib
 from arvla_jax import retrieval
 from arvla_jax import retrieval_memory as mem_lib
 from arvla_jax.agents import policy_agent
-from arvla_jax.demos import Episode, write_demos
+from arvla_jax.demos import Episode, read_demos, write_demos
 from envs import physics as phys_lib
 from envs.errors import ArvlaError
 from envs.libero.env import EnvConfig, LiberoEnv
@@ -172,6 +172,11 @@ def test_memory_round_trip_and_refusals(tmp_path):
                  dones=np.zeros(t, np.uint8), success=True)
     demo_path = write_demos(tmp_path / "old_demo.hdf5", [ep], instruction="x", env_args={"task": TASK},
                             problem_name=TASK)
+
+    with_state = dataclasses.replace(ep, sim_qpos=np.arange(3 * 5, dtype=np.float32).reshape(3, 5))
+    write_demos(tmp_path / "new_demo.hdf5", [with_state], instruction="x", env_args={"task": TASK}, problem_name=TASK)
+    np.testing.assert_array_equal(read_demos(tmp_path / "new_demo.hdf5").episodes[0].sim_qpos, with_state.sim_qpos)
+    assert read_demos(demo_path).episodes[0].sim_qpos is None
 
     class Encoder:
         name, dim = "hash", 4
