@@ -225,7 +225,15 @@ def split_windows(data: DroidData, heldout: bool, n_frames: int) -> np.ndarray:
 
 
 def _normalized(data: DroidData, rows) -> np.ndarray:
-    return np.asarray(norm_lib.normalize(data.stats(), np.asarray(data.actions[rows])), np.float32)
+    """`normalize.normalize` of the actions at `rows`, in NumPy (no device round trip, nothing to compile)."""
+    stats = data.meta["action_stats"]
+    a = np.asarray(data.actions[rows], np.float32)
+    p01, p99 = np.asarray(stats["p01"], np.float32), np.asarray(stats["p99"], np.float32)
+    span = p99 - p01
+    scaled = np.where(span > 0, np.clip(2.0 * (a - p01) / np.where(span > 0, span, 1.0) - 1.0, -1.0, 1.0), 0.0)
+    keep = np.zeros(a.shape[-1], bool)
+    keep[stats["passthrough"]] = True
+    return np.where(keep, a, scaled).astype(np.float32)
 
 
 def training_dataset(data: DroidData, n_frames: int) -> WindowedDataset:

@@ -91,7 +91,7 @@ def _train(run_dir: str, cfg: ReportConfig, name: str, seed: int, ds, lang_table
     config = {"policy": dataclasses.asdict(policy_cfg), "train": dataclasses.asdict(train_cfg)}
     ckpt = train_lib.CheckpointSpec(os.path.join(directory, "checkpoints"), config, extras,
                                     every=train_cfg.ckpt_every, resume_checks=("dataset", "action_stats"))
-    state = train_lib.restore(ckpt, params, optimizer.init(params))
+    state = train_lib.restore(ckpt, params, jax.jit(optimizer.init)(params))
     step = jax.jit(train_lib.make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
     log = train_lib.LogSpec(train_cfg.log_every, os.path.join(directory, "train_log.jsonl"),
                             bar=f"{name} seed {seed}", tensorboard=False)
@@ -101,23 +101,28 @@ def _train(run_dir: str, cfg: ReportConfig, name: str, seed: int, ds, lang_table
                               "train_wall_s": out.wall_s, "final": out.final}
 
 
-def _compiled_predict(policy_cfg, params, batch: dict, lang_table, size: int):
-    """(compiled predictor of `size` windows, its compile seconds, its arguments)."""
+def _compiled_predict(policy_cfg, params, batch: dict, lang_table, size: int, programs: dict | None = None):
+    """(compiled predictor of `size` windows, its compile seconds, its arguments); `programs`
+    (size -> (compiled, compile_s)) keeps the programs of one configuration across calls."""
     idx = np.arange(size) % batch["frame"].shape[0]
     args = (params, jnp.asarray(batch["images"][idx]), jnp.asarray(batch["proprio"][idx]),
             jnp.asarray(lang_table[batch["task_id"][idx]]))
+    if programs is not None and size in programs:
+        return (*programs[size], args)
 
     def predict(params, images, proprio, lang):
         return policy_lib.apply_with_depth(params, policy_cfg, images, proprio, lang)
 
     t0 = time.perf_counter()
     compiled = jax.jit(predict).lower(*args).compile()
+    if programs is not None:
+        programs[size] = (compiled, time.perf_counter() - t0)
     return compiled, time.perf_counter() - t0, args
 
 
-def predict_all(policy_cfg, params, batch: dict, lang_table, size: int):
+def predict_all(policy_cfg, params, batch: dict, lang_table, size: int, programs: dict | None = None):
     """(actions [W, 10], depth [W]) over the held-out windows, `size` at a time (the last chunk padded)."""
-    compiled, _, _ = _compiled_predict(policy_cfg, params, batch, lang_table, size)
+    compiled, _, _ = _compiled_predict(policy_cfg, params, batch, lang_table, size, programs)
     n = batch["frame"].shape[0]
     actions, depths = [], []
     for lo in range(0, n, size):  # host loop over fixed-size chunks: one compiled program
@@ -130,11 +135,11 @@ def predict_all(policy_cfg, params, batch: dict, lang_table, size: int):
     return np.concatenate(actions), np.concatenate(depths)
 
 
-def time_inference(policy_cfg, params, batch, lang_table, sizes, reps: int) -> dict:
+def time_inference(policy_cfg, params, batch, lang_table, sizes, reps: int, programs: dict | None = None) -> dict:
     """{batch size: {"compile_s", "call_s" (median), "per_window_ms"}}."""
     out = {}
     for size in sizes:
-        compiled, compile_s, args = _compiled_predict(policy_cfg, params, batch, lang_table, size)
+        compiled, compile_s, args = _compiled_predict(policy_cfg, params, batch, lang_table, size, programs)
         for _ in range(2):
             jax.block_until_ready(compiled(*args))
         times = []
@@ -174,7 +179,8 @@ def _variant_result(run_dir, cfg, name, seed, ds, held, lang_table, extras, prog
             raise ArvlaError(f"{path} was measured with another configuration; use a new --run-dir")
         return done
     params, summary = _trained(run_dir, cfg, name, seed, ds, lang_table, extras, progress, cache)
-    pred, depth = predict_all(policy_cfg, params, held, lang_table, max(cfg.timing_batches))
+    programs = cache.setdefault(("programs", name, seed), {})
+    pred, depth = predict_all(policy_cfg, params, held, lang_table, max(cfg.timing_batches), programs)
     np.save(os.path.join(run_dir, "results", f"{name}_seed{seed}_pred.npy"), pred)
     result = {"variant": name, "seed": seed, "policy": dataclasses.asdict(policy_cfg), "train": summary,
               "params": policy_lib.param_count(params), "mean_depth": float(depth.mean()),
@@ -192,7 +198,8 @@ def _timing(run_dir, cfg, held, lang_table, extras, ds, cache) -> dict:
     for name in cfg.variants:  # host loop over configurations
         params, _ = _trained(run_dir, cfg, name, cfg.seeds[0], ds, lang_table, extras, False, cache)
         policy_cfg = _policy_cfg(cfg, name, lang_table.shape[1], ds.images.shape[2])
-        rows[name] = time_inference(policy_cfg, params, held, lang_table, cfg.timing_batches, cfg.timing_reps)
+        rows[name] = time_inference(policy_cfg, params, held, lang_table, cfg.timing_batches, cfg.timing_reps,
+                                    cache.setdefault(("programs", name, cfg.seeds[0]), {}))
     if "new" in rows:
         for name, row in rows.items():
             for size, t in row.items():
