@@ -23,6 +23,9 @@ perturbation the view moves but the points are lifted with the camera's nominal 
 (`bind`) and asks it for its agent (`make_agent`), so the one rollout and the evaluator run it.
 Its params are {"base": the base policy's params, "memory": the memory's arrays, "lam": []}, all
 arguments of the compiled program: every lambda and memory of one shape shares a compile.
+Retrieval reads the instruction embedding the base policy is fed, so the memory must be built
+with the policy's encoder; a policy server's agent is fed a prompt index instead (RemotePolicy),
+which `make_agent` refuses.
 """
 
 from __future__ import annotations
@@ -122,6 +125,11 @@ class RetrievalPolicy:
         if self.binding is None:
             raise ArvlaError("a RetrievalPolicy acts in an env: build its agent through agents.policy_agent(..., "
                              "env=env) (the evaluator does)")
+        width = params["memory"]["lang"].shape[-1]
+        if lang_emb is None or jnp.ndim(lang_emb) != 1 or jnp.shape(lang_emb)[0] != width:
+            raise ArvlaError(f"the base policy's instruction input (shape {jnp.shape(lang_emb)}) is not an embedding "
+                             f"of the memory's encoder (width {width}); a policy server's prompt index cannot be "
+                             "retrieved on")
         return retrieval_agent(policy_agent(params["base"], self.base, stats, lang_emb, frame), self,
                                params["memory"], params["lam"], lang_emb)
 
