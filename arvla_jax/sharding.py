@@ -27,31 +27,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from arvla_jax.mesh_spec import DATA, MESH_AXES, parse_mesh  # noqa: F401 (re-exported)
 from envs.errors import ArvlaError
 
-DATA = "data"  # the one mesh axis: worlds and batch rows
-MESH_AXES = (DATA,)
 COORDINATOR_ENV = "JAX_COORDINATOR_ADDRESS"  # host:port of process 0
 PROCESSES_ENV = "JAX_NUM_PROCESSES"
 PROCESS_ID_ENV = "JAX_PROCESS_ID"
-
-
-def parse_mesh(text: str) -> dict[str, int | None]:
-    """`"data=4"` -> {"data": 4}; `"data"` or `"data=all"` -> {"data": None} (every device)."""
-    axes = {}
-    for part in (p.strip() for p in text.split(",") if p.strip()):
-        name, _, size = part.partition("=")
-        if name not in MESH_AXES:
-            raise ArvlaError(f"unknown mesh axis {name!r} in {text!r}; valid axes: {', '.join(MESH_AXES)}")
-        if size in ("", "all"):
-            axes[name] = None
-        elif not size.isdigit() or int(size) < 1:
-            raise ArvlaError(f"mesh axis {name!r} needs a device count >= 1 or 'all', got {size!r}")
-        else:
-            axes[name] = int(size)
-    if not axes:
-        raise ArvlaError(f"empty mesh {text!r}; give e.g. data=4")
-    return axes
 
 
 def make_mesh(data: int | None = None) -> Mesh:
@@ -67,10 +48,12 @@ def make_mesh(data: int | None = None) -> Mesh:
 
 
 def mesh_from_flag(text: str | None) -> Mesh | None:
-    """The CLI's `--mesh` value -> a Mesh; None (flag not given) gives a mesh over every device
-    when there are several, else None (the one-device path)."""
+    """The CLI's `--mesh` value -> a Mesh, or None for the one-device path. Not given: every
+    device when there are several accelerators (forced host CPU devices share the same cores,
+    so there the default stays one device; `--mesh data=4` still splits over them)."""
     if text is None:
-        return make_mesh() if len(jax.devices()) > 1 else None
+        devices = jax.devices()
+        return make_mesh() if len(devices) > 1 and devices[0].platform != "cpu" else None
     return make_mesh(parse_mesh(text)[DATA])
 
 
@@ -151,8 +134,8 @@ def init_distributed(environ=None) -> bool:
     """Joins a multi-process run when the environment describes one (`distributed_settings`);
     returns whether it did. Call before anything else touches a device."""
     settings = distributed_settings(environ)
-    if settings is None:
-        return False
+    if settings is None or jax.distributed.is_initialized():
+        return settings is not None
     if jax.config.jax_platforms in ("cpu",) or os.environ.get("JAX_PLATFORMS") == "cpu":
         jax.config.update("jax_cpu_collectives_implementation", "gloo")  # cross-process CPU collectives
     jax.distributed.initialize(**settings)

@@ -333,14 +333,15 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     else:
         step_fn, step_args = _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions,
                                         encoder, run_dir, bank_key)
-    log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "train_log.jsonl"), learning_rate=make_schedule(train_cfg))
+    log_path = os.path.join(run_dir, "train_log.jsonl") if sharding.is_writer() else None  # process 0 logs
+    log = LogSpec(train_cfg.log_every, log_path, learning_rate=make_schedule(train_cfg))
     out = train_loop(step_fn, state, (ds, *step_args), steps=train_cfg.steps,
                      key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress, mesh=mesh)
     return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps,
             "start_step": state.step, "steps_run": out.n_steps, "final": out.final,
             "compile_s": out.compile_s, "train_wall_s": out.wall_s,
             "samples_per_s": out.samples_per_s(train_cfg.batch_size),
-            "n_windows": int(ds.window_idx.shape[0]), "log": log.path}
+            "n_windows": int(ds.window_idx.shape[0]), "log": log_path}
 
 
 def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None):

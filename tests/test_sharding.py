@@ -17,6 +17,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 import sharding_cases as cases
 from arvla_jax import checkpoint as ckpt_lib
 from arvla_jax import sharding
+from arvla_jax.cli import build_parser
 from envs.errors import ArvlaError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -136,3 +137,14 @@ def test_two_processes_agree_with_one(tmp_path, one_device_eval):
     # the checkpoint both processes wrote reads back on one device of this process
     _, params, *_ = ckpt_lib.load_checkpoint(ckpt, with_opt_state=False)
     np.testing.assert_array_equal(np.asarray(params["w"]), np.asarray(got["params"], np.float32))
+
+
+def test_mesh_flag_on_eval_and_train():
+    parser = build_parser()
+    assert parser.parse_args(["eval", "--mesh", "data=2"]).mesh == "data=2"
+    assert parser.parse_args(["eval", "--suite", "libero_spatial"]).mesh is None
+    assert parser.parse_args(["train", "--mesh", "data"]).mesh == "data"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["eval", "--mesh", "model=2"])
+    assert sharding.mesh_from_flag(None) is None  # host CPU devices: one device unless asked
+    assert sharding.mesh_from_flag("data").size == 4

@@ -16,6 +16,7 @@ from typing import Sequence
 
 from arvla_jax.cli import names as known
 from arvla_jax.demos import resolve_demo_paths
+from arvla_jax.mesh_spec import parse_mesh
 from arvla_jax.openpi_protocol import parse_address
 from envs.errors import ArvlaError
 
@@ -29,6 +30,15 @@ def _items(text: str, what: str) -> list[str]:
     if not items:
         raise argparse.ArgumentTypeError(f"expected a comma list of {what}, got {text!r}")
     return items
+
+
+def mesh(text: str) -> str:
+    """argparse type: a `--mesh` text such as `data=4` (`arvla_jax.mesh_spec`); kept as given."""
+    try:
+        parse_mesh(text)
+    except ArvlaError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
 
 
 def one_of(valid: Sequence[str], kind: str):

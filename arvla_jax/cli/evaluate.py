@@ -3,6 +3,7 @@ on one task (`--task`) or on every task of whole suites (`--suite`)."""
 
 from __future__ import annotations
 
+from arvla_jax import sharding
 from arvla_jax.cli.common import given, names, resolve_backend
 from arvla_jax.experiments import reports
 from arvla_jax.experiments.policy_server import policy_server_report
@@ -52,8 +53,9 @@ def cmd_eval(args) -> list[dict]:
         return [reports.suite_report(args.run_dir, names(args.suite), n_episodes=n_episodes, backend=backend,
                                      policy=(run.params, run.stats, run.policy_cfg, encoder),
                                      conditions=conditions, perturb_seed=args.perturb_seed,
-                                     batch_worlds=args.batch_worlds,
+                                     batch_worlds=args.batch_worlds, mesh=sharding.mesh_from_flag(args.mesh),
                                      video_episodes=given(args.video, SUITE_VIDEO_EPISODES))]
     return reports.eval_task(run, args.run_dir, args.task, backend=backend, encoder=encoder, n_episodes=n_episodes,
                              conditions=conditions, perturb_seed=args.perturb_seed,
-                             video_episodes=given(args.video, preset.video_episodes))
+                             video_episodes=given(args.video, preset.video_episodes),
+                             mesh=sharding.mesh_from_flag(args.mesh))

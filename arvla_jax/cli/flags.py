@@ -109,6 +109,13 @@ def batch_worlds(parser, *, help: str = SUITE_BATCH_WORLDS_HELP) -> None:
     parser.add_argument("--batch-worlds", type=POSITIVE, default=None, help=help)
 
 
+def mesh(parser) -> None:
+    parser.add_argument("--mesh", default=None, type=checks.mesh, metavar="data=N",
+                        help="split the worlds (and training batches) over N devices, jax.sharding.Mesh axis "
+                             "'data' (default: every GPU/TPU; one device on a CPU); many hosts: set "
+                             "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID (or run under SLURM)")
+
+
 def steps(parser, *, help: str | None = None) -> None:
     parser.add_argument("--steps", type=POSITIVE, default=None, help=help)
 

@@ -19,6 +19,9 @@ def command(module: str, name: str, check=checks.nothing):
     """`args -> result`: `check(args)`, then `arvla_jax.cli.<module>.<name>(args)`, importing the module then."""
     def run(args):
         check(args)
+        # after the checks, before any device is touched: a multi-host run (JAX_COORDINATOR_ADDRESS,
+        # SLURM) joins jax.distributed here (arvla_jax.sharding.init_distributed)
+        importlib.import_module("arvla_jax.sharding").init_distributed()
         return getattr(importlib.import_module(f"arvla_jax.cli.{module}"), name)(args)
 
     run.__name__ = run.__qualname__ = name
@@ -65,6 +68,7 @@ def add_train(sub) -> None:
     flags.batch_size(sp)
     flags.chunks(sp)
     flags.action_space(sp)
+    flags.mesh(sp)
     sp.set_defaults(fn=command("train", "cmd_train", checks.train))
 
 
@@ -112,6 +116,7 @@ def add_eval(sub) -> None:
     flags.suite(sp, help="comma list of suites to evaluate instead of --task (per-task and per-suite table, JSON, "
                          "an MP4 per task of --video episodes, default 1)")
     flags.policy_server(sp)
+    flags.mesh(sp)
     sp.set_defaults(fn=command("evaluate", "cmd_eval", checks.evaluate))
 
 

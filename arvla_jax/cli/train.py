@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+from arvla_jax import sharding
 from arvla_jax.cli.common import expert_noise, given, names, policy_overrides, resolve_backend
 from arvla_jax.dagger import DaggerConfig
 from arvla_jax.experiments.dagger import run_dagger
@@ -26,7 +27,8 @@ def cmd_train(args) -> dict:
     return train_on_demos(args.run_dir, given(args.demos, os.path.join(args.run_dir, "demos.hdf5")),
                           fallback_task=args.task, preset=get_preset(args.preset), steps=args.steps,
                           batch_size=args.batch_size, encoder=given(args.encoder, DEFAULT_ENCODER),
-                          policy_overrides={**policy_overrides(args), **action_space_fields(args.action_space)})
+                          policy_overrides={**policy_overrides(args), **action_space_fields(args.action_space)},
+                          mesh=sharding.mesh_from_flag(args.mesh))
 
 
 def cmd_dagger(args) -> dict:

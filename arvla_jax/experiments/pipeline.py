@@ -115,17 +115,18 @@ def dagger_on_demos(run_dir: str, demos: str, *, task: str, backend: str, preset
 
 
 def train_on_demos(run_dir: str, demos: str, *, fallback_task: str, preset: Preset, steps: int | None,
-                   batch_size: int | None, encoder: str, policy_overrides: dict | None = None) -> dict:
+                   batch_size: int | None, encoder: str, policy_overrides: dict | None = None, mesh=None) -> dict:
     """Train the preset's policy on the demo files `demos` names (`runs.load_demos`); the image
     size is the demos'. `steps` and `batch_size` override the preset's when given, and
-    `policy_overrides` fields of its ARVLATConfig (e.g. action chunks)."""
+    `policy_overrides` fields of its ARVLATConfig (e.g. action chunks); `mesh` splits the batch
+    over devices (`train.train`)."""
     demo_set = load_demos(demos, fallback_task, action_dim=ACTION_DIM)
     image_size = demo_set.episodes[0].agentview_rgb.shape[1]
     summary = train(run_dir, demo_set.episodes, policy_cfg=policy_config(preset.policy, image_size,
                                                                          **(policy_overrides or {})),
                     train_cfg=train_config(preset, steps=steps, batch_size=batch_size),
                     instructions=demo_set.instructions, task_ids=demo_set.task_ids,
-                    task_names=demo_set.task_names, encoder=get_encoder(encoder))
+                    task_names=demo_set.task_names, encoder=get_encoder(encoder), mesh=mesh)
     summary["tasks"] = list(demo_set.task_names)
     if summary["steps_run"]:
         print(f"trained {summary['steps_run']} steps (step {summary['start_step']} -> {summary['steps']}): final "

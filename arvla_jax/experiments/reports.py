@@ -16,6 +16,7 @@ import numpy as np
 
 from arvla_jax.evaluate import (evaluate_suite, format_suite_table, format_table, make_evaluator,
                                 make_policy_rollout, summarize, timed)
+from arvla_jax import sharding
 from arvla_jax.experiments import joint_variance as jv
 from arvla_jax.experiments.pipeline import libero_env
 from arvla_jax.runs import TrainedRun
@@ -56,25 +57,26 @@ def expert_task(task: str, backend: str, n_episodes: int | None = None) -> dict:
 
 def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder, n_episodes: int,
               conditions: Sequence[str] = ("none",), perturb_seed: int = 0, video_episodes: int = 0,
-              print_table: bool = True, policy_name: str = "arvlat", row_fields=None) -> list[dict]:
+              print_table: bool = True, policy_name: str = "arvlat", row_fields=None, mesh=None) -> list[dict]:
     """The trained policy `run` on `task` under each condition: a row each, written to
     RUN_DIR/eval_<task>[_<condition>].json, with an MP4 of the first `video_episodes` episodes.
     Prints the rows' table unless `print_table` is off (a caller that prints them in its own).
     `row_fields()`, when given, adds its fields to each row before it is written (e.g. a policy
-    server's timing). A run whose extras name no instructions (a policy server) gets no note."""
+    server's timing). A run whose extras name no instructions (a policy server) gets no note.
+    `mesh`: the episodes split over its devices; in a multi-process run process 0 alone writes."""
     env = libero_env(task, backend, run.policy_cfg.image_size)
     trained_on = run.extras.get("instructions")
     if trained_on is not None and env.task.instruction not in trained_on:
         print(f"note: task {env.task.name!r} was not in the training set {run.extras['instructions']}")
     n = min(n_episodes, env.init_qpos.shape[0])
     bar = StepBar.terminal(f"evaluate {env.task.name} ({n} worlds)", env.task.max_steps)
-    evaluate = make_evaluator(env, run.policy_cfg, encoder, n, record=True, on_step=bar)
+    evaluate = make_evaluator(env, run.policy_cfg, encoder, n, record=True, on_step=bar, mesh=mesh)
     rows = []
     for condition in conditions:
         row, result = evaluate(run.params, run.stats, condition, perturb_seed, policy_name)
         row.update(row_fields() if row_fields is not None else {})
         stem = f"eval_{env.task.file_stem}{'' if condition == 'none' else '_' + condition}"
-        n_vid = min(video_episodes, n)
+        n_vid = min(video_episodes, n) if sharding.is_writer() else 0
         if n_vid:
             result = jax.device_get(result)
             row["video"] = write_episode_grid(
@@ -82,7 +84,8 @@ def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder
                 result["eye_in_hand_rgb"][:n_vid], np.asarray(result["success"]), result["length"],
                 run.policy_cfg.image_size)
         json_path = os.path.join(run_dir, f"{stem}.json")
-        write_json(json_path, row)
+        if sharding.is_writer():
+            write_json(json_path, row)
         row["json"] = json_path
         rows.append(row)
     if print_table:
@@ -112,12 +115,12 @@ def _print_task_row(r: dict) -> None:
 
 def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, backend: str, conditions, perturb_seed,
                         batch_worlds, image_size: int, render: bool, video_episodes: int, max_steps,
-                        policy_name: str = "arvlat") -> dict:
+                        policy_name: str = "arvlat", mesh=None) -> dict:
     """evaluate_suite for the experts (policy None) or a policy (params, stats, policy_cfg, encoder),
     with the policy's MP4s written and named in their rows as each scene finishes. Finished scenes
     are kept in RUN_DIR (evaluate_suite's `resume_dir`): a rerun skips them."""
     common = dict(n_episodes=n_episodes, backend=backend, max_steps=max_steps, conditions=tuple(conditions),
-                  perturb_seed=perturb_seed, batch_worlds=batch_worlds, resume_dir=run_dir)
+                  perturb_seed=perturb_seed, batch_worlds=batch_worlds, resume_dir=run_dir, mesh=mesh)
     if policy is None:
         return evaluate_suite(name, expert=True, policy_name="expert", render=True if render else None,
                               image_size=image_size, progress=_print_task_row, **common)
@@ -125,6 +128,8 @@ def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, bac
 
     def write_videos(rows, videos):
         for task_name, (agent, wrist, succ, length) in videos.items():
+            if not sharding.is_writer():  # videos from process 0 only
+                break
             path = write_episode_grid(os.path.join(run_dir, f"eval_{task_name.replace('/', '_')}.mp4"),
                                       agent, wrist, succ, length, policy_cfg.image_size)
             next(r for r in rows if r["task"] == task_name)["video"] = path
@@ -137,7 +142,8 @@ def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, bac
 def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
     timing = suite_timing(per_suite)
     timing_path = os.path.join(run_dir, f"{kind}_timing.json")
-    write_json(timing_path, timing)
+    if sharding.is_writer():
+        write_json(timing_path, timing)
     print(f"\n{timing['episodes']} episodes on {timing['device']} ({timing['backend']}, rendering "
           f"{'on' if timing['render'] else 'off'}): compile {timing['compile_s']:.1f} s + run {timing['run_s']:.1f} s "
           f"= {timing['total_s']:.1f} s -> {timing_path}")
@@ -147,7 +153,7 @@ def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
 def suite_report(run_dir: str, suites: Sequence[str], *, n_episodes: int, backend: str, policy=None,
                  conditions: Sequence[str] = ("none",), perturb_seed: int = 0, batch_worlds: int | None = None,
                  image_size: int = 128, render: bool = False, video_episodes: int = 1,
-                 max_steps: int | None = None, policy_name: str = "arvlat", suite_fields=None) -> dict:
+                 max_steps: int | None = None, policy_name: str = "arvlat", suite_fields=None, mesh=None) -> dict:
     """Every task of `suites` under every condition: the experts (policy None; `image_size` and
     `render` apply) or a policy `(params, stats, policy_cfg, encoder)` named `policy_name` (an
     MP4 of `video_episodes` per task). Prints the table; writes RUN_DIR/<kind>_<suite>.json (with
@@ -163,14 +169,16 @@ def suite_report(run_dir: str, suites: Sequence[str], *, n_episodes: int, backen
         out = _evaluate_one_suite(name, run_dir, policy=policy, n_episodes=n_episodes, backend=backend,
                                   conditions=conditions, perturb_seed=perturb_seed, batch_worlds=batch_worlds,
                                   image_size=image_size, render=render, video_episodes=video_episodes,
-                                  max_steps=max_steps, **({} if policy is None else {"policy_name": policy_name}))
+                                  max_steps=max_steps, mesh=mesh,
+                                  **({} if policy is None else {"policy_name": policy_name}))
         rows += out["rows"]
         conds = out.get("conditions", {"none": out["suite"]})
         summaries += list(conds.values())
         per_suite.append(dict(out["suite"], episodes=sum(c["episodes"] for c in conds.values())))
         json_path = os.path.join(run_dir, f"{kind}_{name}.json")
-        write_json(json_path, {"suite": out["suite"], "conditions": conds, "tasks": out["rows"],
-                               **(suite_fields() if suite_fields is not None else {})})
+        if sharding.is_writer():  # every process holds the whole table; process 0 writes it
+            write_json(json_path, {"suite": out["suite"], "conditions": conds, "tasks": out["rows"],
+                                   **(suite_fields() if suite_fields is not None else {})})
         for c, summ in conds.items():
             summ["json"] = json_path
             label = "" if c == "none" else f" [{c}]"
