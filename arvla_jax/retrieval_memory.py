@@ -41,6 +41,7 @@ from envs.libero.tasks import get_task
 MEMORY_FILE = "retrieval_memory.npz"
 MEMORY_VERSION = 1
 DEFAULT_DEMOS_PER_TASK = 20  # the paper's LIBERO memory
+FRAME_CHUNK = 32  # frames re-rendered per call of the builder's one compiled program
 ARRAY_KEYS = ("lang", "keypoints", "kp_valid", "actions", "length", "object_ids")
 
 
@@ -75,6 +76,17 @@ def _frame_fn(env: LiberoEnv, spec, cfg: kp_lib.KeypointConfig):
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
+def _chunked(fn, sim_qpos: np.ndarray, masks) -> kp_lib.Keypoints:
+    """`fn` over the frames in chunks of FRAME_CHUNK (the last padded), so every demo length
+    shares one compile. A host loop over the chunks."""
+    t = sim_qpos.shape[0]
+    n_chunks = -(-t // FRAME_CHUNK)
+    padded = np.concatenate([sim_qpos, np.repeat(sim_qpos[-1:], n_chunks * FRAME_CHUNK - t, 0)])
+    parts = [jax.device_get(fn(jnp.asarray(padded[i * FRAME_CHUNK:(i + 1) * FRAME_CHUNK]), masks))
+             for i in range(n_chunks)]
+    return jax.tree.map(lambda *x: np.concatenate(x)[:t], *parts)
+
+
 def _file_entries(path: Path, n_per_task: int, cfg: kp_lib.KeypointConfig) -> list[dict]:
     """Keypoints and actions of the first `n_per_task` demos of one file (one task)."""
     demo_file = read_demos(path)
@@ -94,7 +106,7 @@ def _file_entries(path: Path, n_per_task: int, cfg: kp_lib.KeypointConfig) -> li
         if ep.sim_qpos.shape[1] != env.mj_model.nq:
             raise ArvlaError(f"demo file {str(path)!r}, demo_{i}: sim_qpos has width {ep.sim_qpos.shape[1]}, "
                              f"task {task.name!r}'s scene has nq={env.mj_model.nq}")
-        kps = jax.device_get(fn(jnp.asarray(ep.sim_qpos), masks))
+        kps = _chunked(fn, ep.sim_qpos, masks)
         entries.append({"task": task.name, "instruction": demo_file.instruction, "objects": names,
                         "keypoints": kps.points, "kp_valid": kps.valid, "actions": ep.actions,
                         "source": f"{path}:demo_{i}"})

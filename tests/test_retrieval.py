@@ -118,22 +118,23 @@ def _synthetic_demo(t_len=12, m=2, k=8):
 
 def test_distance_and_frame_matching():
     pts, valid = _synthetic_demo()
-    d0 = retrieval.keypoint_distance(pts[3], valid[3], pts[3], valid[3])
+    dist, match = jax.jit(retrieval.keypoint_distance), jax.jit(retrieval.match_frame)  # one compile each
+    d0 = dist(pts[3], valid[3], pts[3], valid[3])
     assert float(d0) == 0.0
     # a permutation of the keypoints within an object is the same set
     perm = pts[3].copy()
     perm[0, :5] = perm[0, [4, 2, 0, 1, 3]]
-    assert float(retrieval.keypoint_distance(perm, valid[3], pts[3], valid[3])) == pytest.approx(0.0, abs=1e-7)
+    assert float(dist(perm, valid[3], pts[3], valid[3])) == pytest.approx(0.0, abs=1e-7)
     # a rigid 2 cm shift of every keypoint: d = 2 cm when the shift is below the keypoint spacing
     shifted = pts[3] + np.array([0, 0, 0.002], np.float32)
-    assert float(retrieval.keypoint_distance(shifted, valid[3], pts[3], valid[3])) == pytest.approx(0.002, rel=1e-3)
+    assert float(dist(shifted, valid[3], pts[3], valid[3])) == pytest.approx(0.002, rel=1e-3)
     none = np.zeros_like(valid[3])
-    assert np.isinf(float(retrieval.keypoint_distance(pts[3], none, pts[3], valid[3])))
+    assert np.isinf(float(dist(pts[3], none, pts[3], valid[3])))
     cur = kp_lib.Keypoints(points=jnp.asarray(pts[7] + 0.001), valid=jnp.asarray(valid[7]), count=jnp.array([5, 3]))
-    frame, d = retrieval.match_frame(cur, pts, valid, 12, 0)
+    frame, d = match(cur, pts, valid, 12, 0)
     assert int(frame) == 7 and float(d) < 0.003
-    assert int(retrieval.match_frame(cur, pts, valid, 12, 9)[0]) == 9   # progress pointer: forward only
-    assert int(retrieval.match_frame(cur, pts, valid, 5, 0)[0]) == 4    # frames past the demo's length ignored
+    assert int(match(cur, pts, valid, 12, 9)[0]) == 9   # progress pointer: forward only
+    assert int(match(cur, pts, valid, 5, 0)[0]) == 4    # frames past the demo's length ignored
 
 
 def _memory(meta_cfg=CFG, encoder="hash", objects=("akita_black_bowl_1", "gripper", "plate_1")):
@@ -183,6 +184,35 @@ def test_memory_round_trip_and_refusals(tmp_path):
 
     with pytest.raises(ArvlaError, match="old_demo.hdf5.*no 'sim_qpos'"):
         mem_lib.build_memory(demo_path, Encoder())
+
+
+def test_memory_built_from_recorded_states(env, scene_keypoints, tmp_path):
+    """build_memory re-renders each frame's sim_qpos: its keypoints are those of the same states
+    taken directly, its objects and instruction rows are the task's."""
+    names, kps, _ = scene_keypoints
+    t = 2
+    ep = Episode(actions=np.full((t, 7), 0.25, np.float32), agentview_rgb=np.zeros((t, 4, 4, 3), np.uint8),
+                 eye_in_hand_rgb=np.zeros((t, 4, 4, 3), np.uint8), ee_pos=np.zeros((t, 3), np.float32),
+                 ee_ori=np.zeros((t, 4), np.float32), gripper_states=np.zeros((t, 2), np.float32),
+                 joint_states=np.zeros((t, 7), np.float32), rewards=np.zeros(t, np.float32),
+                 dones=np.zeros(t, np.uint8), success=True, sim_qpos=np.asarray(env.init_qpos[:2]))
+    path = write_demos(tmp_path / "demo.hdf5", [ep, ep], instruction=env.task.instruction,
+                       env_args={"task": TASK}, problem_name=TASK)
+
+    class Encoder:
+        name, dim = "hash", 3
+
+        def encode(self, texts):
+            return np.array([[3.0, 4.0, 0.0]] * len(texts), np.float32)
+
+    memory = mem_lib.build_memory(path, Encoder(), n_per_task=1, cfg=CFG)
+    a = memory.arrays
+    assert a["lang"].shape == (1, 3) and np.allclose(a["lang"], [[0.6, 0.8, 0.0]])
+    assert [memory.objects[i] for i in a["object_ids"][0]] == list(names) and a["length"].tolist() == [2]
+    np.testing.assert_array_equal(a["kp_valid"][0], kps.valid)
+    np.testing.assert_allclose(np.where(kps.valid[..., None], a["keypoints"][0], 0),
+                               np.where(kps.valid[..., None], kps.points, 0), atol=1e-5)
+    np.testing.assert_array_equal(a["actions"][0], ep.actions)
 
 
 class ConstantBase:
