@@ -5,11 +5,13 @@ against scipy.stats.ttest_rel, and a rerun resumes from the per-configuration JS
 import json
 import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats as sps
 
-from arvla_jax import demos, droid
+from arvla_jax import demos, droid, fusion
 from arvla_jax.experiments import arvlat_report
 from arvla_jax.language import get_encoder
 from arvla_jax.train import TrainConfig
@@ -83,3 +85,21 @@ def test_rerun_resumes_from_results(report):
         json.dump(saved, f)
     again = arvlat_report.run(run_dir, CFG, get_encoder("hash", dim=16), progress=False)
     assert again["variants"]["new"]["mean"]["mse"] == 123.0
+
+
+def test_fusions_against_numpy():
+    """The old model's concatenation fusion and the paper's gated fusion against float64 NumPy."""
+    rng = np.random.default_rng(0)
+    f_vl, e_p = rng.normal(size=(2, 3, 6)), rng.normal(size=(2, 3, 4))
+    keys = tuple(jax.random.split(jax.random.PRNGKey(0), 3))
+    concat = fusion.init(keys, "concat", 6, 4)
+    assert set(concat) == {"fuse_concat"}
+    w = {k: {n: np.asarray(v, np.float64) for n, v in p.items()} for k, p in concat.items()}
+    both = np.concatenate([f_vl, e_p], -1)
+    np.testing.assert_allclose(fusion.apply(concat, "concat", jnp.asarray(f_vl, jnp.float32), jnp.asarray(e_p, jnp.float32)),
+                               both @ w["fuse_concat"]["w"] + w["fuse_concat"]["b"], atol=1e-5)
+    gated = {k: {n: np.asarray(v, np.float64) for n, v in p.items()} for k, p in fusion.init(keys, "gated", 6, 4).items()}
+    g = 1 / (1 + np.exp(-(both @ gated["gate"]["w"] + gated["gate"]["b"])))
+    ref = g * (f_vl @ gated["gate_vision"]["w"]) + (1 - g) * (e_p @ gated["gate_proprio"]["w"])
+    np.testing.assert_allclose(fusion.apply(fusion.init(keys, "gated", 6, 4), "gated", jnp.asarray(f_vl, jnp.float32),
+                                            jnp.asarray(e_p, jnp.float32)), ref, atol=1e-5)
