@@ -2,7 +2,7 @@
 
 Run as a script (`python tests/sharding_cases.py OUT_JSON CKPT_DIR`) it is one process of a
 `jax.distributed` run (JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID set by the
-test): the expert eval and the toy regression's training on a mesh over every process's
+test): the push eval and the toy regression's training on a mesh over every process's
 devices, the regression checkpointed by both processes, process 0 writing the results. (The
 BC step is checked on 4 devices of one process; its compile in two more processes would
 take most of a minute on a 2-core machine.)
@@ -24,25 +24,45 @@ from arvla_jax import checkpoint as ckpt_lib  # noqa: E402
 from arvla_jax import policy as policy_lib  # noqa: E402
 from arvla_jax import sharding  # noqa: E402
 from arvla_jax.data import Episode, make_windowed_dataset  # noqa: E402
-from arvla_jax.evaluate import compile_rollout, make_policy_rollout  # noqa: E402
+from arvla_jax.evaluate import compile_rollout  # noqa: E402
 from arvla_jax.train import TrainConfig, LogSpec, TrainState, make_optimizer, make_train_step, train_loop  # noqa: E402
+from envs import rollout as rollout_lib  # noqa: E402
 from envs.libero.env import EnvConfig, LiberoEnv  # noqa: E402
 
 CFG = dataclasses.replace(policy_lib.ARVLATConfig.tiny(), image_size=16, conv_channels=(8,), vision_dim=16, d_model=32,
                           n_layers=1, n_heads=2, proprio_hidden=16, flow_hidden=16)
 EVAL_WORLDS = 3  # not a multiple of the device count: the padding is exercised
-EVAL_STEPS = 40  # expert steps
+EVAL_STEPS = 12  # control steps
 TRAIN = TrainConfig(steps=3, batch_size=8, warmup_steps=1, log_every=3)
 
 
-def expert_env() -> LiberoEnv:
+def eval_env() -> LiberoEnv:
     return LiberoEnv(EnvConfig(render=False, backend="c"))
 
 
-def run_expert_eval(env, mesh) -> dict:
-    """Per-world success, length, health of the expert on EVAL_WORLDS episodes (host NumPy)."""
-    run = compile_rollout(make_policy_rollout(env, None, EVAL_STEPS, expert=True), mesh=mesh, nan_context="expert")
-    result, _ = run(None, None, None, jnp.arange(EVAL_WORLDS))
+def make_push_rollout(env):
+    """`rollout(action [7], init_indices [B]) -> dict`: every world holds one delta-EEF action
+    from its own stored initial state for EVAL_STEPS steps, through envs.rollout (a constant
+    agent compiles in seconds, a scripted expert in tens of seconds on this CPU)."""
+
+    def rollout(action, init_indices):
+        def world(init_index):
+            traj = rollout_lib.rollout(env, rollout_lib.constant_agent(action), env.reset_to(init_index), EVAL_STEPS,
+                                       stop_on_success=True, sanitize=rollout_lib.unit_clip)
+            return {"success": traj.success, "length": traj.length, "nan_action": traj.nan_action,
+                    "healthy": traj.healthy, "joint_states": traj.final.obs["joint_states"],
+                    "qpos": traj.final.pipeline_state.qpos}
+
+        return jax.vmap(world)(init_indices)
+
+    return rollout
+
+
+def run_eval(env, mesh) -> dict:
+    """Per-world success, length, health and final arm state of EVAL_WORLDS episodes through the
+    one evaluator core (`compile_rollout`), on `mesh` (None: one device); host lists."""
+    run = compile_rollout(make_push_rollout(env), mesh=mesh, n_shared=1, nan_context="the push rollout")
+    result, _ = run(jnp.array([0.5, -0.3, -0.4, 0.0, 0.0, 0.2, 1.0], jnp.float32), jnp.arange(EVAL_WORLDS))
     return {k: np.asarray(v).tolist() for k, v in jax.device_get(result).items()}
 
 
@@ -108,7 +128,7 @@ def run_toy_train(mesh, ckpt_dir=None, steps: int = 5):
 def main(out_path: str, ckpt_dir: str) -> None:
     joined = sharding.init_distributed()
     mesh = sharding.make_mesh()
-    evaluation = run_expert_eval(expert_env(), mesh)
+    evaluation = run_eval(eval_env(), mesh)
     state = run_toy_train(mesh, ckpt_dir)
     if sharding.is_writer():
         with open(out_path, "w") as f:

@@ -33,8 +33,13 @@ def mesh():
 
 
 @pytest.fixture(scope="module")
-def one_device_eval():
-    return cases.run_expert_eval(cases.expert_env(), None)
+def env():
+    return cases.eval_env()
+
+
+@pytest.fixture(scope="module")
+def one_device_eval(env):
+    return cases.run_eval(env, None)
 
 
 @pytest.fixture(scope="module")
@@ -65,12 +70,14 @@ def test_distributed_settings_from_the_environment():
         sharding.distributed_settings({"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "2"})
 
 
-def test_sharded_eval_gives_the_one_device_episodes(mesh, one_device_eval):
+def test_sharded_eval_gives_the_one_device_episodes(env, mesh, one_device_eval):
     # 3 worlds over 4 devices (one padding world, never returned), the C backend's callback per shard
-    sharded = cases.run_expert_eval(cases.expert_env(), mesh)
+    sharded = cases.run_eval(env, mesh)
     assert len(sharded["success"]) == cases.EVAL_WORLDS
-    assert sharded == one_device_eval
+    assert sharded == one_device_eval  # bit for bit, final joint states included
     assert all(one_device_eval["healthy"])
+    finals = np.asarray(one_device_eval["qpos"])  # arm and objects
+    assert len({tuple(row) for row in finals.round(4)}) == cases.EVAL_WORLDS  # the worlds did differ
 
 
 def test_sharded_training_gives_the_one_device_parameters(mesh, one_device_params):
