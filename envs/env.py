@@ -97,12 +97,18 @@ def proprio_from_obs(ee_pos, ee_ori, gripper_states):
     """The proprio vector [..., 8]: ee_pos 3, ee_ori quaternion (x, y, z, w) 4, gripper width 1.
 
     The width is |q_left| + |q_right|: our Franka's fingers both range 0..0.04 m, robosuite's
-    range 0..0.04 and -0.04..0, and this is the opening in either convention. Works on NumPy and
-    JAX arrays (and under jit); returns the same kind of array as its inputs, in float32.
+    range 0..0.04 and -0.04..0, and this is the opening in either convention. The quaternion's
+    sign (q and -q are one orientation) is the one with x >= 0: a TCP pointing down is pi about x,
+    q = (+-1, 0, 0, 0), exactly where a w >= 0 rule flips, and unnormalised the sign flipped
+    between +1 and -1 from one control step to the next of a rollout (measured on
+    libero_spatial/0), a jump the policy saw for a rotation of a fraction of a degree. Works on
+    NumPy and JAX arrays (and under jit); returns the same kind of array as its inputs, in float32.
     """
     xp = jnp if any(isinstance(a, jax.Array) for a in (ee_pos, ee_ori, gripper_states)) else np
     width = xp.sum(xp.abs(gripper_states), axis=-1, keepdims=True)
-    parts = [xp.asarray(ee_pos, dtype=xp.float32), xp.asarray(ee_ori, dtype=xp.float32), width.astype(xp.float32)]
+    quat = xp.asarray(ee_ori, dtype=xp.float32)
+    quat = xp.where(quat[..., :1] < 0, -quat, quat)
+    parts = [xp.asarray(ee_pos, dtype=xp.float32), quat, width.astype(xp.float32)]
     return xp.concatenate(parts, axis=-1)
 
 

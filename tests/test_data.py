@@ -224,8 +224,21 @@ def test_proprio_numpy_and_jax_agree(episodes):
     assert isinstance(p_jx, jax.Array)
     np.testing.assert_allclose(np.asarray(p_jx), p_np, rtol=1e-6)
     np.testing.assert_array_equal(p_np[:, :3], ep.ee_pos)
-    np.testing.assert_array_equal(p_np[:, 3:7], ep.ee_ori)
+    sign = np.where(ep.ee_ori[:, :1] < 0, -1.0, 1.0)  # the hemisphere with x >= 0
+    np.testing.assert_array_equal(p_np[:, 3:7], sign * ep.ee_ori)
     np.testing.assert_allclose(p_np[:, 7], ep.gripper_states.sum(-1), rtol=1e-6)
+
+
+def test_proprio_orientation_is_continuous_through_the_tcp_pointing_down():
+    """q and -q give the same proprio, and rotating through pi about x (the TCP pointing down,
+    where w changes sign) moves the proprio quaternion continuously."""
+    angle = np.pi + np.linspace(-0.05, 0.05, 21)  # about x, through pi
+    q = np.stack([np.sin(angle / 2), 0 * angle, 0 * angle, np.cos(angle / 2)], -1).astype(np.float32)  # x y z w
+    q[::2] *= -1  # the sign a quaternion source may give, flipping each step
+    p = proprio_from_obs(np.zeros((21, 3), np.float32), q, np.zeros((21, 2), np.float32))[:, 3:7]
+    assert np.abs(np.diff(p, axis=0)).max() < 0.03  # 0.005 rad per step; a sign flip would jump by 2
+    np.testing.assert_allclose(np.linalg.norm(p, axis=-1), 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(p, proprio_from_obs(np.zeros((21, 3)), -q, np.zeros((21, 2)))[:, 3:7])
 
 
 def test_windows_hand_computed(episodes):
