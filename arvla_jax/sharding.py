@@ -63,8 +63,14 @@ def replicated(mesh: Mesh) -> NamedSharding:
 
 def put_replicated(mesh: Mesh, tree):
     """Every array leaf of `tree` as a global array replicated over `mesh` (in a multi-process
-    run every process passes the same values)."""
-    return jax.tree.map(lambda x: jax.device_put(np.asarray(x), replicated(mesh)), tree)
+    run every process passes the same values; one process copies device to device, and a leaf
+    already placed so stays as it is)."""
+    single = jax.process_count() == 1
+
+    def put(x):
+        return jax.device_put(x if single and isinstance(x, jax.Array) else np.asarray(x), replicated(mesh))
+
+    return jax.tree.map(put, tree)
 
 
 def padded_size(n: int, mesh: Mesh) -> int:
@@ -77,25 +83,27 @@ def _pad_worlds(tree, n_pad: int):
     return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], n_pad, 0)]) if n_pad else x, tree)
 
 
-def shard_worlds(rollout, mesh: Mesh, n_shared: int):
-    """`rollout(*shared, *worlds) -> dict` split over the mesh's `data` axis.
+def shard_worlds(rollout, mesh: Mesh, n_shared: int | tuple[int, ...]):
+    """`rollout(*args) -> dict` split over the mesh's `data` axis.
 
-    The first `n_shared` arguments (params, statistics, instruction table) reach every device
-    whole; the others are per world, leaves [B, ...], and every result leaf is [B, ...]. The
+    The first `n_shared` arguments (params, statistics, instruction table), or those at the
+    positions of a tuple `n_shared`, reach every device whole; the others are per world, leaves
+    [B, ...], and every result leaf is [B, ...]. The
     returned function (to be jitted) pads the worlds to a multiple of the device count, runs the
     rollout on each device's slice inside `jax.shard_map`, and returns the first B rows.
     """
 
     def sharded(*args):
-        shared, worlds = args[:n_shared], args[n_shared:]
+        shared = set(range(n_shared)) if isinstance(n_shared, int) else set(n_shared)
+        worlds = [a for i, a in enumerate(args) if i not in shared]
         sizes = {int(x.shape[0]) for x in jax.tree.leaves(worlds)}
         if len(sizes) != 1:
             raise ArvlaError(f"the per-world arguments disagree on the number of worlds: {sorted(sizes)}")
         n = sizes.pop()
-        worlds = _pad_worlds(worlds, padded_size(n, mesh) - n)
-        specs = (PartitionSpec(),) * n_shared + (PartitionSpec(DATA),) * len(worlds)
+        args = [a if i in shared else _pad_worlds(a, padded_size(n, mesh) - n) for i, a in enumerate(args)]
+        specs = tuple(PartitionSpec() if i in shared else PartitionSpec(DATA) for i in range(len(args)))
         run = jax.shard_map(rollout, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(DATA), check_vma=False)
-        return jax.tree.map(lambda x: x[:n], run(*shared, *worlds))
+        return jax.tree.map(lambda x: x[:n], run(*args))
 
     return sharded
 

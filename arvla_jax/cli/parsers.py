@@ -101,6 +101,7 @@ def add_dagger(sub) -> None:
     flags.batch_size(sp)
     flags.chunks(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")
+    flags.mesh(sp)
     sp.set_defaults(fn=command("train", "cmd_dagger"))
 
 

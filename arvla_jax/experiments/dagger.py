@@ -35,13 +35,14 @@ import numpy as np
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
+from arvla_jax import sharding
 from arvla_jax import tb_log
 from arvla_jax.dagger import (IDENTITY_STATS, DaggerConfig, RoundFrames, append_round, empty_buffer,
                               make_round_rollout, prefix_frames, round_frames)
 from arvla_jax.data import demo_set_digest
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.presets import Preset, policy_config
-from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, action_passthrough, make_optimizer,
+from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, TrainState, action_passthrough, make_optimizer,
                              make_schedule, make_train_step, prepare_dataset, restore, run_config, train_loop)
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write, write_json
@@ -73,14 +74,15 @@ class _Scene:
     """One scene's env and compiled round rollout."""
 
     def __init__(self, tasks, task_idx, worlds, *, backend, image_size, policy_cfg, horizon, labels: str,
-                 mixing: str, progress: bool):
+                 mixing: str, progress: bool, mesh=None):
         self.task_idx, self.worlds = np.asarray(task_idx), worlds
         self.env = LiberoEnv(EnvConfig(tasks=tuple(tasks[i].name for i in task_idx), backend=backend,
                                        image_size=image_size, render=True))
         bar = StepBar.terminal(f"rollout ({tasks[task_idx[0]].scene}, {len(worlds)} worlds)", horizon) \
-            if progress else None
+            if progress and mesh is None else None
+        # with a mesh the worlds split over devices; params, stats, instructions, beta, noise go whole
         self.run = compile_rollout(make_round_rollout(self.env, policy_cfg, horizon, labels=labels, mixing=mixing,
-                                                      on_step=bar))
+                                                      on_step=bar), mesh=mesh, n_shared=(0, 1, 2, 5, 6))
 
     def rollout(self, params, stats, lang_table, world_task, init_idx, beta, noise, keys) -> dict:
         local = np.searchsorted(self.task_idx, world_task[self.worlds]).astype(np.int32)
@@ -206,10 +208,10 @@ def _demo_prefix(demos, tasks, policy_cfg):
 
 def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: DaggerConfig, encoder,
                batch_size: int | None = None, image_size: int | None = None, policy_cfg=None, seed: int = 0,
-               progress: bool = True, demos=None) -> dict:
-    """DAgger on `task_names` (LIBERO tasks, any scenes) into `run_dir` (the module docstring);
-    `image_size`, `batch_size` and `policy_cfg` (an ARVLATConfig) override the preset's; `demos`
-    (a `runs.DemoSet` of these tasks) seeds the dataset and `cfg.init_steps` pre-trains on it."""
+               progress: bool = True, demos=None, mesh=None) -> dict:
+    """DAgger on `task_names` (LIBERO tasks, any scenes) into `run_dir` (module docstring); `image_size`,
+    `batch_size`, `policy_cfg` (an ARVLATConfig) override the preset's; `demos` (a `runs.DemoSet` of
+    these tasks) seeds the dataset, `cfg.init_steps` pre-train on it; `mesh` splits worlds and batches."""
     cfg.check()
     if cfg.init_steps and demos is None:
         raise ArvlaError(f"init_steps={cfg.init_steps} behaviour-cloning steps need demonstrations (--demos)")
@@ -224,7 +226,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
                                     log_every=min(base.log_every, cfg.train_steps), ckpt_every=cfg.train_steps)
     horizon = cfg.horizon or max(t.max_steps for t in tasks)
     scenes = [_Scene(tasks, idx, worlds, backend=backend, image_size=image_size, policy_cfg=policy_cfg,
-                     horizon=horizon, labels=cfg.labels, mixing=cfg.mixing, progress=progress)
+                     horizon=horizon, labels=cfg.labels, mixing=cfg.mixing, progress=progress, mesh=mesh)
               for idx, worlds in _scene_worlds(tasks, cfg)]
     instructions = [t.instruction for t in tasks]
     key, init_key, rollout_key = jax.random.split(jax.random.PRNGKey(seed), 3)
@@ -259,7 +261,8 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     append = jax.jit(append_round, static_argnums=(3, 4))
     for r in range(max(0, appended - cfg.buffer_rounds), appended):
         buffer = append(buffer, jnp.int32(r % cfg.buffer_rounds), _load_round(run_dir, r), horizon, offset)
-    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
+    step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size, mesh))
+    state, buffer, run = _replicate(mesh, state, buffer, run)
     compiled = step_fn.lower(state.params, state.opt_state, buffer, run.lang_table, key).compile()
     if state.step < pre:  # behaviour cloning on the demonstrations (only they are valid yet)
         state = _train_steps(run, compiled, state, buffer, key, ckpt_spec(stats), pre, "BC on the demonstrations",
@@ -274,6 +277,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
             _save_round(run_dir, r, frames, stats, r + 1)
             appended = r + 1
             buffer = append(buffer, jnp.int32(r % cfg.buffer_rounds), frames, horizon, offset)
+            buffer = _replicate(mesh, state, buffer, run)[1]
             row = _round_row(r, cfg.beta(r), outs, frames, buffer, wall)
         state, row = _train_round(run, r, compiled, state, buffer, key, ckpt_spec(stats), row)
         _append_log(os.path.join(run_dir, "dagger_log.jsonl"), row, keep_below=r)
@@ -282,6 +286,16 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
         _print_round(row, cfg.rounds)
     return {"run_dir": run_dir, "rounds": rows, "steps": state.step, "start_round": start,
             "checkpoint_dir": os.path.join(run_dir, "checkpoints"), "action_stats": norm_lib.to_dict(stats)}
+
+
+def _replicate(mesh, state, buffer, run: _Run):
+    """(state, buffer, run) with the parameters, optimizer state, buffer and instruction table
+    replicated over `mesh` (the placement the compiled step takes); unchanged without a mesh."""
+    if mesh is None:
+        return state, buffer, run
+    params, opt_state, buffer, lang_table = sharding.put_replicated(
+        mesh, (state.params, state.opt_state, buffer, run.lang_table))
+    return TrainState(state.step, params, opt_state), buffer, dataclasses.replace(run, lang_table=lang_table)
 
 
 def _train_steps(run: _Run, compiled, state, buffer, key, ckpt: CheckpointSpec, steps: int, bar: str, name: str):
