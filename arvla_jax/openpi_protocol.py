@@ -36,7 +36,6 @@ import socket
 
 import numpy as np
 
-from envs.env import proprio_from_obs
 from envs.errors import ArvlaError
 
 try:  # openpi-client is installed without its dependencies (its numpy<2 pin): see pyproject.toml
@@ -147,7 +146,10 @@ def from_openpi_obs(obs: dict, image_size: int) -> tuple[np.ndarray, np.ndarray,
     layout; S = `image_size`. An image of another size is resized with resize_with_pad."""
     images = [np.ascontiguousarray(_resized(_field(obs, k), image_size)[:, ::-1]) for k in (IMAGE_KEY, WRIST_KEY)]
     state = np.asarray(_field(obs, STATE_KEY, (8,)), np.float64)
-    proprio = proprio_from_obs(state[:3], axis_angle_to_quat(state[3:6]), state[6:8])
+    quat = axis_angle_to_quat(state[3:6])
+    quat = -quat if quat[0] < 0 else quat  # envs.env.proprio_from_obs's hemisphere, x >= 0
+    width = np.abs(state[6]) + np.abs(state[7])
+    proprio = np.concatenate([state[:3], quat, [width]]).astype(np.float32)
     if PROMPT_KEY not in obs:
         raise ArvlaError(f"the observation has no {PROMPT_KEY!r} (the instruction); keys: {sorted(obs)}")
     return np.stack(images).astype(np.uint8), proprio, str(obs[PROMPT_KEY])
