@@ -32,6 +32,8 @@ class Preset:
     dagger_worlds: int = 16  # worlds rolled out per round
     dagger_round_steps: int = 500  # optimizer steps per round
     dagger_horizon: int = 150  # control steps per round rollout (the expert needs about 70 on libero_spatial/0)
+    demo_action_horizon: int = 1  # actions per predicted chunk in `arvla demo` (1: the paper's single-step policy)
+    demo_chunk_exec: str = "receding"  # how the demo's chunks are executed (policy.CHUNK_EXEC)
 
 
 RECIPES = {
@@ -43,8 +45,12 @@ RECIPES = {
 
 PRESETS = {
     # Fits a 2-core CPU in minutes: small images, few demos, a short training run.
+    # The demo predicts 8-action chunks with ACT's temporal ensembling: on libero_spatial/0 (one
+    # seed each, 2-core CPU) 74 % without and 88 % with the proprio quaternion's fixed hemisphere,
+    # against 20-52 % over five runs of single-step BC (benchmarks/RESULTS.md, "Action chunks").
     "tiny": Preset(image_size=64, n_demos=50, collect_batch=50, policy="tiny", train="tiny",
-                   train_steps=2500, eval_episodes=50, video_episodes=4),
+                   train_steps=2500, eval_episodes=50, video_episodes=4, demo_action_horizon=8,
+                   demo_chunk_exec="ensemble"),
     # The GPU configuration: 50 demos, >= 10k steps.
     "default": Preset(image_size=128, n_demos=50, collect_batch=50, policy="default", train="default",
                       train_steps=10_000, eval_episodes=50, video_episodes=6),

@@ -302,6 +302,7 @@ def test_light_names_match_the_registries():
     assert known.DEMO_RECIPES == tuple(presets.RECIPES)
     assert known.ARVLAT_CONFIGS == tuple(arvlat_report.VARIANTS)
     assert {p.recipe for p in PRESETS.values()} <= set(presets.RECIPES)
+    assert {p.demo_chunk_exec for p in PRESETS.values()} <= set(policy_lib.CHUNK_EXEC)
     assert known.ABLATION_ROWS == tuple(row[0] for row in ablation.ABLATION_ROWS)
     assert set(known.BENCH_ITEMS) == set(re.findall(r'"(\w+)" in what', inspect.getsource(bench.main)))
     assert set(known.POLICY_SIZES) == {p.policy for p in PRESETS.values()}

@@ -17,7 +17,7 @@ from envs.fileio import write_json
 
 def _print_summary(summary: dict, summary_path: str) -> None:
     expert_row, eval_row = summary["expert"], summary["eval"]
-    print(f"\nrecipe:          {summary['recipe']} ({RECIPES[summary['recipe']]})")
+    print(f"\nrecipe:          {summary['recipe']} ({RECIPES[summary['recipe']]}), chunks {summary['chunks']}")
     print(f"expert success:  {100 * expert_row['success_rate']:.1f}% over {expert_row['episodes']} initial states")
     print(f"policy success:  {100 * eval_row['success_rate']:.1f}% over {eval_row['episodes']} episodes")
     print(f"dataset:         {summary['collect']['path']}")
@@ -37,6 +37,12 @@ def _stage_done(t_start: float) -> None:
     print(f"      done in {time.perf_counter() - t_start:.0f} s", flush=True)
 
 
+def _chunks(args, preset) -> dict:
+    """The demo's action chunks: the preset's, each flag given overriding its field."""
+    chunks = {"action_horizon": preset.demo_action_horizon, "chunk_exec": preset.demo_chunk_exec}
+    return {**chunks, **policy_overrides(args)}
+
+
 def _train_stage(args, preset, recipe: str, demos: str, backend: str, steps: int) -> dict:
     encoder = given(args.encoder, DEFAULT_ENCODER)
     if recipe == "dagger":
@@ -46,12 +52,12 @@ def _train_stage(args, preset, recipe: str, demos: str, backend: str, steps: int
         summary = pipeline.dagger_on_demos(args.run_dir, demos, task=args.task, backend=backend, preset=preset,
                                            steps=args.steps, batch_size=args.batch_size, encoder=encoder,
                                            motion_noise=expert_noise(args.expert_noise),
-                                           policy_overrides=policy_overrides(args))
+                                           policy_overrides=_chunks(args, preset))
     else:
         t = _stage(3, f"train: {steps} steps of the ARVLAT policy (the step compiles first, then a progress bar)")
         summary = pipeline.train_on_demos(args.run_dir, demos, fallback_task=args.task, preset=preset,
                                           steps=args.steps, batch_size=args.batch_size, encoder=encoder,
-                                          policy_overrides=policy_overrides(args))
+                                          policy_overrides=_chunks(args, preset))
     _stage_done(t)
     return summary
 
@@ -63,9 +69,13 @@ def cmd_demo(args) -> dict:
     n_demos, steps = given(args.n_demos, preset.n_demos), given(args.steps, preset.train_steps)
     n_episodes = given(args.episodes, preset.eval_episodes)
     recipe = given(args.recipe, preset.recipe)
+    chunks = _chunks(args, preset)
     os.makedirs(run_dir, exist_ok=True)
+    chunk_text = "single-step actions" if chunks["action_horizon"] == 1 else \
+        f"{chunks['action_horizon']}-action chunks, {chunks['chunk_exec']} execution"
     print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}, recipe {recipe} "
-          f"({RECIPES[recipe]}); outputs go to {run_dir}/ (with the tiny preset about 11 min on a 2-core CPU)")
+          f"({RECIPES[recipe]}; {chunk_text}); outputs go to {run_dir}/ (with the tiny preset about 11 min on a "
+          "2-core CPU)")
     t = _stage(1, "expert: the scripted expert on every fixed initial state of the task (one rollout of all "
                   "of them: it compiles first, then a progress bar over its control steps)")
     expert_row = reports.expert_task(args.task, backend)
@@ -87,7 +97,7 @@ def cmd_demo(args) -> dict:
     _stage_done(t)
     print()
     print(format_table([expert_row, eval_row]))
-    summary = {"recipe": recipe, "expert": expert_row, "collect": collect_summary, "train": train_summary,
+    summary = {"recipe": recipe, "chunks": chunks, "expert": expert_row, "collect": collect_summary, "train": train_summary,
                "eval": eval_row,
                "total_wall_s": time.perf_counter() - t0}
     summary_path = os.path.join(run_dir, "demo_summary.json")
