@@ -86,7 +86,7 @@ def ensure_venv(venv: pathlib.Path, log_path: pathlib.Path) -> dict:
             _run([sys.executable, "-m", "venv", venv], log)
         pip = [py, "-m", "pip", "install", "--progress-bar", "off"]
         _run([*pip, TORCH], log)
-        _run([*pip, *LIBERO_PACKAGES], log)
+        _run([*pip, *LIBERO_PACKAGES, TORCH], log)  # the pin keeps pip from swapping in a CUDA build
         _run([py, "-m", "pip", "uninstall", "-y", *MUJOCO_EXTRAS], log)
         _run([*pip, MUJOCO], log)
         _run([*pip, "--no-deps", *ASSET_PACKAGES], log)
