@@ -16,6 +16,7 @@ import pytest
 
 from arvla_jax.data import read_demos
 from arvla_jax.experiments import collect as collect_lib
+from arvla_jax.experiments import suite_collect as suite_lib
 
 T, H = 3, 8
 ENV = SimpleNamespace(cfg=SimpleNamespace(render=True, backend="c", image_size=H, timestep=0.002, control_hz=20),
@@ -26,9 +27,9 @@ ENV = SimpleNamespace(cfg=SimpleNamespace(render=True, backend="c", image_size=H
 def _fake_collect_fn(env, max_steps, noise_std=0.0, unhealthy_init=()):
     """Demos whose actions' integer part is the world's initial-state index; the worlds starting
     from `unhealthy_init` go unhealthy (their success flag still set)."""
-    def collect(init_indices, key, render_params=None):
+    def collect(init_indices, keys, render_params=None, task_ids=None):
         b = init_indices.shape[0]
-        u = jax.random.uniform(key, (b, max_steps, 7)) + init_indices[:, None, None]
+        u = jax.vmap(lambda k: jax.random.uniform(k, (max_steps, 7)))(keys) + init_indices[:, None, None]
         image = jnp.broadcast_to((u[:, :, None, None, :3] * 40).astype(jnp.uint8), (b, max_steps, H, H, 3))
         return {"actions": u, "agentview_rgb": image, "eye_in_hand_rgb": image, "ee_pos": u[..., :3],
                 "ee_ori": u[..., :4], "gripper_states": u[..., :2], "joint_states": u,
@@ -114,16 +115,16 @@ def _fake_suite_collect_fn(env, max_steps, noise_std=0.0):
 
 
 def test_collect_suite_keeps_no_unhealthy_world_and_counts_it(tmp_path, monkeypatch):
-    monkeypatch.setattr(collect_lib, "make_collect_fn", _fake_suite_collect_fn)
-    monkeypatch.setattr(collect_lib, "LiberoEnv",
+    monkeypatch.setattr(suite_lib, "make_collect_fn", _fake_suite_collect_fn)
+    monkeypatch.setattr(suite_lib, "LiberoEnv",
                         lambda cfg: SimpleNamespace(cfg=cfg, task_init_qpos=np.zeros((len(cfg.tasks), 50, 9))))
     tasks = ["libero_spatial/0", "libero_spatial/1"]
-    summary = collect_lib.collect_suite("libero_spatial", tmp_path, 2, image_size=H, batch_worlds=4, tasks=tasks,
+    summary = suite_lib.collect_suite("libero_spatial", tmp_path, 2, image_size=H, batch_worlds=4, tasks=tasks,
                                         max_steps=T, progress=False)
-    starts = {t.name: [int(ep.actions[0, 0]) for ep in read_demos(collect_lib.suite_demo_path(tmp_path, t)).episodes]
-              for t in collect_lib.suite_tasks("libero_spatial") if t.name in tasks}
+    starts = {t.name: [int(ep.actions[0, 0]) for ep in read_demos(suite_lib.suite_demo_path(tmp_path, t)).episodes]
+              for t in suite_lib.suite_tasks("libero_spatial") if t.name in tasks}
     assert starts == {"libero_spatial/0": [0, 2], "libero_spatial/1": [100, 101]}
-    rows = json.load(open(tmp_path / collect_lib.MANIFEST))["tasks"]
+    rows = json.load(open(tmp_path / suite_lib.MANIFEST))["tasks"]
     assert [(rows[t]["expert_attempts"], rows[t]["expert_successes"], rows[t]["unhealthy"]) for t in tasks] == [
         (6, 5, 1), (2, 2, 0)]
     assert summary["unhealthy"] == 1

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import cli
-from arvla_jax.experiments.collect import MANIFEST, collect_suite, suite_demo_path
+from arvla_jax.experiments.suite_collect import MANIFEST, collect_suite, suite_demo_path
 from arvla_jax.data import Episode, read_demos, write_demos
 from arvla_jax.runs import load_run
 from envs.errors import ArvlaError

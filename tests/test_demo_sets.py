@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from arvla_jax import demos
-from arvla_jax.experiments import collect as collect_lib
+from arvla_jax.experiments import suite_collect as suite_lib
 from arvla_jax.experiments import pipeline
 from arvla_jax.experiments.demo_dir import RESUME_SETTINGS, suite_demo_path
 from arvla_jax.presets import get_preset
@@ -114,9 +114,9 @@ def test_a_suite_resume_on_another_backend_is_refused_before_any_work(tmp_path, 
     def collect_scene(*args, **kwargs):
         raise AssertionError("the collection started")
 
-    monkeypatch.setattr(collect_lib, "_collect_scene", collect_scene)
+    monkeypatch.setattr(suite_lib, "_collect_scene", collect_scene)
     with pytest.raises(ArvlaError, match=rf"{path.name} was collected with backend='c' but this run asks for "
                                          rf"backend='mjx'; pass --backend c to resume it"):
-        collect_lib.collect_suite("libero_spatial", tmp_path, 2, backend="mjx", image_size=H, noise_std=0.02,
+        suite_lib.collect_suite("libero_spatial", tmp_path, 2, backend="mjx", image_size=H, noise_std=0.02,
                                   tasks=[task.name], progress=False)
     assert os.listdir(tmp_path) == [path.name]  # no manifest either

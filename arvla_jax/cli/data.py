@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import os
 
+from arvla_jax import sharding
 from arvla_jax.cli.common import expert_noise, given, resolve_backend
 from arvla_jax.experiments import pipeline
 from arvla_jax.experiments import so101_collect
-from arvla_jax.experiments.collect import SUITE_BATCH_WORLDS
+from arvla_jax.experiments.suite_collect import SUITE_BATCH_WORLDS
 from arvla_jax.presets import SUITE_EXPERT_NOISE, get_preset
 from envs.libero.suites import suite_tasks
 from envs.libero.tasks import get_task
@@ -21,16 +22,17 @@ def cmd_collect(args) -> dict:
     preset = get_preset(args.preset)
     n_demos = given(args.n_demos, preset.n_demos)
     image_size = given(args.image_size, preset.image_size)
+    mesh = sharding.mesh_from_flag(args.mesh)
     if args.suite:
         return pipeline.collect_suite_demos(
             args.suite, given(args.out, os.path.join(args.run_dir, "demos")), backend=resolve_backend(args.backend),
             image_size=image_size, n_demos=n_demos, batch_worlds=given(args.batch_worlds, SUITE_BATCH_WORLDS),
-            noise_std=expert_noise(args.expert_noise, SUITE_EXPERT_NOISE), seed=args.seed)
+            noise_std=expert_noise(args.expert_noise, SUITE_EXPERT_NOISE), seed=args.seed, mesh=mesh)
     return pipeline.collect_task_demos(
         given(args.task, "libero_spatial/0"), given(args.out, os.path.join(args.run_dir, "demos.hdf5")),
         backend=resolve_backend(args.backend), image_size=image_size, n_demos=n_demos,
         batch_worlds=given(args.batch_worlds, preset.collect_batch), noise_std=expert_noise(args.expert_noise),
-        seed=args.seed)
+        seed=args.seed, mesh=mesh)
 
 
 def cmd_so101_collect(args) -> list:

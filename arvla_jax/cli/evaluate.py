@@ -22,12 +22,13 @@ def cmd_expert(args) -> dict:
     preset = get_preset(args.preset)
     n_episodes = given(args.episodes, preset.eval_episodes)
     backend = resolve_backend(args.backend)
+    mesh = sharding.mesh_from_flag(args.mesh)
     if not args.suite:
-        return reports.expert_task(args.task, backend, n_episodes)
+        return reports.expert_task(args.task, backend, n_episodes, mesh=mesh)
     return reports.suite_report(args.run_dir, names(args.suite), n_episodes=n_episodes, backend=backend,
                                 conditions=names(args.perturb), perturb_seed=args.perturb_seed,
                                 batch_worlds=args.batch_worlds, image_size=given(args.image_size, SUITE_IMAGE_SIZE),
-                                render=args.render)
+                                render=args.render, mesh=mesh)
 
 
 def cmd_eval(args) -> list[dict]:

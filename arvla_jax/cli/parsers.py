@@ -40,6 +40,7 @@ def add_collect(sub) -> None:
     flags.batch_worlds(sp, help="worlds per collection sweep (default: the preset's for --task, 100 for --suite); "
                                 "each world holds both cameras' frames of every step on the device")
     flags.seed(sp, help="seed of the expert noise and the first initial state")
+    flags.mesh(sp)
     sp.set_defaults(fn=command("data", "cmd_collect", checks.collect), task=None)
 
 
@@ -55,6 +56,7 @@ def add_expert(sub) -> None:
     sp.add_argument("--render", action="store_true",
                     help="render both cameras every step while the experts run (--suite; for timing a full evaluation)")
     flags.batch_worlds(sp)
+    flags.mesh(sp)
     sp.set_defaults(fn=command("evaluate", "cmd_expert"))
 
 

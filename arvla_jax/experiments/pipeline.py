@@ -14,7 +14,8 @@ from typing import Sequence
 
 from arvla_jax.dagger import DaggerConfig
 from arvla_jax.data import DemoFile, read_demos
-from arvla_jax.experiments.collect import collect_demos, collect_suite
+from arvla_jax.experiments.collect import collect_demos
+from arvla_jax.experiments.suite_collect import collect_suite
 from arvla_jax.experiments.dagger import run_dagger
 from arvla_jax.language import get_encoder
 from arvla_jax.policy import ACTION_DIM
@@ -57,20 +58,22 @@ def libero_env(task: str, backend: str, image_size: int, *, render: bool = True)
 
 
 def collect_task_demos(task: str, out: str, *, backend: str, image_size: int, n_demos: int, batch_worlds: int,
-                       noise_std: float, seed: int = 0) -> dict:
-    """`n_demos` successful expert demos of one task into the HDF5 file `out`."""
+                       noise_std: float, seed: int = 0, mesh=None) -> dict:
+    """`n_demos` successful expert demos of one task into the HDF5 file `out` (`mesh`: each batch's
+    worlds split over its devices)."""
     env = libero_env(task, backend, image_size)
-    summary = collect_demos(env, out, n_demos, batch_size=batch_worlds, noise_std=noise_std, seed=seed)
+    summary = collect_demos(env, out, n_demos, batch_size=batch_worlds, noise_std=noise_std, seed=seed, mesh=mesh)
     print(f"collected {summary['n_demos']} demos (expert success {100 * summary['expert_success_rate']:.1f}% "
           f"over {summary['expert_attempts']} episodes) -> {out}")
     return summary
 
 
 def collect_suite_demos(suites: str | Sequence[str], out: str, *, backend: str, image_size: int, n_demos: int,
-                        batch_worlds: int, noise_std: float, seed: int = 0) -> dict:
-    """Every task of `suites` into the directory `out`, one HDF5 per task (resumable)."""
+                        batch_worlds: int, noise_std: float, seed: int = 0, mesh=None) -> dict:
+    """Every task of `suites` into the directory `out`, one HDF5 per task (resumable; `mesh`: each
+    batch's worlds split over its devices)."""
     summary = collect_suite(suites, out, n_demos, backend=backend, image_size=image_size,
-                            batch_worlds=batch_worlds, noise_std=noise_std, seed=seed)
+                            batch_worlds=batch_worlds, noise_std=noise_std, seed=seed, mesh=mesh)
     if summary["collected"]:
         print(f"collected {summary['demos_collected']} demos of {len(summary['collected'])} task(s) "
               f"({len(summary['skipped'])} already complete, skipped) in {summary['wall_s']:.1f} s "

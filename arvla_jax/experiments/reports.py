@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.evaluate import (evaluate_suite, format_suite_table, format_table, make_evaluator,
-                                make_policy_rollout, summarize, timed)
+from arvla_jax.evaluate import (compile_rollout, evaluate_suite, format_suite_table, format_table, make_evaluator,
+                                make_policy_rollout, summarize)
 from arvla_jax import sharding
 from arvla_jax.experiments import joint_variance as jv
 from arvla_jax.experiments.pipeline import libero_env
@@ -37,15 +37,17 @@ def write_episode_grid(path: str, agentview, wrist, success, length, image_size:
     return path
 
 
-def expert_task(task: str, backend: str, n_episodes: int | None = None) -> dict:
+def expert_task(task: str, backend: str, n_episodes: int | None = None, *, mesh=None) -> dict:
     """The scripted expert's success over the task's first `n_episodes` fixed initial states (all
-    of them when None); no rendering."""
+    of them when None); no rendering. `mesh`: the episodes split over its devices (padded, the
+    padding never counted; no step bar, which every device would drive)."""
     env = libero_env(task, backend, 64, render=False)
     n_states = int(env.init_qpos.shape[0])
     n = n_states if n_episodes is None else min(n_episodes, n_states)
-    bar = StepBar.terminal(f"expert {env.task.name} ({n} worlds)", env.task.max_steps)
-    rollout = jax.jit(make_policy_rollout(env, None, env.task.max_steps, expert=True, on_step=bar))
-    result, wall = timed(rollout, None, None, None, jnp.arange(n))
+    bar = StepBar.terminal(f"expert {env.task.name} ({n} worlds)", env.task.max_steps) if mesh is None else None
+    run = compile_rollout(make_policy_rollout(env, None, env.task.max_steps, expert=True, on_step=bar), mesh=mesh)
+    result, timing = run(None, None, None, jnp.arange(n))
+    wall = timing["compile_s"] + timing["wall_s"]
     row = summarize(env.task.name, result, wall, policy_name="expert")
     rate = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f}%"
     length = "-" if row["mean_length"] is None else f"{row['mean_length']:.1f}"
