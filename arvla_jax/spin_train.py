@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax import augment, optim
+from arvla_jax import augment, optim, sharding
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import regularizers as reg_lib
@@ -164,17 +164,20 @@ def trajectory_frames(reg: RegInputs, key: jax.Array, n_traj: int, traj_len: int
 
 
 def make_spin_train_step(policy_cfg, cfg: SpinTrainConfig, optimizer: optim.GradientTransformation,
-                         batch_size: int):
+                         batch_size: int, mesh=None):
     """`step(params, opt_state, ds, text_emb [n_texts, Dl], reg: RegInputs, key) -> (params, opt_state, metrics)`.
 
-    `params` as `init_params`; `ds` a normalised-action `WindowedDataset` on the device.
+    `params` as `init_params`; `ds` a normalised-action `WindowedDataset` on the device. With
+    `mesh`, the sampled batch is split over its `data` axis (`sharding.constrain_batch`; under the
+    ablation's `vmap` over runs the runs' axis stays whole).
     metrics: loss, bc_loss, one `<term>_loss` per computed regularizer (raw, unweighted), grad_norm.
     """
+    sharding.check_batch(batch_size, mesh)
     rcfg = cfg.reg
 
     def step(params, opt_state, ds, text_emb, reg: RegInputs, key):
         k_batch, k_view_a, k_view_b, k_lang_a, k_lang_b, k_noise, k_traj, k_traj_lang = jax.random.split(key, 8)
-        batch = sample_batch(ds, k_batch, batch_size)
+        batch = sharding.constrain_batch(sample_batch(ds, k_batch, batch_size), mesh)
         task = batch["task_id"]
         lang_a = text_emb[augment.paraphrase(k_lang_a, task, reg.text_table, reg.text_counts)]  # [B, Dl]
         view_a = _augment_view(k_view_a, batch["images"], cfg)

@@ -186,6 +186,7 @@ def add_ablation(sub) -> None:
     sp.add_argument("--rows", default=None, type=checks.list_of(known.ABLATION_ROWS, "ablation row"),
                     help=f"subset of: {', '.join(known.ABLATION_ROWS)}")
     sp.add_argument("--report", action="store_true", help="only tabulate the evaluations already in RUN_DIR")
+    flags.mesh(sp)
     sp.set_defaults(fn=command("studies", "cmd_ablation", checks.ablation))
 
 
@@ -242,6 +243,7 @@ def add_pretrain_scale(sub) -> None:
     flags.episodes(sp, help="evaluation episodes per task")
     flags.seed(sp, default=None)
     flags.backend(sp, default=None, help="evaluation physics: c (CPU) or mjx (GPU)", valid=known.PHYSICS_BACKENDS)
+    flags.mesh(sp)
     sp.set_defaults(fn=command("studies", "cmd_pretrain_scale", checks.pretrain_scale))
 
 

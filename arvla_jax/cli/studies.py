@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
+from arvla_jax import sharding
 from arvla_jax.cli.common import expert_noise, floats, given, ints, names, resolve_backend
 from arvla_jax.experiments import ablation, arvlat_report, pretrain_scale, reports
 from arvla_jax.experiments.pipeline import demos_or_collect, libero_env, spin_config, train_config
@@ -46,7 +47,8 @@ def cmd_ablation(args) -> dict:
         args.run_dir, env, demos.episodes, policy_cfg=policy_config(preset.policy, image_size),
         train_cfg=train_config(preset, steps=args.steps, batch_size=args.batch_size), spin=spin_config(preset),
         seeds=ints(args.seeds), conditions=conditions, n_episodes=given(args.episodes, preset.eval_episodes),
-        encoder=get_encoder(given(args.encoder, DEFAULT_ENCODER)), rows=names(args.rows) if args.rows else None)
+        encoder=get_encoder(given(args.encoder, DEFAULT_ENCODER)), rows=names(args.rows) if args.rows else None,
+        mesh=sharding.mesh_from_flag(args.mesh))
     print()
     print(out["table"])
     print(f"\nresults: {os.path.join(args.run_dir, 'ablation.json')} (device: {out['device']})")
@@ -98,7 +100,7 @@ def cmd_pretrain_scale(args) -> dict:
             "backend": args.backend,
             "downstream_tasks": tuple(args.downstream.split(",")) if args.downstream else None}
     cfg = dataclasses.replace(base, **{k: v for k, v in over.items() if v is not None})
-    out = pretrain_scale.run(args.demos, args.out, cfg)
+    out = pretrain_scale.run(args.demos, args.out, cfg, mesh=sharding.mesh_from_flag(args.mesh))
     print(out["markdown"])
     return out
 

@@ -71,10 +71,11 @@ def _cached_eval(path, evaluate, params, stats, condition, seed, name):
 
 
 def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, instructions, task_name: str,
-                  encoder, progress: bool = True) -> dict:
+                  encoder, progress: bool = True, mesh=None) -> dict:
     """Train every run of `runs` ([(row key, seed, zeroed lambdas)]) at once: ONE jitted step
     `vmap`ped over the runs (their params, optimizer states, keys and lambdas), so a GPU trains
-    all ablation rows and seeds in the time of a few. The stacked state checkpoints under
+    all ablation rows and seeds in the time of a few; `mesh` splits every run's batch over its
+    devices, the stacked state replicated (`train_loop`). The stacked state checkpoints under
     `run_dir/stacked/` (interrupt and rerun to resume; as in `train.train`, a resume with other
     demos or other action statistics is refused before anything is written); at the end every run
     is saved as an ordinary SpinVLA run directory `run_dir/<row>/seed<k>/` that `arvla eval` opens."""
@@ -96,14 +97,14 @@ def train_stacked(run_dir: str, episodes, *, policy_cfg, train_cfg, spin, runs, 
     text_emb, reg, bank = spin_train.prepare_inputs(all_on, episodes, stats, instructions, encoder,
                                                     key=jax.random.PRNGKey(train_cfg.seed), cache_dir=run_dir)
     weights = jnp.asarray(np.stack([spin_train.weights_of(row_config(spin, z).reg) for _, _, z in runs]))  # [R, 3]
-    step = spin_train.make_spin_train_step(policy_cfg, all_on, optimizer, train_cfg.batch_size)
+    step = spin_train.make_spin_train_step(policy_cfg, all_on, optimizer, train_cfg.batch_size, mesh)
     reg_axes = reg._replace(**{f: None for f in reg._fields if f != "weights"}, weights=0)
     vstep = jax.jit(jax.vmap(step, in_axes=(0, 0, None, None, reg_axes, 0)))
     log = LogSpec(train_cfg.log_every, os.path.join(run_dir, "stacked_train_log.jsonl"), bar=f"train {len(runs)} runs",
                   learning_rate=make_schedule(train_cfg))
     out = train_loop(vstep, state, (ds, text_emb, reg._replace(weights=weights)), steps=train_cfg.steps,
                      key_for=lambda s: jax.vmap(lambda k: jax.random.fold_in(k, s))(step_keys), log=log, ckpt=ckpt,
-                     progress=progress)
+                     progress=progress, mesh=mesh)
     _export_runs(run_dir, out.state, runs, spin=spin, policy_cfg=policy_cfg, train_cfg=train_cfg,
                  task_name=task_name, encoder_name=encoder.name, extras=extras)
     return {"runs": len(runs), "runs_order": [[k, s] for k, s, _ in runs], "steps": train_cfg.steps,
@@ -127,9 +128,10 @@ def _export_runs(run_dir: str, state: TrainState, runs, *, spin, policy_cfg, tra
 
 def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, seeds=(0, 1, 2),
                  conditions=("none", "color", "light"), n_episodes: int = 50, encoder, rows=None,
-                 eval_seed: int = 0, progress: bool = True) -> dict:
+                 eval_seed: int = 0, progress: bool = True, mesh=None) -> dict:
     """Train (all runs stacked, `train_stacked`) and evaluate every (row, seed); returns the
-    results, the Table 2 markdown and timings."""
+    results, the Table 2 markdown and timings. `mesh`: training batches and evaluation worlds
+    split over its devices (the padding worlds never counted)."""
     rows = ABLATION_ROWS if rows is None else tuple(r for r in ABLATION_ROWS if r[0] in rows)
     if not rows:
         raise ArvlaError(f"no ablation rows selected; valid rows: {', '.join(r[0] for r in ABLATION_ROWS)}")
@@ -143,10 +145,10 @@ def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, se
         print(f"-- ablation: training {len(todo)} runs together ({len(rows)} rows x seeds {list(seeds)})")
         train_summary = train_stacked(run_dir, episodes, policy_cfg=policy_cfg, train_cfg=train_cfg, spin=spin,
                                       runs=todo, instructions=instructions, task_name=env.task.name,
-                                      encoder=encoder, progress=progress)
+                                      encoder=encoder, progress=progress, mesh=mesh)
         write_json(os.path.join(run_dir, "train_summary.json"), train_summary)
     train_s = time.perf_counter() - t0
-    evaluate = make_evaluator(env, policy_cfg, encoder, n_episodes)
+    evaluate = make_evaluator(env, policy_cfg, encoder, n_episodes, mesh=mesh)
     labels = {k: label for k, label, _ in ABLATION_ROWS}
     results = []
     for key, seed, _ in runs:  # seed-major: an interrupted evaluation already holds every row of the first seeds

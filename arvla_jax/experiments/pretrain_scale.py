@@ -189,10 +189,10 @@ def subset_indices(n: int, fraction: float, seed: int, task_index: int) -> np.nd
 
 
 def fit(run_dir: str, episodes, instructions, task_ids, *, policy_cfg, steps: int, cfg: PretrainScaleConfig,
-        encoder, init_params=None, progress: bool = True) -> dict:
+        encoder, init_params=None, progress: bool = True, mesh=None) -> dict:
     """Behaviour cloning on `episodes` (`train.train_loop`), from `init_params` or a random init;
     skipped when `run_dir` holds a checkpoint at `steps` (any other step is not resumed: the run
-    starts over). Returns params, stats."""
+    starts over). `mesh`: the batch split over its devices. Returns params, stats."""
     ckpt_dir = os.path.join(run_dir, "checkpoints")
     config = {"policy": dataclasses.asdict(policy_cfg), "steps": steps, "encoder": encoder.name,
               "instructions": list(instructions)}
@@ -212,9 +212,9 @@ def fit(run_dir: str, episodes, instructions, task_ids, *, policy_cfg, steps: in
                   on_log=(lambda s, m: print(f"  {name} step {s}/{steps} loss {m['loss']:.4f}", flush=True))
                   if progress else None)
     ckpt = CheckpointSpec(ckpt_dir, config, lambda m: {"action_stats": norm_lib.to_dict(stats), "final_loss": m["loss"]})
-    out = train_loop(jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size)),
+    out = train_loop(jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size, mesh)),
                      TrainState(0, params, optimizer.init(params)), (ds, lang_table), steps=steps,
-                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=False)
+                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=False, mesh=mesh)
     return {"params": out.state.params, "stats": stats, "skipped": False, "final_loss": out.final.get("loss"),
             "train_wall_s": out.compile_s + out.wall_s}
 
@@ -248,8 +248,9 @@ def make_policy_rollout(env, policy_cfg, max_steps: int):
 
 
 def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: int, height: int,
-                   backend: str = "c"):
-    """`evaluate(params, stats) -> row` over initial states 0..n-1. The rollout goes through
+                   backend: str = "c", mesh=None):
+    """`evaluate(params, stats) -> row` over initial states 0..n-1 (`mesh`: split over its devices,
+    padded, the padding never scored). The rollout goes through
     `arvla_jax.evaluate.compile_rollout` (compiled once, on the first call, whose row carries
     `compile_s`; NaN/inf actions refused) and serves every checkpoint; the row is the scoring:
     per-episode scores, `mean_ci95`, success rate, mean length (these three over the healthy
@@ -257,7 +258,8 @@ def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: in
     env = so101_collect.make_env(task, render=True, width=width, height=height, backend=backend)
     n = min(n_episodes, int(env.init_qpos.shape[0]))
     lang = jnp.asarray(encoder.encode([env.task.language])[0], jnp.float32)
-    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps), nan_context=f"task {task!r}")
+    run = compile_rollout(make_policy_rollout(env, policy_cfg, env.task.max_steps), nan_context=f"task {task!r}",
+                          mesh=mesh)
 
     def evaluate(params, stats) -> dict:
         result, timing = run(params, stats, lang, jnp.arange(n))
@@ -281,8 +283,9 @@ def make_evaluator(task: str, policy_cfg, encoder, n_episodes: int, *, width: in
 
 
 def run(demo_dir: str, out_dir: str, cfg: PretrainScaleConfig = PretrainScaleConfig(), *,
-        progress: bool = True) -> dict:
-    """The whole study (host loop over variants and tasks); writes JSON + markdown into `out_dir`."""
+        progress: bool = True, mesh=None) -> dict:
+    """The whole study (host loop over variants and tasks); writes JSON + markdown into `out_dir`.
+    `mesh`: every training batch and evaluation's worlds split over its devices."""
     policy_cfg = policy_config(cfg)
     encoder = get_encoder(cfg.encoder, dim=policy_cfg.lang_dim)
     os.makedirs(os.path.join(out_dir, "eval"), exist_ok=True)
@@ -306,7 +309,7 @@ def run(demo_dir: str, out_dir: str, cfg: PretrainScaleConfig = PretrainScaleCon
                 print(f"{v}: pretraining on {len(episodes)} demos of {len(pre)} tasks, {steps} steps", flush=True)
             out = fit(os.path.join(out_dir, v, "pretrain"), squared_episodes(episodes, policy_cfg.image_size),
                       pre_instructions, task_ids, policy_cfg=policy_cfg, steps=steps, cfg=cfg, encoder=encoder,
-                      progress=progress)
+                      progress=progress, mesh=mesh)
             init_params = out["params"]
             runs.append({"variant": v, "stage": "pretrain", "demos": len(episodes), "steps": steps,
                          "skipped": out["skipped"], "final_loss": out.get("final_loss")})
@@ -321,12 +324,12 @@ def run(demo_dir: str, out_dir: str, cfg: PretrainScaleConfig = PretrainScaleCon
                 print(f"{v}: fine-tuning on {len(demos)} demos of {task}, {cfg.finetune_steps} steps", flush=True)
             out = fit(os.path.join(out_dir, v, f"finetune_{task}"), squared_episodes(demos, policy_cfg.image_size),
                       [down[task].instruction], [0] * len(demos), policy_cfg=policy_cfg, steps=cfg.finetune_steps,
-                      cfg=cfg, encoder=encoder, init_params=init_params, progress=progress)
+                      cfg=cfg, encoder=encoder, init_params=init_params, progress=progress, mesh=mesh)
             runs.append({"variant": v, "stage": f"finetune_{task}", "demos": len(demos),
                          "steps": cfg.finetune_steps, "skipped": out["skipped"], "final_loss": out.get("final_loss")})
             if task not in evaluators:
                 evaluators[task] = make_evaluator(task, policy_cfg, encoder, cfg.eval_episodes, width=width,
-                                                  height=height, backend=cfg.backend)
+                                                  height=height, backend=cfg.backend, mesh=mesh)
             row = evaluators[task](out["params"], out["stats"])
             row.update(variant=v, fraction=fraction)
             write_json(eval_path, row)
