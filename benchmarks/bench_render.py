@@ -1,11 +1,14 @@
 """Renderer throughput: camera frames per second for a batch of worlds, one JSON line per result.
 
     python benchmarks/bench_render.py --batch 64 --size 64 128 --geom-loop scan unroll --scan-unroll 1 4
+    python benchmarks/bench_render.py --scene suite --task libero_spatial/0 --batch 16 --cull none frustum strips
 
 The scene is a floor, a table and `--objects` primitives of every supported type on free bodies,
 seen by two cameras (a fixed agentview and one on a moving body), or, with `--scene project`,
-the project scene from envs.libero.scene.build_scene (cameras agentview and eye_in_hand). Each world
-gets its own random object poses. Compilation is timed on its own through `.lower().compile()`,
+the project scene from envs.libero.scene.build_scene (cameras agentview and eye_in_hand), or, with
+`--scene suite`, the compiled suite scene of `--task` at its stored initial states (arm and objects
+as the LIBERO protocol starts them). Each synthetic or project world gets its own random object
+poses. `--cull` takes several culling modes (envs.render_cull), measured back to back. Compilation is timed on its own through `.lower().compile()`,
 then a burn-in call, then `--iters` timed calls each ended by `block_until_ready`.
 """
 
@@ -21,6 +24,8 @@ import mujoco
 import numpy as np
 
 from envs import render as R
+from envs.libero.env import EnvConfig, LiberoEnv
+from envs.libero.scene import build_scene
 
 _SHAPES = (("sphere", "0.03"), ("capsule", "0.02 0.05"), ("cylinder", "0.03 0.03"),
            ("box", "0.03 0.02 0.04"), ("ellipsoid", "0.04 0.03 0.02"))
@@ -71,11 +76,27 @@ def world_batch(model: mujoco.MjModel, batch: int, seed: int = 0):
     return tuple(jnp.asarray(np.concatenate([np.stack(out[k])] * reps)[:batch]) for k in out)
 
 
-def bench(model, cameras, batch, size, geom_loop, iters, scan_unroll=None):
+def suite_worlds(task: str, batch: int):
+    """The suite scene of `task` and host-side kinematics of its stored initial states (repeated)."""
+    env = LiberoEnv(EnvConfig(task=task, backend="c", render=False))
+    model, data = env.mj_model, mujoco.MjData(env.mj_model)
+    init = np.asarray(env.init_qpos, np.float64)
+    out = {k: [] for k in ("geom_xpos", "geom_xmat", "cam_xpos", "cam_xmat")}
+    for b in range(batch):
+        data.qpos[:] = init[b % len(init)]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
+        for k in out:
+            out[k].append(getattr(data, k).astype(np.float32).copy())
+    return model, list(env.scene.cameras), tuple(jnp.asarray(np.stack(out[k])) for k in out)
+
+
+def bench(model, cameras, batch, size, geom_loop, iters, scan_unroll=None, cull="none", cull_tile=16,
+          worlds=None):
     spec = R.make_render_spec(model, cameras, height=size, width=size, geom_loop=geom_loop,
-                              scan_unroll=scan_unroll)
+                              scan_unroll=scan_unroll, cull=cull, cull_tile=cull_tile)
     params = R.default_params(spec)
-    args = world_batch(model, batch)
+    args = world_batch(model, batch) if worlds is None else worlds
     fn = jax.jit(jax.vmap(lambda gp, gm, cp, cm: R.render(spec, gp, gm, cp, cm, params)))
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
@@ -99,6 +120,8 @@ def bench(model, cameras, batch, size, geom_loop, iters, scan_unroll=None):
         "drawn_geoms": len(spec.drawn),
         "geom_loop": geom_loop,
         "scan_unroll": spec.scan_unroll if geom_loop == "scan" else None,
+        "cull": cull,
+        "cull_tile": cull_tile if cull in ("strips", "strips_seq") else None,
         "compile_s": round(compile_s, 3),
         "temp_mib": None if memory is None else round(memory.temp_size_in_bytes / 2**20, 1),
         "ms_per_batch": round(1e3 * elapsed / iters, 3),
@@ -114,14 +137,18 @@ def main():
     ap.add_argument("--scan-unroll", type=int, nargs="+", default=[None],
                     help="geoms per scan step (default: the renderer's choice for this backend)")
     ap.add_argument("--objects", type=int, default=56, help="primitives on the table (synthetic scene)")
-    ap.add_argument("--scene", choices=("synthetic", "project"), default="synthetic")
+    ap.add_argument("--scene", choices=("synthetic", "project", "suite"), default="synthetic")
+    ap.add_argument("--task", default="libero_spatial/0", help="task whose suite scene --scene suite draws")
+    ap.add_argument("--cull", nargs="+", default=["none"], choices=R.CULLS)
+    ap.add_argument("--cull-tile", type=int, nargs="+", default=[16], help="tile side, pixels")
     ap.add_argument("--iters", type=int, default=5, help="timed calls per result")
     args = ap.parse_args()
+    worlds = None
     if args.scene == "project":
-        from envs.libero.scene import build_scene
-
         model, _ = build_scene()
         cameras = ["agentview", "eye_in_hand"]
+    elif args.scene == "suite":
+        model, cameras, worlds = suite_worlds(args.task, max(args.batch))
     else:
         model = synthetic_model(args.objects)
         cameras = ["agentview", "wrist"]
@@ -129,8 +156,14 @@ def main():
         for size in args.size:
             for geom_loop in args.geom_loop:
                 for unroll in args.scan_unroll if geom_loop == "scan" else [None]:
-                    result = bench(model, cameras, batch, size, geom_loop, args.iters, unroll)
-                    print(json.dumps(result), flush=True)
+                    for cull in args.cull:
+                        for tile in args.cull_tile if cull in ("strips", "strips_seq") else [None]:
+                            result = bench(model, cameras, batch, size, geom_loop, args.iters, unroll,
+                                           cull, tile or 16,
+                                           None if worlds is None else tuple(w[:batch] for w in worlds))
+                            if args.scene == "suite":
+                                result["task"] = args.task
+                            print(json.dumps(result), flush=True)
 
 
 if __name__ == "__main__":

@@ -38,20 +38,17 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs import render_cull
 from envs.errors import ArvlaError
+from envs.raycast import (BOX, CAPSULE, CYLINDER, ELLIPSOID, HIT, PLANE, SPHERE,  # noqa: F401
+                          SUPPORTED_TYPES, normal_local, pixel_grid, scan_group)
 
 # MuJoCo's default geom colour; a geom left at it takes its material's colour instead.
 _MJ_DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)
 _DRAWN_GROUPS = (0, 1, 2)
 
-PLANE = int(mujoco.mjtGeom.mjGEOM_PLANE)
-SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
-CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
-ELLIPSOID = int(mujoco.mjtGeom.mjGEOM_ELLIPSOID)
-CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
-BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
-SUPPORTED_TYPES = (PLANE, SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX)
 GEOM_LOOPS = ("unroll", "scan")
+CULLS = render_cull.CULLS
 
 
 class RenderSpec(NamedTuple):
@@ -71,6 +68,8 @@ class RenderSpec(NamedTuple):
     headlight: float                                   # diffuse light carried by the camera, [0, 1]
     geom_loop: str                                     # "scan" (lax.scan per geom type) or "unroll"
     scan_unroll: int                                   # geoms per scan step (XLA may fuse them)
+    cull: str = "none"                                 # one of CULLS (envs.render_cull); "none": every geom meets every ray
+    cull_tile: int = 16                                # rows per strip for cull "strips" / "strips_seq"
 
     @property
     def ngeom(self) -> int:
@@ -103,6 +102,8 @@ def make_render_spec(
     headlight: float = 0.2,
     geom_loop: str = "scan",
     scan_unroll: int | None = None,
+    cull: str = "none",
+    cull_tile: int = 16,
 ) -> RenderSpec:
     """Reads geoms and cameras from `mj_model` (host side). `cameras` are camera names.
 
@@ -111,11 +112,18 @@ def make_render_spec(
     fast) or "unroll" (a Python loop over every drawn geom, one long fused chain). scan_unroll
     None picks by the default JAX backend: 4 on GPU (about 30% faster than 1 on an H200 at 4096
     worlds), 1 elsewhere (on a 2-core CPU unrolling gained nothing reliable and compiles slower).
+    cull: which geoms each ray meets (envs.render_cull; the same images bit for bit): "none" all,
+    "frustum" those whose bounding sphere meets the camera's view, "strips" / "strips_seq" those
+    whose projected bounds cover the ray's strip of `cull_tile` rows (geom_loop: "none" only).
     """
     if scan_unroll is None:
         scan_unroll = 4 if jax.default_backend() == "gpu" else 1
     if geom_loop not in GEOM_LOOPS:
         raise ArvlaError(f"unknown geom_loop {geom_loop!r}; valid geom_loops: {', '.join(GEOM_LOOPS)}")
+    if cull not in CULLS:
+        raise ArvlaError(f"unknown cull {cull!r}; valid culls: {', '.join(CULLS)}")
+    if cull_tile < 1:
+        raise ArvlaError(f"cull_tile must be >= 1 pixel, got {cull_tile}")
     if scan_unroll < 1:
         raise ArvlaError(f"scan_unroll must be >= 1, got {scan_unroll}")
     if height < 1 or width < 1:
@@ -162,6 +170,8 @@ def make_render_spec(
         headlight=float(headlight),
         geom_loop=geom_loop,
         scan_unroll=int(scan_unroll),
+        cull=cull,
+        cull_tile=int(cull_tile),
     )
 
 
@@ -179,131 +189,6 @@ def default_params(spec: RenderSpec) -> RenderParams:
     )
 
 
-# --- ray / primitive intersection, in the geom's local frame ----------------------------------
-# A ray is o + t d with o [3] (one per camera and geom) and d a tuple of three [H, W] arrays. d is
-# NOT normalised: its camera-frame z is -1, so t is the z-depth directly. Each returns t [H, W]
-# of the entry point, +inf on a miss.
-
-_INF = np.float32(np.inf)
-
-
-def _quadratic_near(a, b, c, inv_a):
-    """Smaller root of a t^2 + 2 b t + c = 0 (inv_a = 1 / a); +inf where there is none."""
-    disc = b * b - a * c
-    t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) * inv_a
-    return jnp.where(disc >= 0.0, t, _INF)
-
-
-def _safe_inv(x):
-    return 1.0 / jnp.where(jnp.abs(x) < 1e-12, 1e-12, x)
-
-
-def _hit_sphere_at(ob, oo, r, dd, inv_dd):
-    """Sphere of radius r about the local origin, given ob = o.d and oo = o.o."""
-    return _quadratic_near(dd, ob, oo - r * r, inv_dd)
-
-
-def _hit_plane(o, d, size, dd, inv_dd):
-    t = -o[2] * _safe_inv(d[2])
-    x = o[0] + t * d[0]
-    y = o[1] + t * d[1]
-    inside_x = (size[0] <= 0.0) | (jnp.abs(x) <= size[0])
-    inside_y = (size[1] <= 0.0) | (jnp.abs(y) <= size[1])
-    return jnp.where(inside_x & inside_y, t, _INF)
-
-
-def _hit_sphere(o, d, size, dd, inv_dd):
-    ob = o[0] * d[0] + o[1] * d[1] + o[2] * d[2]
-    oo = o[0] * o[0] + o[1] * o[1] + o[2] * o[2]
-    return _hit_sphere_at(ob, oo, size[0], dd, inv_dd)
-
-
-def _hit_ellipsoid(o, d, size, dd, inv_dd):
-    os_ = tuple(o[i] / size[i] for i in range(3))
-    ds = tuple(d[i] * (1.0 / size[i]) for i in range(3))
-    a = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2]
-    ob = os_[0] * ds[0] + os_[1] * ds[1] + os_[2] * ds[2]
-    oo = os_[0] * os_[0] + os_[1] * os_[1] + os_[2] * os_[2]
-    return _quadratic_near(a, ob, oo - 1.0, 1.0 / a)
-
-
-def _hit_side(o, d, r, h):
-    """Entry through the curved side of a z-axis cylinder of radius r, half-height h."""
-    a = jnp.maximum(d[0] * d[0] + d[1] * d[1], 1e-20)
-    b = o[0] * d[0] + o[1] * d[1]
-    c = o[0] * o[0] + o[1] * o[1] - r * r
-    t = _quadratic_near(a, b, c, 1.0 / a)
-    z = o[2] + t * d[2]
-    return jnp.where(jnp.abs(z) <= h, t, _INF)
-
-
-def _hit_capsule(o, d, size, dd, inv_dd):
-    r, h = size[0], size[1]
-    t = _hit_side(o, d, r, h)
-    # A capsule is the union of its side and two end spheres: its entry is the earliest entry.
-    # For the end centres (0, 0, +-h): o'.d = o.d -+ h dz and o'.o' = o.o -+ 2 h oz + h^2.
-    ob = o[0] * d[0] + o[1] * d[1] + o[2] * d[2]
-    oo = o[0] * o[0] + o[1] * o[1] + o[2] * o[2] + h * h
-    for sign in (-1.0, 1.0):
-        t_end = _hit_sphere_at(ob - sign * h * d[2], oo - sign * 2.0 * h * o[2], r, dd, inv_dd)
-        t = jnp.minimum(t, t_end)
-    return t
-
-
-def _hit_cylinder(o, d, size, dd, inv_dd):
-    r, h = size[0], size[1]
-    t = _hit_side(o, d, r, h)
-    inv_dz = _safe_inv(d[2])
-    for cap_z in (-h, h):
-        t_cap = (cap_z - o[2]) * inv_dz
-        x = o[0] + t_cap * d[0]
-        y = o[1] + t_cap * d[1]
-        # The exit cap lies beyond the entry, so taking the minimum keeps the entry.
-        t = jnp.minimum(t, jnp.where(x * x + y * y <= r * r, t_cap, _INF))
-    return t
-
-
-def _hit_box(o, d, size, dd, inv_dd):
-    t_enter, t_exit = None, None
-    for i in range(3):
-        inv = _safe_inv(d[i])
-        mid, half = -o[i] * inv, size[i] * jnp.abs(inv)   # slab i spans mid -+ half along the ray
-        near, far = mid - half, mid + half
-        t_enter = near if t_enter is None else jnp.maximum(t_enter, near)
-        t_exit = far if t_exit is None else jnp.minimum(t_exit, far)
-    return jnp.where(t_enter <= t_exit, t_enter, _INF)
-
-
-_HIT = {PLANE: _hit_plane, SPHERE: _hit_sphere, CAPSULE: _hit_capsule,
-        ELLIPSOID: _hit_ellipsoid, CYLINDER: _hit_cylinder, BOX: _hit_box}
-
-
-def _normal_local(gtype: int, p, size):
-    """Outward surface normal (unnormalised) at local point p on a geom of type `gtype`."""
-    px, py, pz = p
-    one, zero = jnp.ones_like(px), jnp.zeros_like(px)
-    if gtype == PLANE:
-        return zero, zero, one
-    if gtype == SPHERE:
-        return px, py, pz
-    if gtype == ELLIPSOID:
-        return px / size[0] ** 2, py / size[1] ** 2, pz / size[2] ** 2
-    if gtype == CAPSULE:
-        return px, py, pz - jnp.clip(pz, -size[1], size[1])
-    if gtype == CYLINDER:
-        side_err = jnp.abs(jnp.sqrt(px * px + py * py) - size[0])
-        cap_err = jnp.abs(jnp.abs(pz) - size[1])
-        on_cap = cap_err < side_err
-        return (jnp.where(on_cap, 0.0, px), jnp.where(on_cap, 0.0, py),
-                jnp.where(on_cap, jnp.sign(pz), 0.0))
-    if gtype == BOX:
-        q = (jnp.abs(px) / size[0], jnp.abs(py) / size[1], jnp.abs(pz) / size[2])
-        on_x = (q[0] >= q[1]) & (q[0] >= q[2])
-        on_y = ~on_x & (q[1] >= q[2])
-        on_z = ~on_x & ~on_y
-        return (jnp.where(on_x, jnp.sign(px), 0.0), jnp.where(on_y, jnp.sign(py), 0.0),
-                jnp.where(on_z, jnp.sign(pz), 0.0))
-    raise AssertionError(gtype)
 
 
 # --- one camera ------------------------------------------------------------------------------
@@ -311,23 +196,22 @@ def _normal_local(gtype: int, p, size):
 
 def _pixel_grid(spec: RenderSpec):
     """Camera-frame ray directions (u, v, -1) as u [C, 1, W], v [C, H, 1]; row 0 is the top."""
-    tan_half = np.tan(np.deg2rad(np.asarray(spec.cam_fovy, np.float64)) / 2.0)[:, None, None]
-    aspect = spec.width / spec.height
-    cols = (np.arange(spec.width) + 0.5) / spec.width * 2.0 - 1.0
-    rows = 1.0 - (np.arange(spec.height) + 0.5) / spec.height * 2.0
-    u = (cols[None, None, :] * tan_half * aspect).astype(np.float32)
-    v = (rows[None, :, None] * tan_half).astype(np.float32)
+    u, v = pixel_grid(spec.cam_fovy, spec.height, spec.width, spec.height, spec.width)
     return jnp.asarray(u), jnp.asarray(v)
 
 
-def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, params):
-    """One camera: cam_pos [3], cam_mat [3, 3] (camera-to-world), u [1, W], v [H, 1]."""
+def _by_type(spec) -> dict[int, list[int]]:
+    """Drawn geom ids grouped by type, groups in order of first appearance, ids ascending."""
+    by_type: dict[int, list[int]] = {}
+    for g in spec.drawn:
+        by_type.setdefault(spec.geom_type[g], []).append(g)
+    return by_type
+
+
+def _nearest_hits(spec, geoms, u, v):
+    """(depth [H, W], geom id [H, W]) with every drawn geom tested against every ray."""
     H, W = spec.height, spec.width
-    geom_size = jnp.asarray(np.array(spec.geom_size, np.float32).reshape(spec.ngeom, 3))
-    # Per geom: camera origin and the camera-to-local rotation, so that a ray's local direction is
-    # M @ (u, v, -1): nine multiply-adds per ray and geom, with no [G, H*W] array anywhere.
-    origin_local = jnp.einsum("gji,gj->gi", geom_mat, cam_pos[None, :] - geom_pos)  # [G, 3]
-    cam_to_local = jnp.einsum("gji,jk->gik", geom_mat, cam_mat)                    # [G, 3, 3]
+    origin_local, cam_to_local, geom_size = geoms
 
     def ray_dir(M):
         return tuple(u * M[i, 0] + v * M[i, 1] - M[i, 2] for i in range(3))  # 3 x [H, W]
@@ -341,30 +225,36 @@ def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, params):
         return jnp.where(better, t, t_best), jnp.where(better, gid, id_best)
 
     carry = (jnp.full((H, W), spec.zfar, jnp.float32), jnp.full((H, W), -1, jnp.int32))
-    by_type: dict[int, list[int]] = {}
-    for g in spec.drawn:
-        by_type.setdefault(spec.geom_type[g], []).append(g)
-
     if spec.geom_loop == "unroll":
         for g in spec.drawn:
-            hit = _HIT[spec.geom_type[g]]
+            hit = HIT[spec.geom_type[g]]
             o = tuple(origin_local[g, i] for i in range(3))
             t = hit(o, ray_dir(cam_to_local[g]), spec.geom_size[g], dd, inv_dd)
             carry = update(carry, t, jnp.int32(g))
+        return carry
+    for gtype, ids in _by_type(spec).items():
+        carry = scan_group(HIT[gtype], (u, v, dd, inv_dd), geoms, carry, ids, spec.znear, spec.scan_unroll)
+    return carry
+
+
+def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, tiles, params):
+    """One camera: cam_pos [3], cam_mat [3, 3] (camera-to-world), u [1, W], v [H, 1];
+    tiles: this camera's (u, v, bounds) of render_cull.tile_rays, or None without culling."""
+    H, W = spec.height, spec.width
+    geom_size = jnp.asarray(np.array(spec.geom_size, np.float32).reshape(spec.ngeom, 3))
+    # Per geom: camera origin and the camera-to-local rotation, so that a ray's local direction is
+    # M @ (u, v, -1): nine multiply-adds per ray and geom, with no [G, H*W] array anywhere.
+    origin_local = jnp.einsum("gji,gj->gi", geom_mat, cam_pos[None, :] - geom_pos)  # [G, 3]
+    cam_to_local = jnp.einsum("gji,jk->gik", geom_mat, cam_mat)                    # [G, 3, 3]
+    geoms = (origin_local, cam_to_local, geom_size)
+    by_type = _by_type(spec)
+    if tiles is None:
+        depth, seg = _nearest_hits(spec, geoms, u, v)
     else:
-        for gtype, ids in by_type.items():
-            hit = _HIT[gtype]
-            idx = np.asarray(ids)
-
-            def body(carry, xs, hit=hit):
-                o, M, size, gid = xs
-                t = hit(tuple(o[i] for i in range(3)), ray_dir(M), tuple(size[i] for i in range(3)),
-                        dd, inv_dd)
-                return update(carry, t, gid), None
-
-            xs = (origin_local[idx], cam_to_local[idx], geom_size[idx], jnp.asarray(idx, jnp.int32))
-            carry, _ = jax.lax.scan(body, carry, xs, unroll=min(spec.scan_unroll, len(ids)))
-    depth, seg = carry
+        dd = u * u + v * v + 1.0
+        image_rays = (u, v, dd, 1.0 / dd)
+        depth, seg = render_cull.nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles,
+                                              image_rays)
 
     # Shade once per pixel from the winning geom: local hit point -> local normal -> Lambert.
     gid = jnp.maximum(seg, 0)
@@ -377,7 +267,7 @@ def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, params):
     gtype_px = jnp.asarray(np.array(spec.geom_type, np.int32))[gid]
     n = [jnp.zeros((H, W), jnp.float32)] * 3
     for gtype in by_type:
-        n_t = _normal_local(gtype, p, sz)
+        n_t = normal_local(gtype, p, sz)
         is_t = gtype_px == gtype
         n = [jnp.where(is_t, n_t[i], n[i]) for i in range(3)]
     n_len = jnp.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) + 1e-12
@@ -419,8 +309,10 @@ def render(spec: RenderSpec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params: R
     if params.cam_offset_rot is not None:
         cam_mat = jnp.einsum("cij,cjk->cik", cam_mat, params.cam_offset_rot)
 
-    def one(cp, cm, cu, cv):
-        return _render_camera(spec, geom_pos, geom_mat, cp, cm, cu, cv, params)
+    tiles = None if spec.cull == "none" else render_cull.tile_rays(spec)
 
-    rgb, depth, seg = jax.vmap(one)(cam_pos, cam_mat, u, v)
+    def one(cp, cm, cu, cv, ct):
+        return _render_camera(spec, geom_pos, geom_mat, cp, cm, cu, cv, ct, params)
+
+    rgb, depth, seg = jax.vmap(one)(cam_pos, cam_mat, u, v, tiles)
     return Frames(rgb=rgb, depth=depth, segmentation=seg)
