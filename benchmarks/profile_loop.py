@@ -90,8 +90,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def _stats(times_s: list[float]) -> dict:
-    return {"min_ms": 1e3 * min(times_s), "median_ms": 1e3 * statistics.median(times_s)}
+def _stats(times_s: list[float], cpu_s: list[float]) -> dict:
+    """Wall min and median, and the process's CPU time (all threads) of the call with the least."""
+    return {"min_ms": 1e3 * min(times_s), "median_ms": 1e3 * statistics.median(times_s),
+            "cpu_min_ms": 1e3 * min(cpu_s)}
+
+
+def _timed_calls(call, repeats: int) -> dict:
+    times, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        call()
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return _stats(times, cpu)
 
 
 def time_jitted(fn, *args, repeats: int) -> dict:
@@ -100,22 +112,12 @@ def time_jitted(fn, *args, repeats: int) -> dict:
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t0)
-    return {"compile_s": compile_s, **_stats(times)}
+    return {"compile_s": compile_s, **_timed_calls(lambda: jax.block_until_ready(compiled(*args)), repeats)}
 
 
 def time_host(fn, repeats: int) -> dict:
     fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return _stats(times)
+    return _timed_calls(fn, repeats)
 
 
 def _noop_callback(physics, phys, ctrl):
@@ -186,11 +188,13 @@ def profile_one(task: str, image_size: int, n_worlds: int, repeats: int, loop_st
     loop = time_jitted(ours_loop.loop_program(env, cfg, loop_steps), params, states, repeats=max(2, repeats // 10))
     row["loop"] = {"compile_s": loop["compile_s"], "steps": loop_steps,
                    "min_ms_per_step": loop["min_ms"] / loop_steps, "median_ms_per_step": loop["median_ms"] / loop_steps,
+                   "cpu_min_ms_per_step": loop["cpu_min_ms"] / loop_steps,
                    "env_steps_per_s": n_worlds * loop_steps / (loop["min_ms"] / 1e3)}
     s = row["stages"]
     row["transfer_min_ms"] = s["physics"]["min_ms"] - s["host_step"]["min_ms"]
-    row["sum_of_stages_min_ms"] = sum(s[k]["min_ms"] for k in ("physics", "controller", "observation", "render",
-                                                              "policy"))
+    loop_stages = ("physics", "controller", "observation", "render", "policy")
+    row["sum_of_stages_min_ms"] = sum(s[k]["min_ms"] for k in loop_stages)
+    row["sum_of_stages_cpu_min_ms"] = sum(s[k]["cpu_min_ms"] for k in loop_stages)
     return row
 
 
@@ -198,28 +202,30 @@ def print_row(row: dict) -> None:
     s, loop = row["stages"], row["loop"]
     print(f"\n{row['image_size']}x{row['image_size']}, {row['n_worlds']} worlds: loop {loop['min_ms_per_step']:.2f} ms "
           f"per control step ({loop['env_steps_per_s']:.0f} env steps/s), sum of stages "
-          f"{row['sum_of_stages_min_ms']:.2f} ms")
+          f"{row['sum_of_stages_min_ms']:.2f} ms; CPU time per step {loop['cpu_min_ms_per_step']:.2f} ms, of the "
+          f"stages {row['sum_of_stages_cpu_min_ms']:.2f} ms")
     for name in STAGES + HOST_STAGES:
         share = 100 * s[name]["min_ms"] / loop["min_ms_per_step"]
-        print(f"  {name:14s} {s[name]['min_ms']:8.3f} ms (median {s[name]['median_ms']:8.3f})  {share:5.1f} % of the loop")
+        print(f"  {name:14s} {s[name]['min_ms']:8.3f} ms (median {s[name]['median_ms']:8.3f}, CPU "
+              f"{s[name]['cpu_min_ms']:8.3f})  {share:5.1f} % of the loop")
     print(f"  transfer       {row['transfer_min_ms']:8.3f} ms (physics - host_step)", flush=True)
 
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    load_before = os.getloadavg()
-    rows = []
-    for size in args.sizes:
-        for n_worlds in args.worlds:
-            rows.append(profile_one(args.task, size, n_worlds, args.repeats, args.loop_steps))
-            print_row(rows[-1])
     result = {"bench": "profile_loop", "task": args.task, "policy": "tiny ARVLAT", "backend": "c",
-              "machine": ours_loop.machine_info(),
-              "versions": ours_loop.versions(), "load_average_before": list(load_before),
-              "load_average_after": list(os.getloadavg()), "rows": rows}
+              "machine": ours_loop.machine_info(), "versions": ours_loop.versions(),
+              "load_average_before": list(os.getloadavg()), "rows": [], "complete": False}
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1) + "\n")
+    for size in args.sizes:
+        for n_worlds in args.worlds:
+            result["rows"].append(profile_one(args.task, size, n_worlds, args.repeats, args.loop_steps))
+            print_row(result["rows"][-1])
+            # written after every row, so a run stopped early keeps what it measured
+            result["complete"] = len(result["rows"]) == len(args.sizes) * len(args.worlds)
+            result["load_average_after"] = list(os.getloadavg())
+            out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {out}")
     return result
 

@@ -54,4 +54,4 @@ def test_noop_callback_matches_the_physics_step_shapes():
 
 def test_host_timing_statistics():
     t = profile.time_host(lambda: sum(range(1000)), repeats=5)
-    assert 0 < t["min_ms"] <= t["median_ms"]
+    assert 0 < t["min_ms"] <= t["median_ms"] and t["cpu_min_ms"] >= 0
