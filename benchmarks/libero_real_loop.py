@@ -58,16 +58,16 @@ def main() -> None:
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     images = sorted(k for k in obs if k.endswith("_image"))
     shapes = {k: list(np.asarray(obs[k]).shape) for k in images}
+    inner = env.env  # the robosuite env (ControlEnv.close deletes it)
+    control_freq = getattr(inner, "control_freq", None)
+    timestep, ngeom = float(inner.sim.model.opt.timestep), int(inner.sim.model.ngeom)
     env.close()
-    sim = env.env.sim if hasattr(env, "env") else None
     print(json.dumps({
         "side": "libero", "cameras": bool(args.cameras), "image_size": args.image_size, "images": shapes,
         "task": f"{args.suite}/{args.task_index}", "language": task.language, "steps": args.steps,
         "wall_s": wall, "cpu_s": cpu, "control_steps_per_s": args.steps / wall,
         "control_steps_per_cpu_s": args.steps / cpu, "cores_busy": cpu / wall, "env_build_s": build_s,
-        "control_freq_hz": getattr(env.env, "control_freq", None),
-        "model_timestep_s": float(sim.model.opt.timestep) if sim is not None else None,
-        "ngeom": int(sim.model.ngeom) if sim is not None else None,
+        "control_freq_hz": control_freq, "model_timestep_s": timestep, "ngeom": ngeom,
         "versions": {"mujoco": mujoco.__version__, "robosuite": robosuite.__version__,
                      "libero": getattr(libero.libero, "__version__", None), "python": platform.python_version()},
     }))
