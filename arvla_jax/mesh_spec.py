@@ -1,15 +1,18 @@
-"""The `--mesh` text (`data=4`), parsed without importing JAX, so the command line checks it first."""
+"""The `--mesh` text (`data=4`, `data=2,fsdp=4`), parsed without importing JAX, so the command
+line checks it first."""
 
 from __future__ import annotations
 
 from envs.errors import ArvlaError
 
-DATA = "data"  # the one mesh axis: worlds and batch rows
-MESH_AXES = (DATA,)
+DATA = "data"  # worlds and batch rows
+FSDP = "fsdp"  # parameters and optimizer state split over it (FSDP-style); batch rows split over data x fsdp
+MESH_AXES = (DATA, FSDP)
 
 
 def parse_mesh(text: str) -> dict[str, int | None]:
-    """`"data=4"` -> {"data": 4}; `"data"` or `"data=all"` -> {"data": None} (every device)."""
+    """`"data=4"` -> {"data": 4}; `"data"` or `"data=all"` -> {"data": None} (every device);
+    `"data=2,fsdp=4"` -> {"data": 2, "fsdp": 4}."""
     axes = {}
     for part in (p.strip() for p in text.split(",") if p.strip()):
         name, _, size = part.partition("=")

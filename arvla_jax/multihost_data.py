@@ -9,7 +9,7 @@ percentiles (`arvla_jax.normalize`) on every process's actions gathered with
 `jax.experimental.multihost_utils`, so all processes agree and the statistics are those of one
 process holding the whole set (percentiles do not depend on the order of the rows).
 `global_batch` makes each process's rows of a training batch one global array split over the
-mesh's `data` axis, the rows of process p after those of processes 0..p-1.
+mesh's devices (`sharding.ROWS`), the rows of process p after those of processes 0..p-1.
 
 In one process every function is the plain single-process path (its share is everything).
 """
@@ -22,11 +22,11 @@ from typing import Sequence
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding
 
 from arvla_jax import normalize as norm_lib
+from arvla_jax import sharding
 from arvla_jax.demos import Episode, read_demos
-from arvla_jax.mesh_spec import DATA
 from envs.errors import ArvlaError
 
 
@@ -74,5 +74,5 @@ def global_action_stats(episodes: Sequence[Episode], passthrough=norm_lib.LIBERO
 def global_batch(mesh: Mesh, local_batch):
     """Each process's batch rows (leaves [b, ...], the same b on every process) -> global arrays
     [b * P, ...] split over `data`."""
-    split = NamedSharding(mesh, PartitionSpec(DATA))
+    split = NamedSharding(mesh, sharding.ROWS)
     return jax.tree.map(lambda x: jax.make_array_from_process_local_data(split, np.asarray(x)), local_batch)

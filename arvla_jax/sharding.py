@@ -11,7 +11,11 @@ replicated on every device, so every process of a multi-host run reads the whole
 Training keeps the parameters and optimizer state replicated and constrains the sampled batch
 to be split over `data` (`constrain_batch`): XLA's SPMD partitioner then computes each shard's
 gradients where its samples are and all-reduces them, the same update as one device to float
-tolerance.
+tolerance. A mesh with an `fsdp` axis of M > 1 devices (`--mesh data=N,fsdp=M`) splits every
+parameter and optimizer-state array over those M devices along its largest dimension divisible
+by M (`param_shardings`; arrays with none stay replicated), FSDP-style: XLA gathers a weight
+where it is used and reduce-scatters its gradient, and the batch rows split over all N x M
+devices. The mesh is always 2-D, (data, fsdp), fsdp of size 1 unless asked for.
 
 Several hosts join with `init_distributed` (the CLI calls it first): JAX's own coordinator,
 from JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID, or auto-detected on SLURM.
@@ -27,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from arvla_jax.mesh_spec import DATA, MESH_AXES, parse_mesh  # noqa: F401 (re-exported)
+from arvla_jax.mesh_spec import DATA, FSDP, MESH_AXES, parse_mesh  # noqa: F401 (re-exported)
 from envs.errors import ArvlaError
 
 COORDINATOR_ENV = "JAX_COORDINATOR_ADDRESS"  # host:port of process 0
@@ -35,16 +39,22 @@ PROCESSES_ENV = "JAX_NUM_PROCESSES"
 PROCESS_ID_ENV = "JAX_PROCESS_ID"
 
 
-def make_mesh(data: int | None = None) -> Mesh:
-    """A 1-D mesh over the first `data` devices of `jax.devices()` (every process's; default all)."""
+ROWS = PartitionSpec((DATA, FSDP))  # worlds and batch rows: split over every device of the mesh
+
+
+def make_mesh(data: int | None = None, fsdp: int = 1) -> Mesh:
+    """A (data, fsdp) mesh over the first data x fsdp devices of `jax.devices()` (every process's;
+    `data` None: all devices, divided by `fsdp`)."""
     devices = jax.devices()
-    n = len(devices) if data is None else data
-    if n > len(devices):
-        raise ArvlaError(f"mesh data={n} needs {n} devices but {len(devices)} are visible "
-                         f"({devices[0].platform}); valid: 1..{len(devices)}")
-    if n % jax.process_count():
-        raise ArvlaError(f"mesh data={n} must be a multiple of the {jax.process_count()} processes")
-    return Mesh(np.asarray(devices[:n]), MESH_AXES)
+    n = len(devices) // fsdp if data is None else data
+    total = n * fsdp
+    shape = f"data={n}" + (f", fsdp={fsdp}" if fsdp > 1 else "")
+    if total > len(devices) or total < 1:
+        raise ArvlaError(f"mesh {shape} needs {total} devices but {len(devices)} are visible "
+                         f"({devices[0].platform}); valid: data x fsdp in 1..{len(devices)}")
+    if total % jax.process_count():
+        raise ArvlaError(f"mesh {shape} must span a multiple of the {jax.process_count()} processes")
+    return Mesh(np.asarray(devices[:total]).reshape(n, fsdp), MESH_AXES)
 
 
 def mesh_from_flag(text: str | None) -> Mesh | None:
@@ -54,7 +64,11 @@ def mesh_from_flag(text: str | None) -> Mesh | None:
     if text is None:
         devices = jax.devices()
         return make_mesh() if len(devices) > 1 and devices[0].platform != "cpu" else None
-    return make_mesh(parse_mesh(text)[DATA])
+    axes = parse_mesh(text)
+    fsdp = axes.get(FSDP, 1)
+    if fsdp is None:  # fsdp=all: every device not on the data axis
+        fsdp = len(jax.devices()) // (axes.get(DATA) or 1)
+    return make_mesh(axes.get(DATA), fsdp)
 
 
 def replicated(mesh: Mesh) -> NamedSharding:
@@ -101,8 +115,8 @@ def shard_worlds(rollout, mesh: Mesh, n_shared: int | tuple[int, ...]):
             raise ArvlaError(f"the per-world arguments disagree on the number of worlds: {sorted(sizes)}")
         n = sizes.pop()
         args = [a if i in shared else _pad_worlds(a, padded_size(n, mesh) - n) for i, a in enumerate(args)]
-        specs = tuple(PartitionSpec() if i in shared else PartitionSpec(DATA) for i in range(len(args)))
-        run = jax.shard_map(rollout, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(DATA), check_vma=False)
+        specs = tuple(PartitionSpec() if i in shared else ROWS for i in range(len(args)))
+        run = jax.shard_map(rollout, mesh=mesh, in_specs=specs, out_specs=ROWS, check_vma=False)
         return jax.tree.map(lambda x: x[:n], run(*args))
 
     return sharded
@@ -115,10 +129,42 @@ def check_batch(batch_size: int, mesh: Mesh | None) -> None:
 
 
 def constrain_batch(batch, mesh: Mesh | None):
-    """Inside a jitted step: the batch's rows [N, ...] split over `data` (None: unchanged)."""
+    """Inside a jitted step: the batch's rows [N, ...] split over every device (None: unchanged)."""
     if mesh is None:
         return batch
-    return jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, PartitionSpec(DATA)))
+    return jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, ROWS))
+
+
+def fsdp_spec(shape: tuple[int, ...], n_fsdp: int) -> PartitionSpec:
+    """An array's placement over the `fsdp` axis: its largest dimension divisible by `n_fsdp`
+    split (the first such when several tie), replicated when none is or `n_fsdp` is 1."""
+    dims = [d for d in range(len(shape)) if shape[d] % n_fsdp == 0 and shape[d] >= n_fsdp] if n_fsdp > 1 else []
+    if not dims:
+        return PartitionSpec()
+    best = max(dims, key=lambda d: (shape[d], -d))
+    return PartitionSpec(*[FSDP if d == best else None for d in range(len(shape))])
+
+
+def param_shardings(mesh: Mesh, tree):
+    """A NamedSharding per array leaf of `tree` (parameters or optimizer state; `fsdp_spec` of its
+    shape, so an Adam moment is placed as its parameter)."""
+    return jax.tree.map(lambda x: NamedSharding(mesh, fsdp_spec(tuple(x.shape), mesh.shape[FSDP])), tree)
+
+
+def put_params(mesh: Mesh, tree):
+    """`tree`'s leaves placed by `param_shardings` (replicated on a mesh whose fsdp axis is 1)."""
+    if mesh.shape[FSDP] == 1:
+        return put_replicated(mesh, tree)
+    return jax.tree.map(lambda x, s: jax.device_put(np.asarray(x) if jax.process_count() > 1 else x, s),
+                        tree, param_shardings(mesh, tree))
+
+
+def constrain_params(tree, mesh: Mesh | None):
+    """Inside a jitted step: parameters / optimizer state kept where `param_shardings` puts them
+    (unchanged without a mesh or with fsdp 1)."""
+    if mesh is None or mesh.shape[FSDP] == 1:
+        return tree
+    return jax.lax.with_sharding_constraint(tree, param_shardings(mesh, tree))
 
 
 def distributed_settings(environ=None) -> dict | None:

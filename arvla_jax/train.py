@@ -162,13 +162,15 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     line is written. With `ckpt`, the state is saved every `ckpt.every` steps and at the last.
     Log rows past `state.step` (left by a run killed before its next checkpoint) are dropped
     before the steps are redone, so every step appears in the log once. With `mesh`, the state and
-    `step_args` are replicated over its devices first (a step built with that mesh splits its batch).
+    `step_args` are replicated over its devices first (a step built with that mesh splits its batch;
+    on a mesh with an fsdp axis > 1 the parameters and optimizer state are split, `sharding.put_params`).
     """
     if state.step >= steps:
         return LoopResult(state, {}, 0.0, 0.0, 0)
     if mesh is not None:
-        params, opt_state, step_args = sharding.put_replicated(mesh, (state.params, state.opt_state, step_args))
+        params, opt_state = sharding.put_params(mesh, (state.params, state.opt_state))
         state = TrainState(state.step, params, opt_state)
+        step_args = sharding.put_replicated(mesh, step_args)
     _drop_log_rows_after(log.path, state.step)
     t0 = time.perf_counter()
     if isinstance(step_fn, jax.stages.Compiled):
@@ -270,7 +272,7 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
 
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
-        params = optim.apply_updates(params, updates)
+        params, opt_state = sharding.constrain_params((optim.apply_updates(params, updates), opt_state), mesh)
         metrics = dict(metrics, loss=value, grad_norm=optim.global_norm(grads))
         return params, opt_state, metrics
 
