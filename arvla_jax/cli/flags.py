@@ -110,9 +110,10 @@ def batch_worlds(parser, *, help: str = SUITE_BATCH_WORLDS_HELP) -> None:
 
 
 def mesh(parser) -> None:
-    parser.add_argument("--mesh", default=None, type=checks.mesh, metavar="data=N",
+    parser.add_argument("--mesh", default=None, type=checks.mesh, metavar="data=N[,fsdp=M]",
                         help="split the worlds (and training batches) over N devices, jax.sharding.Mesh axis "
-                             "'data' (default: every GPU/TPU; one device on a CPU); many hosts: set "
+                             "'data' (default: every GPU/TPU; one device on a CPU); fsdp=M also splits the "
+                             "parameters and optimizer state over M devices (FSDP-style); many hosts: set "
                              "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID (or run under SLURM)")
 
 
