@@ -20,6 +20,7 @@ import pytest
 from arvla_jax import sharding
 from arvla_jax.cli import build_parser
 from arvla_jax.data import read_demos
+from arvla_jax.evaluate import compile_rollout, summarize
 from arvla_jax.experiments import collect as collect_lib
 from arvla_jax.experiments import suite_collect as suite_lib
 
@@ -111,3 +112,18 @@ def test_mesh_flag_on_collect_and_expert():
     assert parser.parse_args(["expert"]).mesh is None
     with pytest.raises(SystemExit):
         parser.parse_args(["collect", "--mesh", "model=2"])
+
+
+def test_expert_rollout_shape_runs_on_the_mesh_with_no_policy_arguments(mesh):
+    # `arvla expert --task --mesh`: compile_rollout(rollout, mesh) called as rollout(None, None, None, worlds)
+
+    def rollout(params, stats, lang, init_indices):
+        assert params is None and stats is None and lang is None
+        return {"success": init_indices % 3 != 0, "length": 10 + init_indices, "nan_action": init_indices < 0,
+                "healthy": init_indices != 4, "unhealthy_step": jnp.where(init_indices == 4, 2, -1)}
+
+    one, _ = compile_rollout(rollout)(None, None, None, jnp.arange(5))
+    four, _ = compile_rollout(rollout, mesh=mesh)(None, None, None, jnp.arange(5))  # 5 worlds over 4: 3 padding
+    assert jax.tree.map(np.asarray, jax.device_get(four))["length"].tolist() == [10, 11, 12, 13, 14]
+    rows = [summarize("t", r, 1.0, policy_name="expert") for r in (one, four)]
+    assert rows[0] == rows[1] and (rows[1]["successes"], rows[1]["episodes"], rows[1]["unhealthy"]) == (2, 5, 1)  # world 4 not counted
