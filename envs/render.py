@@ -102,7 +102,7 @@ def make_render_spec(
     headlight: float = 0.2,
     geom_loop: str = "scan",
     scan_unroll: int | None = None,
-    cull: str = "none",
+    cull: str | None = None,
     cull_tile: int = 16,
 ) -> RenderSpec:
     """Reads geoms and cameras from `mj_model` (host side). `cameras` are camera names.
@@ -112,20 +112,20 @@ def make_render_spec(
     fast) or "unroll" (a Python loop over every drawn geom, one long fused chain). scan_unroll
     None picks by the default JAX backend: 4 on GPU (about 30% faster than 1 on an H200 at 4096
     worlds), 1 elsewhere (on a 2-core CPU unrolling gained nothing reliable and compiles slower).
-    cull: which geoms each ray meets (envs.render_cull; the same images bit for bit): "none" all,
+    cull: which geoms each ray meets (envs.render_cull; the same images, see there): "none" all,
     "frustum" those whose bounding sphere meets the camera's view, "strips" / "strips_seq" those
     whose projected bounds cover the ray's strip of `cull_tile` rows (geom_loop: "none" only).
+    None: "strips_seq" on CPU (2.7-3.3x "none" on a suite scene), "none" on GPU (not measured).
     """
     if scan_unroll is None:
         scan_unroll = 4 if jax.default_backend() == "gpu" else 1
     if geom_loop not in GEOM_LOOPS:
         raise ArvlaError(f"unknown geom_loop {geom_loop!r}; valid geom_loops: {', '.join(GEOM_LOOPS)}")
+    cull = ("none" if jax.default_backend() == "gpu" else "strips_seq") if cull is None else cull
     if cull not in CULLS:
         raise ArvlaError(f"unknown cull {cull!r}; valid culls: {', '.join(CULLS)}")
-    if cull_tile < 1:
-        raise ArvlaError(f"cull_tile must be >= 1 pixel, got {cull_tile}")
-    if scan_unroll < 1:
-        raise ArvlaError(f"scan_unroll must be >= 1, got {scan_unroll}")
+    if cull_tile < 1 or scan_unroll < 1:
+        raise ArvlaError(f"cull_tile and scan_unroll must be >= 1, got {cull_tile} and {scan_unroll}")
     if height < 1 or width < 1:
         raise ArvlaError(f"image size must be positive, got height={height}, width={width}")
     m = mj_model
