@@ -289,12 +289,13 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
 
 
 def _replicate(mesh, state, buffer, run: _Run):
-    """(state, buffer, run) with the parameters, optimizer state, buffer and instruction table
-    replicated over `mesh` (the placement the compiled step takes); unchanged without a mesh."""
+    """(state, buffer, run) with the buffer and instruction table replicated over `mesh`, the
+    parameters and optimizer state placed by `sharding.put_params` (replicated, or split over an
+    fsdp axis > 1): the placement the compiled step takes and returns; unchanged without a mesh."""
     if mesh is None:
         return state, buffer, run
-    params, opt_state, buffer, lang_table = sharding.put_replicated(
-        mesh, (state.params, state.opt_state, buffer, run.lang_table))
+    params, opt_state = sharding.put_params(mesh, (state.params, state.opt_state))
+    buffer, lang_table = sharding.put_replicated(mesh, (buffer, run.lang_table))
     return TrainState(state.step, params, opt_state), buffer, dataclasses.replace(run, lang_table=lang_table)
 
 
