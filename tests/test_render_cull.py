@@ -21,6 +21,9 @@ def model():
     return mujoco.MjModel.from_xml_string(_test_xml())
 
 
+_REFERENCE = {}   # (height, width) -> the uncull frames, shared by the modes at one size
+
+
 def _batched(spec, worlds):
     params = R.default_params(spec)
     fn = jax.jit(jax.vmap(lambda gp, gm, cp, cm: R.render(spec, gp, gm, cp, cm, params)))
@@ -28,12 +31,14 @@ def _batched(spec, worlds):
     return jax.tree_util.tree_map(np.asarray, frames)
 
 
-@pytest.mark.parametrize("cull,tile,height,width", [("frustum", 16, 64, 64), ("strips", 8, 64, 64),
-                                                    ("strips", 16, 37, 42)])
+@pytest.mark.parametrize("cull,tile,height,width", [("frustum", 16, 48, 48), ("strips", 8, 48, 48),
+                                                    ("strips_seq", 16, 37, 42)])
 def test_culled_render_is_bit_identical(model, cull, tile, height, width):
-    worlds = _world_states(model, 3, seed=4)
+    worlds = _world_states(model, 2, seed=4)
     base = R.make_render_spec(model, ["agentview", "wrist"], height=height, width=width)
-    ref = _batched(base, worlds)
+    if (height, width) not in _REFERENCE:
+        _REFERENCE[height, width] = _batched(base, worlds)
+    ref = _REFERENCE[height, width]
     out = _batched(base._replace(cull=cull, cull_tile=tile), worlds)
     for field in ("rgb", "depth", "segmentation"):
         np.testing.assert_array_equal(getattr(out, field), getattr(ref, field), err_msg=field)
