@@ -19,7 +19,8 @@ steps as the tile with the most candidates has (under vmap: the most over the ba
 candidate is ever dropped and there is no fallback to take. Skipped geoms cannot produce a hit,
 and each step is the uncull loop's own step (`raycast.nearest_step`), so segmentation and colour
 are those of `cull="none"`, and depth is too, bit for bit, on the renderer's test scenes
-(tests/test_render_cull.py) and on libero_spatial/0 (8 stored initial states, 64 and 128); on libero_10/0 (8 stored initial states, 64x64) 10 of
+(tests/test_render_cull.py), on libero_spatial/0 (8 stored initial states, 64 and 128),
+libero_goal/0 and libero_object/0 (64); on libero_10/0 (8 stored initial states, 64x64) 10 of
 65,536 depths, all on cylinders, differed by at most 4e-7 relative. Tiles span whole rows: XLA:CPU fuses
 a*b+c into one FMA where it fuses the two ops into one loop; with 2-D tiles ([T, th, tw]) it fused
 some capsule and cylinder steps otherwise than on the [H, W] image, and a few depths moved in the
