@@ -37,11 +37,23 @@ def _random_agent(n: int, scale: float) -> Agent:
     return Agent(lambda state: jnp.zeros(n, jnp.float32), act)
 
 
-def _record(rebuild):
+def _record(rebuild, geometry=None):
     def record(state, action, aux, next_state):
-        return {"driven": aux["then_carry"], "rebuilt": rebuild(state), "action": action,
-                "success": next_state.info["success"]}
+        out = {"driven": aux["then_carry"], "rebuilt": rebuild(state), "action": action,
+               "success": next_state.info["success"], "qpos": state.pipeline_state.qpos}
+        if geometry is not None:
+            out["geometry"] = geometry(state.pipeline_state)
+        return out
     return record
+
+
+def _grasp_geometry(cfg, row, phys):
+    """[3]: the TCP's horizontal distance from the first row's grasp point, its height over that
+    point, and its depth below the row's approach height."""
+    tcp = phys.site_xpos[cfg.tcp_site]
+    grasp, _ = libero_ex._grasp_frame(cfg, row, phys, phys.site_xmat[cfg.tcp_site][:, 1])
+    approach_z = phys.xpos[row.obj][2] + row.approach_dz
+    return jnp.stack([jnp.linalg.norm((grasp - tcp)[:2]), tcp[2] - grasp[2], approach_z - tcp[2]])
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +66,8 @@ def libero():
         state = env.reset_to(0, task_index=task_id)
         row = jax.tree.map(lambda x: x[task_id], plans)
         agent = switched_agent(_random_agent(7, 0.45), resumed_expert_agent(cfg, row), prefix)
-        record = _record(lambda s: expert_state_from(cfg, row, s.pipeline_state))
+        record = _record(lambda s: expert_state_from(cfg, row, s.pipeline_state),
+                         lambda phys: _grasp_geometry(cfg, libero_ex._row(row, 0), phys))
         return rollout(env, agent, state, n_steps, key=key, sanitize=unit_clip, record=record).steps
 
     # worlds: the resumed expert from reset on both tasks (prefix 0: the expert's own episode, its
@@ -97,6 +110,38 @@ def test_libero_rebuild_continues_the_carry_and_the_pull(libero):
     _same_memory(out, 1, pull)
     assert np.all(out["rebuilt"].phase[0, carry] == libero_ex.CARRY)
     assert np.all(out["rebuilt"].phase[1, pull] == libero_ex.D_MOVE)
+
+
+def test_libero_rebuild_converges_on_the_grasp_from_beside_its_line(libero):
+    """A hand off the expert's descent line -- the bowl moved 1.8 cm under a hand that was coming
+    down onto it, so the hand is 8 mm to 3 cm beside the grasp point, between it and the approach
+    height, fingers open -- is rebuilt as DESCEND: the label centres and turns the hand at its
+    height and never sends it back up to the hover point (APPROACH), which, as a label at every
+    step of a policy descending a little off the line, teaches the policy to rise over the bowl."""
+    env, cfg, plans, out = libero
+    row = jax.tree.map(lambda x: x[0], plans)
+    descend = _steady(out["driven"].phase[0], libero_ex.DESCEND)
+    high = descend[out["geometry"][0, descend, 1] > 0.03]        # still above the rim
+    assert high.size >= 4
+    frames = high[np.linspace(0, high.size - 1, 4).astype(int)]
+    adr = int(env.mj_model.jnt_qposadr[env.mj_model.body_jntadr[int(row.obj[0])]])
+    angles = np.arange(4) * np.pi / 2 + np.pi / 4
+    qpos = np.repeat(out["qpos"][0, frames], angles.size, axis=0)
+    qpos[:, adr:adr + 2] += 0.018 * np.tile(np.stack([np.cos(angles), np.sin(angles)], 1), (frames.size, 1))
+    first = libero_ex._row(row, 0)
+
+    def rebuilt(q):
+        phys = env.reset_to(0, task_index=0, qpos=q).pipeline_state
+        return expert_state_from(cfg, row, phys).phase, expert_label(cfg, row, phys), _grasp_geometry(cfg, first, phys)
+
+    phase, label, geometry = map(np.asarray, jax.jit(jax.vmap(rebuilt))(jnp.asarray(qpos)))
+    beside = ((geometry[:, 0] > cfg.pos_tol_m) & (geometry[:, 0] < 0.03) & (geometry[:, 1] >= -0.01)
+              & (geometry[:, 2] >= -cfg.pos_tol_m))
+    assert beside.sum() >= 12, geometry
+    np.testing.assert_array_equal(phase[beside], libero_ex.DESCEND)
+    assert np.all(label[beside, 2] <= 0.05), label[beside, 2]     # holds its height or comes down
+    assert np.all(label[beside, 6] == -1.0)                       # fingers open
+    assert np.all(np.abs(label[beside, :2]).max(axis=1) > 0.05)   # and moves sideways, onto the line
 
 
 def test_libero_label_at_a_random_state_is_expert_step_with_the_rebuilt_memory(libero):

@@ -12,9 +12,11 @@ rebuilds it from the `PhysState`:
 * phase within the row, timer 0. pick_place: the object pinched between the fingers (the fingers
   stopped by it short of their command, at its width) and the grip commanded -> LIFT, or CARRY
   once at the carry height, LOWER once over the target, SLIDE inside an opening; pinched but the
-  grip not (yet) commanded, or the open fingers at the grasp point -> CLOSE; centred above the
-  grasp point -> DESCEND; otherwise APPROACH (also for a knocked-off or dropped object: grasp it
-  again). Drawers and the knob: the handle / bar pinched -> pull / turn; otherwise approach.
+  grip not (yet) commanded, or the open fingers at the grasp point -> CLOSE; within
+  `CONVERGE_XY_M` of the grasp point horizontally and between it and the approach height ->
+  DESCEND (which centres and turns the hand at its height before coming down); otherwise
+  APPROACH (also for a knocked-off or dropped object: grasp it again). Drawers and the knob:
+  the handle / bar pinched -> pull / turn; otherwise approach.
 
 The rebuild at a reset state is `expert_init()` (row 0, APPROACH), so an expert started with it
 from reset runs exactly as the expert always did. `resumed_expert_agent` is the expert as an
@@ -43,6 +45,7 @@ PLACED_XY_M = 0.03        # object origin within this of its target point (horiz
 PLACED_BELOW_M = 0.06     # ... and at most this far below its release point (it drops when let go)
 HAND_CLEAR_M = 0.06       # the hand this far from a finished row's object / handle: the row is left
 PINCH_SLACK_M = 0.004     # finger opening up to this over the object's half-width: it is pinched
+CONVERGE_XY_M = 0.03      # the TCP this near the grasp point horizontally, below the approach height: descend from there
 
 
 def _fingers(cfg: ExpertConfig, phys: PhysState):
@@ -85,11 +88,14 @@ def _pick_place_state(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
     in_slide = has_entry & (jnp.abs(obj[2] - place[2]) < 0.02) & (_on_segment(obj, place + row.entry, place) < 0.02)
     held_phase = jnp.where(in_slide, ex.SLIDE, jnp.where(over_target, ex.LOWER,
                                                           jnp.where(lifted, ex.CARRY, ex.LIFT)))
-    oriented = rot_err < 0.06
-    at_grasp = (jnp.linalg.norm(grasp - tcp) < cfg.pos_tol_m) & oriented
-    above_grasp = ((jnp.linalg.norm((grasp - tcp)[:2]) < 0.004) & (tcp[2] >= grasp[2])
-                   & (tcp[2] <= obj[2] + row.approach_dz + cfg.pos_tol_m) & oriented)
-    free_phase = jnp.where(at_grasp, ex.CLOSE, jnp.where(above_grasp, ex.DESCEND, ex.APPROACH))
+    at_grasp = (jnp.linalg.norm(grasp - tcp) < cfg.pos_tol_m) & (rot_err < ex.DESCEND_ROT_TOL)
+    # Near the grasp point and below the approach height the expert converges from where the hand
+    # is (DESCEND corrects sideways and turns at the current height, then comes down) instead of
+    # going back up to its hover point: as a label at every step of a policy that descends a little
+    # off the expert's line, the return to the hover point teaches it to rise over the object.
+    converging = ((jnp.linalg.norm((grasp - tcp)[:2]) < CONVERGE_XY_M) & (tcp[2] >= grasp[2] - 0.01)
+                  & (tcp[2] <= obj[2] + row.approach_dz + cfg.pos_tol_m))
+    free_phase = jnp.where(at_grasp, ex.CLOSE, jnp.where(converging, ex.DESCEND, ex.APPROACH))
     phase = jnp.where(firm, held_phase, jnp.where(pinched, ex.CLOSE, free_phase))
     rests = ((jnp.linalg.norm((obj - place)[:2]) < PLACED_XY_M) & (obj[2] < place[2] + 0.005)
              & (obj[2] > place[2] - PLACED_BELOW_M))

@@ -61,6 +61,7 @@ TRANSIT_NEAR_M = 0.05
 
 # pick_place phases
 APPROACH, DESCEND, CLOSE, LIFT, CARRY, LOWER, SLIDE, RELEASE, BACKOUT, RETREAT = range(10)
+DESCEND_ROT_TOL = 0.1   # rad: DESCEND holds its height while the hand is turned further than this from the grasp
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "slide", "release", "backout", "retreat")
 
 
@@ -166,12 +167,13 @@ def _pick_place(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, time
         jnp.array([tcp[0], tcp[1], carry_tcp_z + cfg.retreat_m]),  # RETREAT
     ])
     target = targets[phase]
-    # Descend only while centred over the grasp point: a finger landing on a rim pushes the object away.
-    off_centre = jnp.linalg.norm((grasp - tcp)[:2]) > 0.004
+    rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
+    # Descend only while centred over the grasp point and turned to the grasp: a finger landing on
+    # a rim pushes the object away.
+    off_centre = (jnp.linalg.norm((grasp - tcp)[:2]) > 0.004) | (rot_err > DESCEND_ROT_TOL)
     target = jnp.where((phase == DESCEND) & off_centre, target.at[2].set(jnp.maximum(tcp[2], grasp[2] + 0.03)),
                        target)
     err = target - tcp
-    rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
     # Hold the grasp orientation only while reaching for the object; afterwards keep what we have.
     rot_action = jnp.where(phase <= CLOSE, rot_action, 0.0)
     grip = jnp.where((phase >= CLOSE) & (phase <= SLIDE), row.grip, -1.0)
@@ -179,7 +181,7 @@ def _pick_place(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, time
     dist = jnp.linalg.norm(err)
     done_phase = jnp.stack([
         (dist < cfg.pos_tol_m) & (rot_err < 0.06),  # APPROACH
-        jnp.linalg.norm(grasp - tcp) < cfg.pos_tol_m,  # DESCEND: at the grasp point itself
+        (jnp.linalg.norm(grasp - tcp) < cfg.pos_tol_m) & (rot_err < DESCEND_ROT_TOL),  # DESCEND: at the grasp point
         timer >= cfg.close_steps,  # CLOSE
         jnp.abs(err[2]) < 0.015,  # LIFT
         jnp.linalg.norm(err[:2]) < cfg.pos_tol_m,  # CARRY
