@@ -200,6 +200,7 @@ def test_parity_on_project_scene():
 
 def test_geom_loops_agree(scene):
     model, data, spec = scene
+    spec = spec._replace(cull="none")     # the geom loops are those of the unculled renderer
     ref = _ours(spec, data)
     for loop, unroll in (("scan", 3), ("unroll", 1)):
         other = _ours(spec._replace(geom_loop=loop, scan_unroll=unroll), data)
