@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from arvla_jax import sharding
 from arvla_jax.data import Episode, read_demo_info, write_demos
 from arvla_jax.runs import RECORDING_SETTINGS
 from envs.errors import ArvlaError
@@ -86,6 +87,9 @@ def read_manifest(path: Path) -> dict:
 
 
 def write_manifest(path: Path, manifest: dict) -> None:
+    """Written by process 0 only: in a multi-process run every process holds the same manifest."""
+    if not sharding.is_writer():
+        return
     with atomic_write(path) as tmp:
         with open(tmp, "w") as f:
             json.dump(manifest, f, indent=2)
@@ -128,11 +132,13 @@ def open_manifest(out_dir: Path, suites: list[str], settings: dict, skipped: lis
 
 def write_task(out_dir: Path, env, task, episodes: list[Episode], settings: dict, *, suite: str, max_steps: int,
                 attempts: int, successes: int, wall_s: float, device: str, unhealthy: int = 0) -> dict:
-    """Writes one task's demos (atomically) and returns its manifest row."""
+    """Writes one task's demos (atomically; process 0 only: under a mesh over several processes the
+    collected worlds come back whole to every process) and returns its manifest row."""
     path = suite_demo_path(out_dir, task)
     env_args = {"task": task.name, "suite": suite, "scene": task.scene, "backend": env.cfg.backend,
                 **settings, "perturbation_seed": 0, "max_steps": max_steps}
-    write_demos(path, episodes, instruction=task.instruction, env_args=env_args, problem_name=task.name)
+    if sharding.is_writer():
+        write_demos(path, episodes, instruction=task.instruction, env_args=env_args, problem_name=task.name)
     lengths = [e.num_steps for e in episodes]
     return {"file": path.name, "suite": suite, "scene": task.scene, "instruction": task.instruction,
             "n_demos": len(episodes), "expert_attempts": attempts, "expert_successes": successes,

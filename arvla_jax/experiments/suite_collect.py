@@ -247,7 +247,8 @@ def collect_suite(suites: str | Sequence[str], out_dir: str | os.PathLike, n_dem
     (`RESUME_SETTINGS`, the task or its instruction) is an ArvlaError naming it and the setting.
     `tasks` restricts the run to some of the suites' task names. `mesh` splits every batch's
     worlds over its devices (`jit_collect`; the same demos as one device, the padding worlds never
-    booked). Returns a summary dict.
+    booked); on a mesh over several processes every process gets every world back, and process 0
+    alone writes the files and the manifest (`demo_dir.write_task`). Returns a summary dict.
     """
     suites = _parse_suites(suites)
     if n_demos < 1:
