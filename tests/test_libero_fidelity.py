@@ -23,7 +23,7 @@ from envs.libero.tasks.fidelity import differences, project_init
 
 KNOWN = pathlib.Path(__file__).with_name("libero_fidelity_known.txt")
 # tasks whose placements and fixtures come from LIBERO's regions: no difference may remain there
-MATCHED = ("libero_object/",) + tuple(f"libero_10/{i}:" for i in (0, 1, 2, 3, 4, 6, 7, 8, 9))
+MATCHED = ("libero_object/", "libero_10/")
 
 
 def _known() -> list[str]:

@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 from envs.errors import ArvlaError, lookup
+from envs.geometry import yaw_of_quat
 from envs.libero import objects as objects_lib
 from envs.libero.objects import object_type
 
@@ -73,6 +74,8 @@ class ExpertPlan(NamedTuple):
     carry_z: jax.Array        # float32 [S] object origin height while carrying, world m
     entry: jax.Array          # float32 [S, 3] lower at target + entry, then slide in (a microwave); 0: from above
     carry_speed: jax.Array    # float32 [S] largest position action while holding (tall items swing)
+    place_turn: jax.Array     # bool [S] turn the held object to place_yaw (mod pi) over the target
+    place_yaw: jax.Array      # float32 [S] world yaw the held object is lowered at, rad
     grip: jax.Array           # float32 [S] gripper action while holding (+1: fully closed)
     pinch_half: jax.Array     # float32 [S] half-width the fingers pinch (per-finger opening on the object), m
     joint_adr: jax.Array      # int32 [S] qpos address of the fixture joint (drawers, knob, door)
@@ -90,6 +93,12 @@ class ExpertPlan(NamedTuple):
     def place_body(self):
         """The target body of the first step."""
         return self.target_body[..., 0]
+
+
+def place_turn_rad(place_yaw, obj_quat):
+    """Turn about world z, in [-pi/2, pi/2), that brings an object of heading `obj_quat` (w, x, y, z)
+    to `place_yaw` modulo half a turn (a book fits its slot either way round)."""
+    return jnp.mod(place_yaw - yaw_of_quat(obj_quat) + jnp.pi / 2, jnp.pi) - jnp.pi / 2
 
 
 def _grip_action(half_width_m: float) -> float:
@@ -123,9 +132,10 @@ def grasp_geometry(obj_type: str) -> tuple[float, float, int, float, float]:
     # moka pot: across the body, away from the handle (+x) and the spout (-x)
     table["moka_pot"] = (0.0, 2 * O.MOKA_POT_HALF_M[2] - 0.025, 2, math.pi / 2, O.MOKA_POT_HALF_M[1])
     # the book stands upright: across its thickness, pinched lightly (the grip's "half-width" is
-    # 4 mm over the book's): a firmer pinch on the thin cover chatters and the book creeps down
-    # between the pads (measured over its 50 states: 50/50 here, 39-46/50 half a millimetre either side)
-    table["black_book"] = (0.0, 2 * O.BLACK_BOOK_HALF_M[2] - 0.025, 2, 0.0, O.BLACK_BOOK_HALF_M[0] + 0.004)
+    # 3 mm over the book's): with 4 mm the book crept down and sideways between the pads while
+    # carried 35 cm to LIBERO's caddy region (40/50); 3 mm: 50/50 (the project's old layout: 4 mm
+    # gave 50/50, 39-46/50 half a millimetre either side)
+    table["black_book"] = (0.0, 2 * O.BLACK_BOOK_HALF_M[2] - 0.025, 2, 0.0, O.BLACK_BOOK_HALF_M[0] + 0.003)
     # the wine bottle by its neck, high enough that the hand's collision box clears its top
     table["wine_bottle"] = (0.0, O.WINE_BOTTLE_HEIGHT_M - 0.035, 4, 0.0, O.WINE_BOTTLE_NECK_HALF_M[0])
     return lookup(table, obj_type, "pickable object")
@@ -152,6 +162,7 @@ def _empty_plan(n: int) -> dict:
                 grip=np.full(n, 1.0, np.float32), pinch_half=np.zeros(n, np.float32),
                 entry=np.zeros((n, 3), np.float32),
                 carry_speed=np.ones(n, np.float32),
+                place_turn=np.zeros(n, bool), place_yaw=np.zeros(n, np.float32),
                 joint_adr=np.zeros(n, np.int32), joint_goal=np.zeros(n, np.float32),
                 handle_geom=np.zeros(n, np.int32), axis=np.zeros((n, 3), np.float32),
                 from_above=np.zeros(n, bool))
@@ -190,6 +201,8 @@ def _pick_place_row(p: dict, s: int, task, step, sc: _Scene, placed_tops: list) 
     p["grasp_dirs"][s], p["grasp_yaw0"][s], p["grasp_axis"][s] = dirs, yaw0, step.grasp_yaw
     p["offset"][s] = step.offset
     p["entry"][s] = step.entry
+    if step.place_yaw is not None:
+        p["place_turn"][s], p["place_yaw"][s] = True, step.place_yaw
     if step.target in body:
         p["target_body"][s] = body[step.target]
         target_root = body[step.target]

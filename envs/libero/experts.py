@@ -43,7 +43,7 @@ import jax.numpy as jnp
 from envs.geometry import mat_to_axis_angle, quat_to_mat as _quat_rot, yaw_of_quat
 from envs.libero.expert_plans import (CLOSE_DOOR, CLOSE_DRAWER, KINDS, MAX_STEPS, NONE, OPEN_DRAWER, PICK_PLACE,
                                       PUSH, TURN_ON, ExpertConfig, ExpertPlan, expert_config, grasp_geometry,
-                                      plan_for_task, task_expert)
+                                      place_turn_rad, plan_for_task, task_expert)
 from envs.libero.objects import object_type
 from envs.physics import PhysState
 from envs.rollout import Agent
@@ -62,6 +62,7 @@ TRANSIT_NEAR_M = 0.05
 # pick_place phases
 APPROACH, DESCEND, CLOSE, LIFT, CARRY, LOWER, SLIDE, RELEASE, BACKOUT, RETREAT = range(10)
 DESCEND_ROT_TOL = 0.1   # rad: DESCEND holds its height while the hand is turned further than this from the grasp
+PLACE_YAW_TOL, PLACE_TURN_NEAR_M = 0.05, 0.03  # a place-yaw turn: done within (rad), begun this near the target (m)
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "slide", "release", "backout", "retreat")
 
 
@@ -167,6 +168,9 @@ def _pick_place(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, time
         jnp.array([tcp[0], tcp[1], carry_tcp_z + cfg.retreat_m]),  # RETREAT
     ])
     target = targets[phase]
+    # a place yaw: turn the held object once over the target (a lightly pinched book carried turned slides)
+    turn = place_turn_rad(row.place_yaw, phys.xquat[row.obj])
+    turning = row.place_turn & (phase == CARRY) & (jnp.linalg.norm((target - tcp)[:2]) < PLACE_TURN_NEAR_M)
     rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
     # Descend only while centred over the grasp point and turned to the grasp: a finger landing on
     # a rim pushes the object away.
@@ -175,7 +179,8 @@ def _pick_place(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, time
                        target)
     err = target - tcp
     # Hold the grasp orientation only while reaching for the object; afterwards keep what we have.
-    rot_action = jnp.where(phase <= CLOSE, rot_action, 0.0)
+    turn_action = jnp.array([0.0, 0.0, 1.0]) * jnp.clip(cfg.rot_gain * turn / 0.5, -1.0, 1.0)  # as _rot_action
+    rot_action = jnp.where(phase <= CLOSE, rot_action, jnp.where(turning, turn_action, 0.0))
     grip = jnp.where((phase >= CLOSE) & (phase <= SLIDE), row.grip, -1.0)
 
     dist = jnp.linalg.norm(err)
@@ -184,7 +189,7 @@ def _pick_place(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, time
         (jnp.linalg.norm(grasp - tcp) < cfg.pos_tol_m) & (rot_err < DESCEND_ROT_TOL),  # DESCEND: at the grasp point
         timer >= cfg.close_steps,  # CLOSE
         jnp.abs(err[2]) < 0.015,  # LIFT
-        jnp.linalg.norm(err[:2]) < cfg.pos_tol_m,  # CARRY
+        (jnp.linalg.norm(err[:2]) < cfg.pos_tol_m) & (~turning | (jnp.abs(turn) < PLACE_YAW_TOL)),  # CARRY
         dist < cfg.pos_tol_m,  # LOWER
         (dist < cfg.pos_tol_m) | ~has_entry,  # SLIDE
         timer >= cfg.release_steps,  # RELEASE

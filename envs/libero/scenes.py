@@ -187,7 +187,8 @@ LIVING_ROOM = SceneSpec(
 )
 
 STUDY = SceneSpec(
-    name="libero_10/study", arena="study_table", fixtures=(Fixture("desk_caddy_1", -0.15, 0.15, 0.0),),
+    name="libero_10/study", arena="study_table",
+    fixtures=_libero_fixtures("libero_10/5", "study_table", ("desk_caddy_1",)),
     objects=("black_book_1", "white_yellow_mug_1"),
     distractors=("red_coffee_mug_1", "alphabet_soup_1", "butter_1"),
 )

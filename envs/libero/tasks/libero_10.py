@@ -7,20 +7,22 @@ study table (task 5). Each task uses its LIBERO scene's movable objects (facts C
 of its model are parked. Initial articulations follow the BDDL inits: task 3's bottom drawer
 starts open, task 8's stove on, task 9's microwave open; every other drawer starts closed and
 the stove off. Every task's objects start inside their BDDL init regions with the regions' yaw
-ranges (`region_placement`), fixtures at the centres of theirs, except in the study (task 5),
-which keeps this project's own caddy pose and placement boxes.
+ranges (`region_placement`; the study's regions are relative to its table's centre), fixtures
+at the centres of theirs.
 LIVING_ROOM_SCENE5 puts plate_1 on its plate_left_region (y = -0.3) and plate_2 on its right one (y = +0.3).
 """
 
 from __future__ import annotations
 
 
+from envs.libero.scene import ARENAS
 from envs.libero.tasks.base import Placement, Step, TaskSpec, region_placement
 
 SUITE = "libero_10"
 MAX_STEPS = 520  # OpenVLA/openpi protocol (longest LIBERO-10 demo: 505 steps)
 LIVING, STUDY = "libero_10/living_room", "libero_10/study"
 TURN = (-0.3, 0.3)
+STUDY_CENTRE = ARENAS["study_table"].table_center_xy   # the study's regions are relative to its table's centre
 
 # release heights of an object's origin above its target point
 ABOVE = 0.02
@@ -105,13 +107,14 @@ TASKS_DATA = (
     # 5: STUDY_SCENE1 (the book must go in square to the caddy)
     dict(instruction="pick up the book and place it in the back compartment of the caddy", scene=STUDY,
          objects=("black_book_1", "white_yellow_mug_1"),
-         # the project's own layout: with the caddy and book in LIBERO's regions (the caddy 35 cm in
-         # front of the robot) this expert succeeded in 7-8 of 10 episodes
-         placements=(_at("black_book_1", -0.38, -0.16, yaw=(-0.04, 0.04)), _at("white_yellow_mug_1", -0.26, -0.32)),
+         placements=tuple(region_placement("libero_10/5", o, STUDY_CENTRE)
+                          for o in ("black_book_1", "white_yellow_mug_1")),
          goal=(("in", "black_book_1", "desk_caddy_1_back_contain_region"),),
-         # carried well over the caddy's 15 cm back wall: the book, pinched high, swings a little
+         # carried well over the caddy's 15 cm back wall: the book, pinched high, swings a little;
+         # LIBERO's book starts turned -90..-45 deg, across the caddy's slots (the caddy is turned
+         # by pi): over the caddy the hand turns it square (yaw 0 or pi) before lowering it
          plan=(Step("pick_place", "black_book_1", "desk_caddy_1_back_contain_region", (0.0, 0.0, IN_CADDY),
-                    grasp_yaw=0.0, clearance=0.06),)),
+                    grasp_yaw=0.0, clearance=0.06, place_yaw=0.0),)),
     # 6: LIVING_ROOM_SCENE6 (living_room_table_plate_right_region: 10 cm to plate_1's +y)
     dict(instruction="put the white mug on the plate and put the chocolate pudding to the right of the plate",
          scene=LIVING,
