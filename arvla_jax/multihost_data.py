@@ -9,15 +9,20 @@ percentiles (`arvla_jax.normalize`) on every process's actions gathered with
 `jax.experimental.multihost_utils`, so all processes agree and the statistics are those of one
 process holding the whole set (percentiles do not depend on the order of the rows).
 `global_batch` makes each process's rows of a training batch one global array split over the
-mesh's devices (`sharding.ROWS`), the rows of process p after those of processes 0..p-1.
+mesh's devices (`sharding.ROWS`), the rows of process p after those of processes 0..p-1;
+`share_batches` is `train.train_loop`'s per-step batch of `arvla train` under jax.distributed:
+each process samples its B / P rows of the global batch from its own share. Each share is drawn
+from uniformly, so a global batch weights the shares by their rows, not their windows: the
+distribution of one process holding every demo when the shares are of equal size.
 
 In one process every function is the plain single-process path (its share is everything).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
-from typing import Sequence
+from typing import Callable, Sequence
 
 import jax
 import numpy as np
@@ -26,7 +31,8 @@ from jax.sharding import Mesh, NamedSharding
 
 from arvla_jax import normalize as norm_lib
 from arvla_jax import sharding
-from arvla_jax.demos import Episode, read_demos
+from arvla_jax.data import WindowedDataset, demo_set_digest, sample_batch
+from arvla_jax.demos import Episode, read_demo_info, read_demos
 from envs.errors import ArvlaError
 
 
@@ -37,16 +43,30 @@ def process_share(n_items: int, process_index: int | None = None, process_count:
     return np.arange(index, n_items, count)
 
 
+def local_demo_indices(n_per_file: Sequence[int], process_index: int | None = None,
+                       process_count: int | None = None) -> list[np.ndarray]:
+    """For each file of `n_per_file[i]` demos, the indices of its demos this process holds (the
+    module docstring's rule: whole files when there are at least as many files as processes)."""
+    count = jax.process_count() if process_count is None else process_count
+    if len(n_per_file) >= count:
+        mine = set(process_share(len(n_per_file), process_index, count).tolist())
+        return [np.arange(n) if i in mine else np.arange(0) for i, n in enumerate(n_per_file)]
+    starts = np.cumsum([0, *n_per_file])
+    keep = process_share(int(starts[-1]), process_index, count)
+    return [keep[(keep >= a) & (keep < b)] - a for a, b in zip(starts[:-1], starts[1:])]
+
+
 def local_episodes(paths: Sequence[str | os.PathLike], process_index: int | None = None,
                    process_count: int | None = None) -> list[Episode]:
-    """This process's share of the demos in `paths` (module docstring): whole files when there are
-    at least as many files as processes (the other files are never opened), else every P-th demo."""
-    count = jax.process_count() if process_count is None else process_count
-    if len(paths) >= count:
-        mine = process_share(len(paths), process_index, count)
-        return [ep for i in mine for ep in read_demos(paths[i]).episodes]
-    every = [ep for p in paths for ep in read_demos(p).episodes]
-    return [every[i] for i in process_share(len(every), process_index, count)]
+    """This process's share of the demos in `paths` (`local_demo_indices`); a file it holds no demo
+    of is never read past its attributes."""
+    plan = local_demo_indices([read_demo_info(p).n_episodes for p in paths], process_index, process_count)
+    episodes = []
+    for path, keep in zip(paths, plan):
+        if len(keep):
+            every = read_demos(path).episodes
+            episodes += [every[i] for i in keep]
+    return episodes
 
 
 def gather_rows(local: np.ndarray) -> np.ndarray:
@@ -76,3 +96,38 @@ def global_batch(mesh: Mesh, local_batch):
     [b * P, ...] split over `data`."""
     split = NamedSharding(mesh, sharding.ROWS)
     return jax.tree.map(lambda x: jax.make_array_from_process_local_data(split, np.asarray(x)), local_batch)
+
+
+def global_demo_digest(episodes: Sequence[Episode], task_ids: Sequence[int] | None = None) -> dict:
+    """`data.demo_set_digest` of the whole demo set from every process's share (this process's
+    passed here): the episode and frame counts summed, the hash over every share's hash in process
+    order; the plain digest in one process. Every process gets the same dict."""
+    local = demo_set_digest(episodes, task_ids)
+    if jax.process_count() == 1:
+        return local
+    hashes = gather_rows(np.frombuffer(bytes.fromhex(local["blake2b"]), np.uint8)[None])  # [P, 16]
+    counts = gather_rows(np.asarray([[local["n_episodes"], local["n_frames"]]], np.int64))  # [P, 2]
+    h = hashlib.blake2b(hashes.tobytes(), digest_size=16)
+    return {"n_episodes": int(counts[:, 0].sum()), "n_frames": int(counts[:, 1].sum()), "blake2b": h.hexdigest(),
+            "processes": jax.process_count()}
+
+
+BATCH_FIELDS = ("images", "proprio", "actions", "task_id")  # what a BC step reads of `data.sample_batch`
+
+
+def share_batches(mesh: Mesh, local_ds: WindowedDataset, batch_size: int, horizon: int,
+                  key_for: Callable[[int], jax.Array]) -> Callable[[int], dict]:
+    """`batch_for(step)` for `train.train_loop`: the global batch of optimizer step `step`, leaves
+    [batch_size, ...] split over the mesh, of which this process's batch_size / P rows are drawn
+    from its own share `local_ds` (on a local device) by `data.sample_batch` with the batch half
+    of `key_for(step)` (the step's loss takes the other half, as BC's sampling step does) folded
+    with the process index. Host side, once per step."""
+    sharding.check_batch(batch_size, mesh)
+    rows = batch_size // jax.process_count()
+    sample = jax.jit(lambda ds, key: {k: v for k, v in sample_batch(ds, key, rows, horizon).items() if k in BATCH_FIELDS})
+
+    def batch_for(step: int) -> dict:
+        batch_key = jax.random.split(key_for(step))[0]
+        return global_batch(mesh, sample(local_ds, jax.random.fold_in(batch_key, jax.process_index())))
+
+    return batch_for

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from arvla_jax.data import read_demo_info, read_demos, resolve_demo_paths
+from arvla_jax.multihost_data import local_demo_indices
 from arvla_jax.language import CachedEncoder, get_encoder
 from arvla_jax.policy import ARVLATConfig
 from arvla_jax.train import load_policy
@@ -40,16 +41,20 @@ class TrainedRun(NamedTuple):
 RECORDING_SETTINGS = {"backend": "--backend", "timestep": None, "control_hz": None, "expert_noise_std": "--expert-noise"}
 
 
-def load_demos(spec: str, fallback_task: str, *, action_dim: int | None = None) -> DemoSet:
+def load_demos(spec: str, fallback_task: str, *, action_dim: int | None = None, local: bool = False) -> DemoSet:
     """The demos `spec` names. One file is one task, named by its problem_info's problem_name
     (else `fallback_task`); a directory or a comma list goes through `load_demo_files`. With
-    `action_dim`, files of another action width are refused by name (`check_demo_set`)."""
+    `action_dim`, files of another action width are refused by name (`check_demo_set`). With
+    `local`, only this process's share of the demos in a multi-process run
+    (`multihost_data.local_demo_indices`; the tasks are every file's)."""
     if "," in spec or os.path.isdir(spec):
-        return load_demo_files(spec, action_dim=action_dim)
-    check_demo_set([read_demo_info(spec)], action_dim=action_dim)
+        return load_demo_files(spec, action_dim=action_dim, local=local)
+    info = read_demo_info(spec)
+    check_demo_set([info], action_dim=action_dim)
     demos = read_demos(spec)
     name = demos.problem_info.get("problem_name", fallback_task) if demos.problem_info else fallback_task
-    return DemoSet(demos.episodes, [demos.instruction], [0] * len(demos.episodes), [name])
+    episodes = [demos.episodes[i] for i in local_demo_indices([info.n_episodes])[0]] if local else demos.episodes
+    return DemoSet(episodes, [demos.instruction], [0] * len(episodes), [name])
 
 
 def _check_image_sizes(infos) -> None:
@@ -96,32 +101,38 @@ def _task_name(path, info) -> str:
     return name
 
 
-def load_demo_files(spec: str, *, action_dim: int | None = None) -> DemoSet:
+def load_demo_files(spec: str, *, action_dim: int | None = None, local: bool = False) -> DemoSet:
     """The demo files `spec` names (a directory, a comma list; `data.resolve_demo_paths`). A
     file's task is its env_args "task" (what `arvla collect` writes), else its problem_name when
     that is a registered task, else its file stem (LIBERO's own files all share one problem_name
     per scene); files of the same task share its id. The files must be recorded alike
-    (`check_demo_set`: image size, action and joint widths, `RECORDING_SETTINGS`)."""
+    (`check_demo_set`: image size, action and joint widths, `RECORDING_SETTINGS`). With `local`,
+    as `load_demos`: a file this process holds no demo of is read for its attributes only."""
     paths = resolve_demo_paths(spec)
     infos = [read_demo_info(p) for p in paths]  # cheap checks before loading every frame
     check_demo_set(infos, action_dim=action_dim)
+    keep = local_demo_indices([info.n_episodes for info in infos]) if local else [None] * len(paths)
     episodes, instructions, task_ids, task_names, first_file = [], [], [], [], []
-    for path, info in zip(paths, infos):
+    for path, info, mine in zip(paths, infos, keep):
         name = _task_name(path, info)
-        demos = read_demos(path)
+        demos = read_demos(path) if mine is None or len(mine) else None
+        instruction = info.instruction if demos is None else demos.instruction
         if name in task_names:
             k = task_names.index(name)
-            if instructions[k] != demos.instruction:
+            if instructions[k] != instruction:
                 raise ArvlaError(f"demo files {str(first_file[k])!r} and {str(path)!r} are both task {name!r} but "
-                                 f"their instructions differ ({instructions[k]!r} vs {demos.instruction!r})")
+                                 f"their instructions differ ({instructions[k]!r} vs {instruction!r})")
         else:
             k = len(task_names)
             task_names.append(name)
-            instructions.append(demos.instruction)
+            instructions.append(instruction)
             first_file.append(path)
-        episodes += demos.episodes
-        task_ids += [k] * len(demos.episodes)
-    print(f"training on {len(episodes)} demos of {len(task_names)} task(s) from {len(paths)} file(s): "
+        if demos is not None:
+            mine_eps = demos.episodes if mine is None else [demos.episodes[i] for i in mine]
+            episodes += mine_eps
+            task_ids += [k] * len(mine_eps)
+    share = " (this process's share)" if local else ""
+    print(f"training on {len(episodes)} demos{share} of {len(task_names)} task(s) from {len(paths)} file(s): "
           f"{', '.join(task_names)}")
     return DemoSet(episodes, instructions, task_ids, task_names)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -25,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from arvla_jax import checkpoint as ckpt_lib
+from arvla_jax import multihost_data
 from arvla_jax import normalize as norm_lib
 from arvla_jax import optim
 from arvla_jax import policy as policy_lib
@@ -150,7 +152,8 @@ def _drop_log_rows_after(path: str | None, step: int) -> None:
 
 
 def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_for: Callable[[int], jax.Array],
-               log: LogSpec, ckpt: CheckpointSpec | None = None, progress: bool = True, mesh=None) -> LoopResult:
+               log: LogSpec, ckpt: CheckpointSpec | None = None, progress: bool = True, mesh=None,
+               batch_for: Callable[[int], Any] | None = None) -> LoopResult:
     """Runs `step_fn` from `state.step` to `steps` (host loop; see the module doc).
 
     `step_fn(params, opt_state, *step_args, key) -> (params, opt_state, metrics)` is a `jax.jit`
@@ -164,6 +167,8 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     before the steps are redone, so every step appears in the log once. With `mesh`, the state and
     `step_args` are replicated over its devices first (a step built with that mesh splits its batch;
     on a mesh with an fsdp axis > 1 the parameters and optimizer state are split, `sharding.put_params`).
+    With `batch_for`, the step's first argument after the optimizer state is `batch_for(step)`, a
+    batch made on the host for each step (`multihost_data.share_batches`), before `step_args`.
     """
     if state.step >= steps:
         return LoopResult(state, {}, 0.0, 0.0, 0)
@@ -172,11 +177,12 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
         state = TrainState(state.step, params, opt_state)
         step_args = sharding.put_replicated(mesh, step_args)
     _drop_log_rows_after(log.path, state.step)
+    args_of = (lambda s: (batch_for(s), *step_args)) if batch_for is not None else (lambda s: step_args)
     t0 = time.perf_counter()
     if isinstance(step_fn, jax.stages.Compiled):
         compiled = step_fn
     else:
-        compiled = step_fn.lower(state.params, state.opt_state, *step_args, key_for(state.step)).compile()
+        compiled = step_fn.lower(state.params, state.opt_state, *args_of(state.step), key_for(state.step)).compile()
     compile_s = time.perf_counter() - t0 if compiled is not step_fn else 0.0
     bar = tqdm(range(state.step, steps), desc=log.bar, unit="step", disable=not progress or log.bar is None,
                initial=state.step, total=steps, mininterval=2.0)
@@ -185,7 +191,7 @@ def train_loop(step_fn, state: TrainState, step_args: tuple, *, steps: int, key_
     t0 = time.perf_counter()
     with (open(log.path, "a") if log.path else contextlib.nullcontext()) as log_file:
         for step in bar:
-            params, opt_state, metrics = compiled(params, opt_state, *step_args, key_for(step))
+            params, opt_state, metrics = compiled(params, opt_state, *args_of(step), key_for(step))
             done = step + 1
             if done % log.every == 0 or done == steps:
                 _log_point(log, bar, log_file, tb, done, host_metrics(metrics))
@@ -260,10 +266,24 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
     """`train_step(params, opt_state, dataset, lang_table [n_tasks, Dl], key) -> (params, opt_state, metrics)`.
     With `mesh`, the sampled batch is split over its `data` axis (`sharding.constrain_batch`)."""
     sharding.check_batch(batch_size, mesh)
+    update = make_batch_train_step(policy_cfg, optimizer, mesh)
 
     def train_step(params, opt_state, dataset, lang_table, key):
-        batch_key, loss_key = jax.random.split(key)
-        batch = sharding.constrain_batch(sample_batch(dataset, batch_key, batch_size, policy_cfg.action_horizon), mesh)
+        batch_key = jax.random.split(key)[0]
+        batch = sample_batch(dataset, batch_key, batch_size, policy_cfg.action_horizon)
+        return update(params, opt_state, batch, lang_table, key)
+
+    return train_step
+
+
+def make_batch_train_step(policy_cfg, optimizer: optim.GradientTransformation, mesh=None):
+    """`step(params, opt_state, batch, lang_table [n_tasks, Dl], key) -> (params, opt_state, metrics)`:
+    BC's update on a given batch (`data.sample_batch`'s images, proprio, actions and task_id), its
+    loss key the second half of `key`. With `mesh`, the batch is split over its devices."""
+
+    def train_step(params, opt_state, batch, lang_table, key):
+        loss_key = jax.random.split(key)[1]
+        batch = sharding.constrain_batch(batch, mesh)
         lang = lang_table[batch["task_id"]]
 
         def loss(p):  # loss_key: dropout, and the flow head's noise and tau
@@ -277,6 +297,14 @@ def make_train_step(policy_cfg, optimizer: optim.GradientTransformation, batch_s
         return params, opt_state, metrics
 
     return train_step
+
+
+def _global_stats(episodes, policy_cfg) -> norm_lib.ActionStats:
+    """The action statistics over every process's share (`multihost_data`), as `prepare_dataset`
+    fits them in one process: a rot6d policy's 10-D actions, `action_passthrough` dims as they are."""
+    if policy_cfg.action_space == "rot6d":
+        episodes = rot6d_episodes(episodes)
+    return multihost_data.global_action_stats(episodes, passthrough=action_passthrough(policy_cfg))
 
 
 def run_config(policy_cfg, task_names, encoder_name: str, spin=None) -> dict:
@@ -306,15 +334,21 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
     `spin` (a `spin_train.SpinTrainConfig`) adds SpinVLA's regularizers to the same jitted step.
     `proprio` ("ee" or "joints", see `data.make_windowed_dataset`) must match `policy_cfg.proprio_dim`.
     `mesh`: BC's batch split over its devices, the parameters replicated (`sharding`).
+    In a multi-process run (jax.distributed; BC only) `episodes` is this process's share
+    (`multihost_data.local_episodes`): the statistics and the demo-set digest are the whole set's,
+    and each step's global batch takes this process's rows from its share (`share_batches`).
     A resume with another `run_config`, other demos (`data.demo_set_digest`) or other action
     statistics is refused before anything in `run_dir` is written.
     Returns a summary with the final loss, samples/s and `steps_run` (the steps this call ran, from
-    `start_step`); a run already at `train_cfg.steps` returns at once with `final` {}, `compile_s`
+    `start_step`) and `params_digest`; a run already at `train_cfg.steps` returns at once with `final` {}, `compile_s`
     and `train_wall_s` 0.0 and `samples_per_s` None. The loss log is `run_dir/train_log.jsonl`.
     """
     os.makedirs(run_dir, exist_ok=True)
     config = run_config(policy_cfg, task_names, encoder.name, spin)
-    ds, stats = prepare_dataset(episodes, policy_cfg, task_ids=task_ids, proprio=proprio)
+    shared = jax.process_count() > 1 and spin is None  # every process holds only its share of the demos
+    mesh = sharding.make_mesh() if shared and mesh is None else mesh
+    stats = _global_stats(episodes, policy_cfg) if shared else None
+    ds, stats = prepare_dataset(episodes, policy_cfg, task_ids=task_ids, proprio=proprio, stats=stats)
     optimizer = make_optimizer(train_cfg)
     key, init_key, bank_key = jax.random.split(jax.random.PRNGKey(train_cfg.seed), 3)
     if spin is None:
@@ -323,27 +357,49 @@ def train(run_dir: str, episodes, *, policy_cfg, train_cfg: TrainConfig, instruc
         params = spin_train.init_params(init_key, policy_cfg, spin)
     lang_table = encoder.encode(instructions)  # [n_tasks, Dl], once per run; kept in the extras for eval
     extras = {"action_stats": norm_lib.to_dict(stats), "instructions": instructions,
-              "demo_set": demo_set_digest(episodes, task_ids),
+              "demo_set": (multihost_data.global_demo_digest if shared else demo_set_digest)(episodes, task_ids),
               "instruction_embeddings": {"encoder": encoder.name, "rows": lang_table}}
     ckpt = CheckpointSpec(os.path.join(run_dir, "checkpoints"), config, extras, every=train_cfg.ckpt_every,
                           resume_checks=("demo_set", "action_stats"))
     state = restore(ckpt, params, optimizer.init(params))
     write_json(os.path.join(run_dir, "run_config.json"), {**config, "train": dataclasses.asdict(train_cfg)})
-    if spin is None:
+
+    def key_for(step: int) -> jax.Array:
+        return jax.random.fold_in(key, step)
+
+    batch_for = None
+    if shared:  # the dataset stays on this process's device; its rows reach the step as a global batch
+        step_fn = jax.jit(make_batch_train_step(policy_cfg, optimizer, mesh))
+        step_args = (np.asarray(lang_table, np.float32),)
+        batch_for = multihost_data.share_batches(mesh, ds, train_cfg.batch_size, policy_cfg.action_horizon, key_for)
+    elif spin is None:
         step_fn = jax.jit(make_train_step(policy_cfg, optimizer, train_cfg.batch_size, mesh))
-        step_args = (jnp.asarray(lang_table, jnp.float32),)
+        step_args = (ds, jnp.asarray(lang_table, jnp.float32))
     else:
         step_fn, step_args = _spin_step(spin, policy_cfg, train_cfg, optimizer, episodes, stats, instructions,
                                         encoder, run_dir, bank_key)
+        step_args = (ds, *step_args)
     log_path = os.path.join(run_dir, "train_log.jsonl") if sharding.is_writer() else None  # process 0 logs
     log = LogSpec(train_cfg.log_every, log_path, learning_rate=make_schedule(train_cfg))
-    out = train_loop(step_fn, state, (ds, *step_args), steps=train_cfg.steps,
-                     key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress, mesh=mesh)
+    out = train_loop(step_fn, state, step_args, steps=train_cfg.steps, key_for=key_for, log=log, ckpt=ckpt,
+                     progress=progress, mesh=mesh, batch_for=batch_for)
     return {"run_dir": run_dir, "checkpoint_dir": ckpt.directory, "steps": train_cfg.steps,
             "start_step": state.step, "steps_run": out.n_steps, "final": out.final,
             "compile_s": out.compile_s, "train_wall_s": out.wall_s,
             "samples_per_s": out.samples_per_s(train_cfg.batch_size),
-            "n_windows": int(ds.window_idx.shape[0]), "log": log_path}
+            "n_windows": int(ds.window_idx.shape[0]), "log": log_path, "params_digest": params_digest(out.state.params)}
+
+
+def params_digest(params) -> str:
+    """blake2b of this process's first local copy of every parameter (its shard where the
+    parameters are split): the processes of a multi-process run print the same digest when they
+    hold the same replicated parameters."""
+    h = hashlib.blake2b(digest_size=16)
+    for leaf in jax.tree.leaves(params):
+        local = np.ascontiguousarray(leaf.addressable_data(0) if isinstance(leaf, jax.Array) else leaf)
+        h.update(f"{local.shape}{local.dtype}".encode())
+        h.update(local.tobytes())
+    return h.hexdigest()
 
 
 def load_policy(run_dir: str, policy_cfg, *, expected_config: dict | None = None):

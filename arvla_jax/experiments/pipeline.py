@@ -122,8 +122,9 @@ def train_on_demos(run_dir: str, demos: str, *, fallback_task: str, preset: Pres
     """Train the preset's policy on the demo files `demos` names (`runs.load_demos`); the image
     size is the demos'. `steps` and `batch_size` override the preset's when given, and
     `policy_overrides` fields of its ARVLATConfig (e.g. action chunks); `mesh` splits the batch
-    over devices (`train.train`)."""
-    demo_set = load_demos(demos, fallback_task, action_dim=ACTION_DIM)
+    over devices (`train.train`); under jax.distributed each process loads and trains on its own
+    share of the demos (`multihost_data`)."""
+    demo_set = load_demos(demos, fallback_task, action_dim=ACTION_DIM, local=True)  # this process's share
     image_size = demo_set.episodes[0].agentview_rgb.shape[1]
     summary = train(run_dir, demo_set.episodes, policy_cfg=policy_config(preset.policy, image_size,
                                                                          **(policy_overrides or {})),
