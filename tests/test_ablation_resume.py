@@ -26,7 +26,7 @@ def _train(run_dir, episodes):
                                   progress=False)
 
 
-def _stand_in_step(policy_cfg, spin, optimizer, batch_size):
+def _stand_in_step(policy_cfg, spin, optimizer, batch_size, mesh=None):
     """A step that changes nothing: only the checkpoint and its resume check are under test, and
     the real SpinVLA step takes long to compile."""
     def step(params, opt_state, ds, text_emb, reg, key):
