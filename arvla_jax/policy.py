@@ -1,9 +1,10 @@
 """ARVLAT: a recursive, weight-tied transformer policy for LIBERO-style 7-D actions.
 
 Follows the ARVLAT paper (§4.2) with two adaptations for simulation without pretrained weights:
-a small trainable conv encoder per camera stands in for frozen CLIP (a different backbone plugs
-in through `VISION_BACKBONES`), and rotation is LIBERO's 3-D axis-angle delta unless
-`action_space="rot6d"` (the paper's 6-D rotation, 10-D actions: `arvla_jax/rotations.py`).
+a small trainable conv encoder per camera stands in for frozen CLIP by default (the frozen CLIP
+image tower is `vision_backbone="clip_vit"`, weights from a local file: `VISION_BACKBONES`), and
+rotation is LIBERO's 3-D axis-angle delta unless `action_space="rot6d"` (the paper's 6-D
+rotation, 10-D actions: `arvla_jax/rotations.py`).
 
     images [B, K, C, H, W, 3] --encode_images--> E_v [B, K, C*Dv]
     lang_emb [B, Dl] --repeat over K--> E_l [B, K, Dl]
@@ -33,7 +34,7 @@ import numpy as np
 
 from arvla_jax import flow, fusion, nn
 from arvla_jax.rotations import ACTION_SPACES, action_slices, check_action_space, libero_layout
-from arvla_jax.vision import POOLS, VISION_BACKBONES
+from arvla_jax.vision import POOLS, VISION_BACKBONES, check_backbone
 from envs.errors import ArvlaError, lookup
 
 ACTION_DIM = 7  # pos 3 + axis-angle rot 3 + gripper 1
@@ -49,6 +50,7 @@ class ARVLATConfig:
     proprio_dim: int = 8  # ee_pos 3 + ee_quat 4 + gripper width 1
     lang_dim: int = 384  # instruction embedding size (frozen encoder output)
     vision_backbone: str = "conv"  # key into VISION_BACKBONES
+    clip_weights: str | None = None  # vision_backbone="clip_vit": path of the CLIP safetensors file (HF naming)
     conv_channels: tuple[int, ...] = (32, 64, 128, 128)  # one 3x3 stride-2 conv + ReLU per entry
     vision_pool: str = "avg"  # "avg": global average pool; "spatial_softmax": expected (x, y) per channel
     vision_dim: int = 256  # per-camera feature size
@@ -79,7 +81,7 @@ class ARVLATConfig:
     flow_tau_dist: str = "uniform"  # training flow time: "uniform" | "beta" (pi0's)
 
     def __post_init__(self):
-        lookup(VISION_BACKBONES, self.vision_backbone, "vision backbone")
+        check_backbone(self)  # a registered backbone, and clip_vit's clip_weights file
         lookup(ACTION_HEADS, self.head, "action head")
         lookup(fusion.FUSIONS, self.fusion, "fusion")
         if not isinstance(self.action_dim, (int, np.integer)) or self.action_dim < 1:

@@ -1,19 +1,32 @@
 """Vision backbones of the ARVLAT policy (arvla_jax/policy.py): per-camera image encoders.
 
 A backbone is an `(init, encode)` pair over the policy config `cfg` (an `ARVLATConfig`: it reads
-n_cameras, conv_channels, vision_pool and vision_dim) and its own parameter subtree, which the
-policy keeps under `params["vision"]`. `VISION_BACKBONES` is the registry `cfg.vision_backbone`
-names; another encoder (e.g. a CLIP-ViT loaded from local weights) plugs in by adding an entry.
+n_cameras, conv_channels, vision_pool, vision_dim and clip_weights) and its own parameter subtree,
+which the policy keeps under `params["vision"]`. `VISION_BACKBONES` is the registry
+`cfg.vision_backbone` names; another encoder plugs in by adding an entry.
+
+    "conv"      (default) one small trainable conv tower per camera, pooled, projected to vision_dim
+    "clip_vit"  a FROZEN CLIP image tower (`hf_clip.py`, ViT-B/32 for OpenAI's weights) read from the
+                safetensors file `cfg.clip_weights`, shared by the cameras; its projected embedding,
+                L2-normalised, goes through one trainable linear map per camera to vision_dim
+
+Frozen, for "clip_vit": the tower's weights stay in the parameter tree (`params["vision"]["tower"]`,
+so a checkpoint holds everything the policy runs on) and pass through `jax.lax.stop_gradient`, so
+their gradient is exactly zero and no backward pass through the tower is built; only
+`params["vision"]["cameras"]` learn. An optimizer that adds decoupled weight decay to every leaf
+(AdamW without a mask) would still shrink them: mask `params["vision"]["tower"]` out of the decay.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from arvla_jax import nn
+from arvla_jax import hf_clip, nn
+from envs.errors import ArvlaError, lookup
 
 
 class VisionBackbone(NamedTuple):
@@ -69,4 +82,40 @@ def conv_encode(params: dict, cfg, images: jax.Array) -> jax.Array:
     return jnp.concatenate(per_camera, axis=-1)  # [B, K, C*Dv]
 
 
-VISION_BACKBONES: dict[str, VisionBackbone] = {"conv": VisionBackbone(conv_init, conv_encode)}
+def clip_init(key: jax.Array, cfg) -> dict:
+    """The frozen CLIP image tower from `cfg.clip_weights` and one trainable projection per camera:
+    `{"tower": {"vision": ...}, "cameras": [{"proj": linear [projection_dim, vision_dim]}] * C}`."""
+    tower, clip_cfg = hf_clip.load_clip(cfg.clip_weights, hf_clip.read_config(cfg.clip_weights), text=False)
+    cameras = [{"proj": nn.linear_init(k, clip_cfg.projection_dim, cfg.vision_dim)}
+               for k in jax.random.split(key, cfg.n_cameras)]
+    return {"tower": tower, "cameras": cameras}
+
+
+def clip_encode(params: dict, cfg, images: jax.Array) -> jax.Array:
+    """uint8 images [B, K, C, H, W, 3] -> float32 features [B, K, C * vision_dim] (the tower frozen)."""
+    batch, frames, n_cams, height, width, _ = images.shape
+    clip_cfg = hf_clip.read_config(cfg.clip_weights)  # head counts and sizes: static, from the file's header
+    tower = jax.lax.stop_gradient(params["tower"])
+    flat = images.reshape(batch * frames * n_cams, height, width, 3)
+    emb = jax.lax.stop_gradient(hf_clip.encode_image(tower, clip_cfg, flat))  # [B*K*C, P]
+    emb = emb / jnp.maximum(jnp.linalg.norm(emb, axis=-1, keepdims=True), 1e-12)
+    emb = emb.reshape(batch, frames, n_cams, -1)  # [B, K, C, P]
+    per_camera = [nn.linear(cam["proj"], emb[:, :, i]) for i, cam in enumerate(params["cameras"])]
+    return jnp.concatenate(per_camera, axis=-1)  # [B, K, C*Dv]
+
+
+VISION_BACKBONES: dict[str, VisionBackbone] = {"conv": VisionBackbone(conv_init, conv_encode),
+                                               "clip_vit": VisionBackbone(clip_init, clip_encode)}
+
+
+def check_backbone(cfg) -> None:
+    """Raise ArvlaError unless `cfg.vision_backbone` is registered and has what it reads."""
+    lookup(VISION_BACKBONES, cfg.vision_backbone, "vision backbone")
+    if cfg.vision_backbone != "clip_vit":
+        return
+    if not cfg.clip_weights:
+        raise ArvlaError("vision_backbone='clip_vit' needs clip_weights: the path of a CLIP safetensors file "
+                         "in the Hugging Face CLIPModel naming (e.g. openai/clip-vit-base-patch32's); got None")
+    if not Path(cfg.clip_weights).is_file():
+        raise ArvlaError(f"clip_weights={cfg.clip_weights!r}: no such file (vision_backbone='clip_vit' reads "
+                         f"its frozen image tower from it)")
