@@ -195,6 +195,20 @@ def add_decayed_weights(weight_decay: float, mask: MaskOrFn = None) -> GradientT
     return GradientTransformation(init, update)
 
 
+def frozen_mask(params: PyTree) -> PyTree:
+    """True for every leaf under a dict key named "frozen" (e.g. a pretrained tower kept in the
+    parameter tree so that checkpoints hold it), False elsewhere."""
+    return jax.tree_util.tree_map_with_path(
+        lambda path, _: any(getattr(k, "key", None) == "frozen" for k in path), params)
+
+
+def decay_mask(params: PyTree) -> PyTree:
+    """`frozen_mask` negated: what the trainer's AdamW decays. A frozen leaf gets a zero gradient
+    (stop_gradient), hence an Adam direction of exactly 0, so leaving it out of the decay keeps it
+    as loaded with no extra optimizer state."""
+    return jax.tree.map(lambda m: not m, frozen_mask(params))
+
+
 def scale_by_learning_rate(learning_rate: ScalarOrSchedule) -> GradientTransformation:
     """Multiply by `-learning_rate`; a schedule is evaluated at an internal step count (0 first)."""
     if not callable(learning_rate):

@@ -243,7 +243,8 @@ def make_schedule(cfg: TrainConfig):
 
 def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
     return optim.chain(optim.clip_by_global_norm(cfg.clip_norm),
-                       optim.adamw(make_schedule(cfg), weight_decay=cfg.weight_decay))
+                       # subtrees under a "frozen" key (a pretrained tower) are not decayed: they stay as loaded
+                       optim.adamw(make_schedule(cfg), weight_decay=cfg.weight_decay, mask=optim.decay_mask))
 
 
 def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None):

@@ -10,11 +10,13 @@ which the policy keeps under `params["vision"]`. `VISION_BACKBONES` is the regis
                 safetensors file `cfg.clip_weights`, shared by the cameras; its projected embedding,
                 L2-normalised, goes through one trainable linear map per camera to vision_dim
 
-Frozen, for "clip_vit": the tower's weights stay in the parameter tree (`params["vision"]["tower"]`,
+Frozen, for "clip_vit": the tower's weights stay in the parameter tree (`params["vision"]["frozen"]`,
 so a checkpoint holds everything the policy runs on) and pass through `jax.lax.stop_gradient`, so
 their gradient is exactly zero and no backward pass through the tower is built; only
-`params["vision"]["cameras"]` learn. An optimizer that adds decoupled weight decay to every leaf
-(AdamW without a mask) would still shrink them: mask `params["vision"]["tower"]` out of the decay.
+`params["vision"]["cameras"]` learn. A zero gradient gives a zero Adam step, and the trainer's
+AdamW leaves every leaf under a "frozen" key out of its weight decay (`optim.decay_mask`), so the
+tower stays as loaded (Adam's moments for it are still allocated: about twice the tower's size in
+memory and in checkpoints).
 """
 
 from __future__ import annotations
@@ -84,18 +86,18 @@ def conv_encode(params: dict, cfg, images: jax.Array) -> jax.Array:
 
 def clip_init(key: jax.Array, cfg) -> dict:
     """The frozen CLIP image tower from `cfg.clip_weights` and one trainable projection per camera:
-    `{"tower": {"vision": ...}, "cameras": [{"proj": linear [projection_dim, vision_dim]}] * C}`."""
+    `{"frozen": {"vision": ...}, "cameras": [{"proj": linear [projection_dim, vision_dim]}] * C}`."""
     tower, clip_cfg = hf_clip.load_clip(cfg.clip_weights, hf_clip.read_config(cfg.clip_weights), text=False)
     cameras = [{"proj": nn.linear_init(k, clip_cfg.projection_dim, cfg.vision_dim)}
                for k in jax.random.split(key, cfg.n_cameras)]
-    return {"tower": tower, "cameras": cameras}
+    return {"frozen": tower, "cameras": cameras}
 
 
 def clip_encode(params: dict, cfg, images: jax.Array) -> jax.Array:
     """uint8 images [B, K, C, H, W, 3] -> float32 features [B, K, C * vision_dim] (the tower frozen)."""
     batch, frames, n_cams, height, width, _ = images.shape
     clip_cfg = hf_clip.read_config(cfg.clip_weights)  # head counts and sizes: static, from the file's header
-    tower = jax.lax.stop_gradient(params["tower"])
+    tower = jax.lax.stop_gradient(params["frozen"])
     flat = images.reshape(batch * frames * n_cams, height, width, 3)
     emb = jax.lax.stop_gradient(hf_clip.encode_image(tower, clip_cfg, flat))  # [B*K*C, P]
     emb = emb / jnp.maximum(jnp.linalg.norm(emb, axis=-1, keepdims=True), 1e-12)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from safetensors.numpy import save_file
 
-from arvla_jax import hf_clip, policy
+from arvla_jax import hf_clip, optim, policy
+from arvla_jax.train import TrainConfig, make_optimizer
 from envs.errors import ArvlaError
 
 CFG = hf_clip.CLIPConfig.tiny()
@@ -220,7 +221,7 @@ def test_clip_vit_policy_trains_its_projections_and_not_the_tower(clip_file, loa
     cfg = dataclasses.replace(policy.ARVLATConfig.tiny(), vision_backbone="clip_vit", clip_weights=str(clip_file))
     params = policy.init(jax.random.key(0), cfg)
     clip_params, clip_cfg = loaded
-    tower = params["vision"]["tower"]
+    tower = params["vision"]["frozen"]
     assert set(tower) == {"vision"}
     for got, want in zip(jax.tree.leaves(tower), jax.tree.leaves(clip_params["vision"])):
         np.testing.assert_array_equal(got, want)
@@ -240,8 +241,18 @@ def test_clip_vit_policy_trains_its_projections_and_not_the_tower(clip_file, loa
     grad_fn = jax.jit(jax.value_and_grad(lambda p: policy.loss_fn(p, cfg, images, proprio, lang, target)[0]))
     loss, grads = grad_fn(params)
     assert np.isfinite(float(loss))
-    tower_grads = jax.tree.leaves(grads["vision"]["tower"])
+    tower_grads = jax.tree.leaves(grads["vision"]["frozen"])
     assert tower_grads and all(not np.any(np.asarray(g)) for g in tower_grads)  # exactly zero
     for cam in grads["vision"]["cameras"]:
         assert float(jnp.abs(cam["proj"]["w"]).max()) > 0.0
     assert float(jnp.abs(grads["vision_lang"]["w"]).max()) > 0.0
+    # one step of the trainer's optimizer (AdamW with weight decay, optim.decay_mask): the tower is
+    # bit for bit as loaded, the projections moved
+    optimizer = make_optimizer(TrainConfig(weight_decay=0.1, warmup_steps=1))
+    stepped, opt_state = params, optimizer.init(params)
+    for _ in range(2):  # the warm-up's first rate is 0
+        updates, opt_state = optimizer.update(grads, opt_state, stepped)
+        stepped = optim.apply_updates(stepped, updates)
+    for got, want in zip(jax.tree.leaves(stepped["vision"]["frozen"]), jax.tree.leaves(clip_params["vision"])):
+        np.testing.assert_array_equal(got, want)
+    assert float(jnp.abs(stepped["vision"]["cameras"][0]["proj"]["w"] - params["vision"]["cameras"][0]["proj"]["w"]).max()) > 0
