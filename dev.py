@@ -78,7 +78,18 @@ def main() -> None:
     ensure_osmesa()
     env.setdefault("MUJOCO_GL", "osmesa")
     env.setdefault("JAX_PLATFORMS", "cpu")
-    os.execve(PY, [PY, "-m", "pytest", "-p", "no:cacheprovider", os.path.join(ROOT, "tests"), *rest], env)
+    os.execve(PY, [PY, "-m", "pytest", "-p", "no:cacheprovider", *pytest_workers(rest), os.path.join(ROOT, "tests"),
+                   *rest], env)
+
+
+def pytest_workers(rest: list[str]) -> list[str]:
+    """pytest-xdist options: one worker per core (at most 4, each holds its own compiled programs),
+    every test module on one worker (`--dist loadfile`: the module's shared compiled functions and
+    fixtures are built once). Most of the suite's time is single-threaded XLA compilation, so a
+    second worker nearly halves it on two cores. None when the caller chose (`-n`, `-p no:xdist`)."""
+    chosen = any(a in ("-n", "--numprocesses", "no:xdist") or a.startswith(("-n", "--numprocesses=")) for a in rest)
+    workers = min(os.cpu_count() or 1, 4)
+    return [] if chosen or workers < 2 else ["-n", str(workers), "--dist", "loadfile"]
 
 
 if __name__ == "__main__":

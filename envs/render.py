@@ -31,6 +31,7 @@ scratch per ray there, e.g. 48 MiB for 16 worlds x 2 cameras x 128x128).
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple, Sequence
 
 import jax
@@ -94,6 +95,17 @@ class Frames(NamedTuple):
     segmentation: jax.Array  # int32 [C, H, W] model geom id of the hit; -1 for background
 
 
+def _resolve_cull(cull: str | None) -> str:
+    """`cull`, else ARVLA_RENDER_CULL, else the backend's default (make_render_spec); checked."""
+    from_env = cull is None and bool(os.environ.get("ARVLA_RENDER_CULL"))
+    if cull is None:
+        cull = os.environ.get("ARVLA_RENDER_CULL") or ("none" if jax.default_backend() == "gpu" else "strips_seq")
+    if cull not in CULLS:
+        where = "ARVLA_RENDER_CULL=" if from_env else "cull "
+        raise ArvlaError(f"unknown {where}{cull!r}; valid culls: {', '.join(CULLS)}")
+    return cull
+
+
 def make_render_spec(
     mj_model: mujoco.MjModel,
     cameras: Sequence[str],
@@ -115,15 +127,15 @@ def make_render_spec(
     cull: which geoms each ray meets (envs.render_cull; the same images, see there): "none" all,
     "frustum" those whose bounding sphere meets the camera's view, "strips" / "strips_seq" those
     whose projected bounds cover the ray's strip of `cull_tile` rows (geom_loop: "none" only).
-    None: "strips_seq" on CPU (2.7-3.3x "none" on a suite scene), "none" on GPU (not measured).
+    None: the environment variable ARVLA_RENDER_CULL when set (the test suite sets "none": the same
+    images, tested against every mode in tests/test_render_cull.py, with 10-15 s less compile per
+    renderer), else "strips_seq" on CPU (2.7-3.3x "none" on a suite scene), "none" on GPU (not measured).
     """
     if scan_unroll is None:
         scan_unroll = 4 if jax.default_backend() == "gpu" else 1
     if geom_loop not in GEOM_LOOPS:
         raise ArvlaError(f"unknown geom_loop {geom_loop!r}; valid geom_loops: {', '.join(GEOM_LOOPS)}")
-    cull = ("none" if jax.default_backend() == "gpu" else "strips_seq") if cull is None else cull
-    if cull not in CULLS:
-        raise ArvlaError(f"unknown cull {cull!r}; valid culls: {', '.join(CULLS)}")
+    cull = _resolve_cull(cull)
     if cull_tile < 1 or scan_unroll < 1:
         raise ArvlaError(f"cull_tile and scan_unroll must be >= 1, got {cull_tile} and {scan_unroll}")
     if height < 1 or width < 1:

@@ -4,6 +4,10 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
+# The renderer's culling gives the same images as none (tests/test_render_cull.py checks every mode
+# against "none" on real scenes) and costs 10-15 s more compile per renderer: most of the suite's
+# renderers are compiled once and run for a few frames, so they are built unculled here.
+os.environ.setdefault("ARVLA_RENDER_CULL", "none")
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
 

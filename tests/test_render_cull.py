@@ -90,3 +90,15 @@ def test_bounding_radius_holds_the_surface(gtype, size):
     assert dist.max() <= radius * (1 + 1e-5), (dist.max(), radius)
     assert dist.max() >= 0.9 * radius if gtype != rc.PLANE else dist.max() >= 0.8 * radius
     assert np.isinf(rc.bounding_radius(rc.PLANE, (0.0, 0.0, 0.05)))
+
+
+def test_default_cull_comes_from_the_environment_then_the_backend(model, monkeypatch):
+    monkeypatch.setenv("ARVLA_RENDER_CULL", "frustum")
+    assert R.make_render_spec(model, ["agentview"], height=8, width=8).cull == "frustum"
+    assert R.make_render_spec(model, ["agentview"], height=8, width=8, cull="strips").cull == "strips"  # an argument wins
+    monkeypatch.delenv("ARVLA_RENDER_CULL")
+    want = "none" if jax.default_backend() == "gpu" else "strips_seq"
+    assert R.make_render_spec(model, ["agentview"], height=8, width=8).cull == want
+    monkeypatch.setenv("ARVLA_RENDER_CULL", "tiles")
+    with pytest.raises(Exception, match=r"ARVLA_RENDER_CULL='tiles'.*valid culls: none, frustum, strips, strips_seq"):
+        R.make_render_spec(model, ["agentview"], height=8, width=8)
