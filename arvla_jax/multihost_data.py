@@ -11,7 +11,8 @@ process holding the whole set (percentiles do not depend on the order of the row
 `global_batch` makes each process's rows of a training batch one global array split over the
 mesh's devices (`sharding.ROWS`), the rows of process p after those of processes 0..p-1;
 `share_batches` is `train.train_loop`'s per-step batch of `arvla train` under jax.distributed:
-each process samples its B / P rows of the global batch from its own share. Each share is drawn
+each process samples its B / P rows of the global batch from its own share. `gather_episodes` gives
+every process the whole set read in shares, for a dataset replicated on every device (DAgger's). Each share is drawn
 from uniformly, so a global batch weights the shares by their rows, not their windows: the
 distribution of one process holding every demo when the shares are of equal size.
 
@@ -80,6 +81,34 @@ def gather_rows(local: np.ndarray) -> np.ndarray:
     padded[: local.shape[0]] = local
     every = np.asarray(multihost_utils.process_allgather(padded))  # [P, max n_p, ...]
     return np.concatenate([every[p, : counts[p]] for p in range(len(counts))])
+
+
+EPISODE_ARRAYS = ("actions", "agentview_rgb", "eye_in_hand_rgb", "ee_pos", "ee_ori", "gripper_states", "joint_states",
+                  "rewards", "dones")
+
+
+def gather_episodes(episodes: Sequence[Episode], task_ids: Sequence[int]) -> tuple[list[Episode], list[int]]:
+    """Every process's `episodes` and their `task_ids` (this process's share passed here), in process
+    order: the whole demo set in every process, read from disk in shares. What a dataset replicated
+    on every device needs (DAgger's buffer), where each host need hold only its share of the files.
+    `sim_qpos` comes along when every process's episodes have it. In one process: unchanged."""
+    if jax.process_count() == 1:
+        return list(episodes), list(task_ids)
+    counts = gather_rows(np.asarray([len(episodes)], np.int64))
+    if (counts == 0).any():  # every process raises, none waits in a gather the others left
+        raise ArvlaError(f"process(es) {', '.join(str(p) for p in np.flatnonzero(counts == 0))} of "
+                         f"{jax.process_count()} hold no demonstrations; give at least one demo (or file) per process")
+    lengths = gather_rows(np.asarray([e.num_steps for e in episodes], np.int64))
+    fields = {name: gather_rows(np.concatenate([getattr(e, name) for e in episodes])) for name in EPISODE_ARRAYS}
+    with_qpos = bool(gather_rows(np.asarray([all(e.sim_qpos is not None for e in episodes)])).all())
+    if with_qpos:
+        fields["sim_qpos"] = gather_rows(np.concatenate([e.sim_qpos for e in episodes]))
+    success = gather_rows(np.asarray([bool(e.success) for e in episodes]))
+    every_task = gather_rows(np.asarray(task_ids, np.int64))
+    bounds = np.concatenate([[0], np.cumsum(lengths)])
+    every = [Episode(**{name: v[a:b] for name, v in fields.items()}, success=bool(ok))
+             for a, b, ok in zip(bounds[:-1], bounds[1:], success)]
+    return every, [int(t) for t in every_task]
 
 
 def global_action_stats(episodes: Sequence[Episode], passthrough=norm_lib.LIBERO_PASSTHROUGH) -> norm_lib.ActionStats:

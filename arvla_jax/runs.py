@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from arvla_jax.data import read_demo_info, read_demos, resolve_demo_paths
-from arvla_jax.multihost_data import local_demo_indices
+from arvla_jax.multihost_data import gather_episodes, local_demo_indices
 from arvla_jax.language import CachedEncoder, get_encoder
 from arvla_jax.policy import ARVLATConfig
 from arvla_jax.train import load_policy
@@ -41,12 +41,18 @@ class TrainedRun(NamedTuple):
 RECORDING_SETTINGS = {"backend": "--backend", "timestep": None, "control_hz": None, "expert_noise_std": "--expert-noise"}
 
 
-def load_demos(spec: str, fallback_task: str, *, action_dim: int | None = None, local: bool = False) -> DemoSet:
+def load_demos(spec: str, fallback_task: str, *, action_dim: int | None = None, local: bool = False,
+               gather: bool = False) -> DemoSet:
     """The demos `spec` names. One file is one task, named by its problem_info's problem_name
     (else `fallback_task`); a directory or a comma list goes through `load_demo_files`. With
     `action_dim`, files of another action width are refused by name (`check_demo_set`). With
     `local`, only this process's share of the demos in a multi-process run
-    (`multihost_data.local_demo_indices`; the tasks are every file's)."""
+    (`multihost_data.local_demo_indices`; the tasks are every file's). With `gather`, each process
+    reads only its share and every process gets all of them, in process order
+    (`multihost_data.gather_episodes`): the whole set for a dataset replicated on every device."""
+    if gather:
+        share = load_demos(spec, fallback_task, action_dim=action_dim, local=True)
+        return share._replace(**dict(zip(("episodes", "task_ids"), gather_episodes(share.episodes, share.task_ids))))
     if "," in spec or os.path.isdir(spec):
         return load_demo_files(spec, action_dim=action_dim, local=local)
     info = read_demo_info(spec)

@@ -1,6 +1,7 @@
 """Demonstrations in a multi-process run (`arvla_jax.multihost_data`): each process holds only its
 share (by demo index or by file), the action statistics are the whole set's in every process,
-and each process's batch rows form one global array; two `jax.distributed` processes on
+each process's batch rows form one global array, and shares read apart are gathered into the whole
+set in every process (what DAgger's replicated buffer loads); two `jax.distributed` processes on
 localhost against one process holding everything."""
 
 import json
@@ -26,11 +27,13 @@ def _episode(demo_id: int, rng) -> Episode:
     actions = rng.normal(size=(T, 7)).astype(np.float32) * 0.3
     actions[:, 0] = demo_id + 0.25 + 0.5 * rng.random(T)  # integer part: the demo's id
     actions[:, 6] = np.where(rng.random(T) < 0.5, -1.0, 1.0)
-    z = np.zeros((T, 8, 8, 3), np.uint8)
-    return Episode(actions=actions, agentview_rgb=z, eye_in_hand_rgb=z, ee_pos=np.zeros((T, 3), np.float32),
+    image = rng.integers(0, 255, (T, 8, 8, 3), dtype=np.uint8)
+    return Episode(actions=actions, agentview_rgb=image, eye_in_hand_rgb=image[:, ::-1],
+                   ee_pos=rng.normal(size=(T, 3)).astype(np.float32),
                    ee_ori=np.tile(np.array([0, 0, 0, 1], np.float32), (T, 1)),
                    gripper_states=np.zeros((T, 2), np.float32), joint_states=np.zeros((T, 7), np.float32),
-                   rewards=np.zeros(T, np.float32), dones=np.zeros(T, np.uint8), success=True)
+                   rewards=np.zeros(T, np.float32), dones=np.zeros(T, np.uint8), success=demo_id % 4 != 3,
+                   sim_qpos=np.full((T, 3), demo_id, np.float32))
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +105,20 @@ def test_two_processes_hold_their_shares_and_agree_on_the_statistics(tmp_path, d
         rows = np.stack([by_id[i].actions[0] for i in ids[0][:2] + ids[1][:2]]).astype(np.float64)
         assert case["batch_shape"] == [4, 7]
         np.testing.assert_allclose(case["batch_sum"], rows.sum(0), rtol=1e-6, atol=1e-6)
+    # load_demos(gather=True): every process holds the whole set, in process order, every field intact
+    from arvla_jax.data import demo_set_digest
+    from arvla_jax.runs import load_demos
+    for name, spec, ids, tasks in (("gathered_one", str(one), [0, 2, 4, 6, 1, 3, 5], [0] * 7),
+                                   ("gathered_files", ",".join(map(str, files)), [10, 11, 15, 16, 12, 13, 14],
+                                    [0, 0, 2, 2, 1, 1, 1])):
+        case = got[name]
+        assert case["ids"] == ids and case["task_ids"] == tasks
+        alone = load_demos(spec, "t")  # one process: every demo, file order
+        by_id = {_ids([ep])[0]: ep for ep in alone.episodes}
+        want = demo_set_digest([by_id[i] for i in ids], tasks)["blake2b"]
+        assert case["digests"] == [want, want]
+        assert case["qpos_sums"] == [float(by_id[i].sim_qpos.sum()) for i in ids]
+        assert case["success"] == [i % 4 != 3 for i in ids]
     # a process's share alone would give other statistics: the gathering matters
     alone = norm_lib.fit_action_stats(np.concatenate([ep.actions for ep in multihost_data.local_episodes([one], 0, 2)]))
     assert not np.allclose(np.asarray(alone.p99), np.asarray(got["by_index"]["p99"], np.float32))

@@ -38,7 +38,7 @@ def cmd_dagger(args) -> dict:
                        buffer_rounds=args.buffer_rounds, beta0=args.beta0, beta_decay=args.beta_decay,
                        motion_noise=expert_noise(args.expert_noise), horizon=args.horizon, labels=args.labels,
                        mixing=args.mixing, init_steps=args.init_steps)
-    demos = None if args.demos is None else load_demos(args.demos, args.task, action_dim=ACTION_DIM)
+    demos = None if args.demos is None else load_demos(args.demos, args.task, action_dim=ACTION_DIM, gather=True)
     preset = get_preset(args.preset)
     policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))
     summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=preset, cfg=cfg,

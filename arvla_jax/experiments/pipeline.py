@@ -105,8 +105,10 @@ def dagger_on_demos(run_dir: str, demos: str, *, task: str, backend: str, preset
                     batch_size: int | None, encoder: str, motion_noise: float,
                     policy_overrides: dict | None = None) -> dict:
     """The "dagger" recipe on one task: `steps` (default the preset's) of BC on the demo file
-    `demos`, then the preset's DAgger rounds (`dagger_config`) in the same run; `arvla eval` opens it."""
-    demo_set = load_demos(demos, task, action_dim=ACTION_DIM)
+    `demos`, then the preset's DAgger rounds (`dagger_config`) in the same run; `arvla eval` opens it.
+    Under jax.distributed each process reads its share of the demos and the shares are gathered:
+    DAgger's buffer is replicated on every device (`runs.load_demos(gather=True)`)."""
+    demo_set = load_demos(demos, task, action_dim=ACTION_DIM, gather=True)
     image_size = demo_set.episodes[0].agentview_rgb.shape[1]
     cfg = dagger_config(preset, init_steps=preset.train_steps if steps is None else steps, motion_noise=motion_noise)
     summary = run_dagger(run_dir, list(demo_set.task_names), backend=backend, preset=preset, cfg=cfg,
