@@ -74,8 +74,8 @@ def cmd_demo(args) -> dict:
     chunk_text = "single-step actions" if chunks["action_horizon"] == 1 else \
         f"{chunks['action_horizon']}-action chunks, {chunks['chunk_exec']} execution"
     print(f"== arvla demo: task {args.task}, preset {args.preset}, backend {backend}, recipe {recipe} "
-          f"({RECIPES[recipe]}; {chunk_text}); outputs go to {run_dir}/ (with the tiny preset about 11 min on a "
-          "2-core CPU)")
+          f"({RECIPES[recipe]}; {chunk_text}); outputs go to {run_dir}/ (with the tiny preset about 23 min on a "
+          "2-core CPU, most of it training)")
     t = _stage(1, "expert: the scripted expert on every fixed initial state of the task (one rollout of all "
                   "of them: it compiles first, then a progress bar over its control steps)")
     expert_row = reports.expert_task(args.task, backend)
