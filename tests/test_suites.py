@@ -21,6 +21,7 @@ from mujoco import mjx
 from arvla_jax import cli
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
+from arvla_jax import sharding
 from arvla_jax.evaluate import _condition_summary, evaluate_suite, format_suite_table, make_suite_rollout, summarize
 from arvla_jax.experiments import reports
 from arvla_jax.language import get_encoder
@@ -264,14 +265,17 @@ def test_suite_tasks_per_scene_cover_the_suite():
 
 
 def test_suite_eval_of_a_policy_writes_table_json_and_a_video_per_task(tmp_path, capsys):
-    """`arvla eval --suite` after loading a run: an untrained tiny policy, 3 steps, 1 episode."""
+    """`arvla eval --suite ... --mesh data=4` after loading a run: an untrained tiny policy, 3 steps,
+    1 episode, its 30 worlds (10 tasks x 3 conditions) split over the 4 forced host devices (padded
+    to 32; the padding is in no row). Sharded and one-device episodes agree in test_sharding."""
     cfg = dataclasses.replace(policy_lib.ARVLATConfig.tiny(), image_size=32, vision_pool="spatial_softmax")
     params = policy_lib.init(jax.random.PRNGKey(0), cfg)
     stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
                                  passthrough=np.zeros(7, bool))
     out = reports.suite_report(str(tmp_path), ["libero_goal"], n_episodes=1, backend="c", video_episodes=1,
                                conditions=("none", "distractor", "paraphrase"), perturb_seed=0, batch_worlds=None,
-                               policy=(params, stats, cfg, get_encoder("hash")), max_steps=3)
+                               policy=(params, stats, cfg, get_encoder("hash")), max_steps=3,
+                               mesh=sharding.mesh_from_flag("data=4"))
     assert len(out["rows"]) == 30 and [s["condition"] for s in out["suites"]] == ["none", "distractor", "paraphrase"]
     assert all(s["compiled_programs"] == 1 and s["conditions_in_program"] == 3 for s in out["suites"])
     assert len({r["scene_compile_s"] for r in out["rows"]}) == 1   # one compile for all three conditions
