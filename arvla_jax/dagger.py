@@ -54,6 +54,7 @@ class DaggerConfig:
     labels: str = "rebuilt"  # the expert's memory: "rebuilt" from each state | "carried" along the episode
     mixing: str = "step"  # who drives, drawn with probability beta: per "step" or per "episode"
     init_steps: int = 0  # behaviour-cloning steps on the given demonstrations before round 0 (0: none)
+    action_bounds: str = "symmetric"  # the normalised actions' bounds: ACTION_BOUNDS
 
     def beta(self, round_index: int) -> float:
         return float(self.beta0 * self.beta_decay ** round_index)
@@ -71,6 +72,8 @@ class DaggerConfig:
             raise ArvlaError(f"DaggerConfig.motion_noise={self.motion_noise!r}: must be a finite number >= 0")
         if self.mixing not in MIXING:
             raise ArvlaError(f"DaggerConfig.mixing={self.mixing!r}; valid: {', '.join(MIXING)}")
+        if self.action_bounds not in ACTION_BOUNDS:
+            raise ArvlaError(f"DaggerConfig.action_bounds={self.action_bounds!r}; valid: {', '.join(ACTION_BOUNDS)}")
         if self.labels not in LABELS:
             raise ArvlaError(f"DaggerConfig.labels={self.labels!r}; valid: {', '.join(LABELS)}")
         if not isinstance(self.init_steps, int) or self.init_steps < 0:
@@ -87,6 +90,12 @@ LABELS = {
 
 
 MIXING = ("step", "episode")  # DaggerConfig.mixing
+
+ACTION_BOUNDS = {  # DaggerConfig.action_bounds
+    "symmetric": "+-max(|p1|, |p99|) of the first data's actions per dimension (normalize.symmetric), so the "
+                 "policy can follow the expert's corrections against the demos' direction of motion",
+    "percentile": "the 1st and 99th percentiles, as `arvla train` uses: a label beyond them is clipped to them",
+}
 
 
 def relabel_agent(cfg, plan_row) -> Agent:

@@ -59,6 +59,16 @@ def fit_action_stats(
     )
 
 
+def symmetric(stats: ActionStats) -> ActionStats:
+    """`stats` with each normalised dimension's bounds made +-max(|p01|, |p99|): the range a policy
+    can command then reaches as far against the demos' usual direction of motion as along it (a
+    correction back towards where they came from), at the cost of resolution where they were
+    one-sided. Pass-through dimensions are unchanged."""
+    bound = jnp.maximum(jnp.abs(stats.p01), jnp.abs(stats.p99))
+    return stats._replace(p01=jnp.where(stats.passthrough, stats.p01, -bound),
+                          p99=jnp.where(stats.passthrough, stats.p99, bound))
+
+
 def _passthrough_mask(passthrough: Sequence[int], dim: int) -> np.ndarray:
     mask = np.zeros(dim, bool)
     for i in passthrough:

@@ -247,10 +247,12 @@ def make_optimizer(cfg: TrainConfig) -> optim.GradientTransformation:
                        optim.adamw(make_schedule(cfg), weight_decay=cfg.weight_decay, mask=optim.decay_mask))
 
 
-def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None):
+def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee", stats=None,
+                    symmetric: bool = False):
     """(WindowedDataset on the device with normalised actions, ActionStats). `stats` defaults to
-    those fitted on every action of `episodes` (`action_passthrough` dims left as they are). A
-    rot6d policy trains on the 10-D form of the episodes' 7-D LIBERO actions (`rot6d_episodes`)."""
+    those fitted on every action of `episodes` (`action_passthrough` dims left as they are; with
+    `symmetric`, their bounds made +-max(|p1|, |p99|), `normalize.symmetric`). A rot6d policy
+    trains on the 10-D form of the episodes' 7-D LIBERO actions (`rot6d_episodes`)."""
     if policy_cfg.action_space == "rot6d":
         episodes = rot6d_episodes(episodes)
     ds = make_windowed_dataset(episodes, n_frames=policy_cfg.n_frames, task_ids=task_ids, proprio=proprio)
@@ -259,6 +261,7 @@ def prepare_dataset(episodes, policy_cfg, *, task_ids=None, proprio: str = "ee",
                          f"action_dim={policy_cfg.action_dim}; train a policy of their robot's action size")
     if stats is None:  # ds.actions: every action of `episodes`, in order
         stats = norm_lib.fit_action_stats(ds.actions, passthrough=action_passthrough(policy_cfg))
+        stats = norm_lib.symmetric(stats) if symmetric else stats
     ds = ds._replace(actions=norm_lib.normalize(stats, jnp.asarray(ds.actions)))
     return jax.device_put(ds), stats
 

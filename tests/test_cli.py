@@ -133,6 +133,7 @@ def test_defaults_as_before_the_split():
         "train": libero,
         "dagger": {**libero, "run_dir": "runs/dagger", "rounds": 8, "worlds": 16, "round_steps": 300,
                    "buffer_rounds": 8, "beta0": 1.0, "beta_decay": 0.5, "labels": "rebuilt", "mixing": "step",
+                   "action_bounds": "symmetric",
                    "seed": 0, "init_steps": 0},
         "eval": {**libero, "perturb": "none", "perturb_seed": 0},
         "demo": {**libero, "run_dir": "runs/demo"},
@@ -299,6 +300,7 @@ def test_light_names_match_the_registries():
     assert known.CHUNK_EXECS == tuple(policy_lib.CHUNK_EXEC)
     assert known.DAGGER_LABELS == tuple(dagger.LABELS)
     assert known.DAGGER_MIXING == dagger.MIXING
+    assert known.DAGGER_ACTION_BOUNDS == tuple(dagger.ACTION_BOUNDS)
     assert known.DEMO_RECIPES == tuple(presets.RECIPES)
     assert known.ARVLAT_CONFIGS == tuple(arvlat_report.VARIANTS)
     assert {p.recipe for p in PRESETS.values()} <= set(presets.RECIPES)

@@ -113,3 +113,22 @@ def test_to_dict_from_dict_round_trip_through_json():
         nz.from_dict({"p01": [0.0, 1.0]})
     with pytest.raises(ArvlaError, match="equal length"):
         nz.from_dict({"p01": [0.0, 1.0], "p99": [1.0]})
+
+
+def test_symmetric_bounds_reach_both_ways():
+    """DAgger's bounds: +-max(|p1|, |p99|) per dimension, the pass-through dims as they were; a
+    correction against a one-sided demo motion is then kept, not clipped to the 1st percentile."""
+    acts = _libero_like_actions()
+    acts[:, 0] = np.abs(acts[:, 0])  # x: the demos only ever move forwards
+    stats = nz.fit_action_stats(acts)
+    sym = nz.symmetric(stats)
+    p01, p99 = np.percentile(acts.astype(np.float64), [1.0, 99.0], axis=0)
+    bound = np.maximum(np.abs(p01), np.abs(p99))
+    np.testing.assert_allclose(np.asarray(sym.p01)[:6], -bound[:6], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(sym.p99)[:6], bound[:6], rtol=1e-6)
+    assert np.asarray(sym.p01)[6] == np.asarray(stats.p01)[6] and np.asarray(sym.p99)[6] == np.asarray(stats.p99)[6]
+    back = np.zeros((1, 7), np.float32)
+    back[0, 0], back[0, 6] = -0.5 * bound[0], 1.0  # move back at half the demos' largest speed
+    np.testing.assert_allclose(np.asarray(nz.normalize(sym, back))[0, 0], -0.5, atol=1e-5)
+    assert np.asarray(nz.normalize(stats, back))[0, 0] == -1.0  # the percentile bounds clip it
+    np.testing.assert_allclose(np.asarray(nz.denormalize(sym, nz.normalize(sym, back))), back, atol=1e-6)

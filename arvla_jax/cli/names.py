@@ -61,6 +61,8 @@ ACTION_SPACES = ("axis_angle", "rot6d")
 DAGGER_LABELS = ("rebuilt", "carried")
 # arvla_jax.dagger.MIXING: how often beta's coin is drawn.
 DAGGER_MIXING = ("step", "episode")
+# arvla_jax.dagger.ACTION_BOUNDS: the normalised actions' bounds in a DAgger run.
+DAGGER_ACTION_BOUNDS = ("symmetric", "percentile")
 # arvla_jax.presets.RECIPES: what `arvla demo` trains.
 DEMO_RECIPES = ("bc", "dagger")
 # arvla_jax.experiments.arvlat_report.VARIANTS: the configurations `arvlat-report` trains and measures.

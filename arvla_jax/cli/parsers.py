@@ -93,6 +93,10 @@ def add_dagger(sub) -> None:
     sp.add_argument("--labels", default="rebuilt", type=checks.one_of(known.DAGGER_LABELS, "label source"),
                     help="the labelling expert's memory: rebuilt from each state (default) or carried along the "
                          "episode")
+    sp.add_argument("--action-bounds", default="symmetric",
+                    type=checks.one_of(known.DAGGER_ACTION_BOUNDS, "action bounds"),
+                    help="the normalised actions' bounds: symmetric, +-max(|p1|, |p99|) per dimension (default), "
+                         "so the policy can follow corrections against the demos' motion; or percentile (p1, p99)")
     sp.add_argument("--mixing", default="step", type=checks.one_of(known.DAGGER_MIXING, "mixing"),
                     help="draw who drives (the expert with probability beta) per step (default) or per episode")
     sp.add_argument("--demos", default=None,

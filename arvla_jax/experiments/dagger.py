@@ -11,6 +11,12 @@ one training loop, checkpointed at the round's end. What a run directory holds:
   dagger/round_NNN.npz    each round's labelled frames, written before its training starts
   dagger/state.json       the action statistics (fitted on round 0's labels) and the rounds appended
 
+The action statistics are fitted once, on the demonstrations or else on round 0's labels, and by
+default made symmetric (`DaggerConfig.action_bounds`): the expert's corrections at the policy's
+states often point against the demos' direction of motion (on libero_spatial/0, 21 % of round 0's
+x labels lay below the demos' 1st percentile, and 77 % of round 1's), and percentile bounds clip
+every such label to that percentile, so the policy could not move back at a useful speed.
+
 With demonstrations (`run_dagger`'s `demos`, e.g. `arvla collect` output), they are DAgger's
 first dataset: pinned at the front of the buffer (never evicted), their actions fitting the
 action statistics, and `DaggerConfig.init_steps` steps of behaviour cloning on them run before
@@ -183,17 +189,18 @@ def _frames_of(run: _Run, outs: list[dict], stats) -> RoundFrames:
     return RoundFrames(*(jnp.concatenate(x) for x in zip(*parts)))
 
 
-def _fit_stats(outs: list[dict], policy_cfg) -> norm_lib.ActionStats:
+def _fit_stats(outs: list[dict], policy_cfg, cfg: DaggerConfig) -> norm_lib.ActionStats:
     labels = np.concatenate([o["label"][o["valid"]] for o in outs])
     if not labels.size:
         raise ArvlaError("DAgger round 0 gave no counted step to fit the action statistics on (every world "
                          "unhealthy?)")
-    return norm_lib.fit_action_stats(labels, passthrough=action_passthrough(policy_cfg))
+    stats = norm_lib.fit_action_stats(labels, passthrough=action_passthrough(policy_cfg))
+    return norm_lib.symmetric(stats) if cfg.action_bounds == "symmetric" else stats
 
 
-def _demo_prefix(demos, tasks, policy_cfg):
-    """(the demonstrations as a WindowedDataset with normalised actions, their ActionStats, their
-    digest), or (None, None, None) without demonstrations."""
+def _demo_prefix(demos, tasks, policy_cfg, cfg: DaggerConfig):
+    """(the demonstrations as a WindowedDataset with normalised actions, their ActionStats with
+    `cfg.action_bounds`, their digest), or (None, None, None) without demonstrations."""
     if demos is None:
         return None, None, None
     names = [t.name for t in tasks]
@@ -202,7 +209,8 @@ def _demo_prefix(demos, tasks, policy_cfg):
         raise ArvlaError(f"the demonstrations hold task(s) {', '.join(unknown)}, which this DAgger run does not "
                          f"train on; its tasks: {', '.join(names)}")
     task_ids = [names.index(demos.task_names[i]) for i in demos.task_ids]
-    ds, stats = prepare_dataset(demos.episodes, policy_cfg, task_ids=task_ids)
+    ds, stats = prepare_dataset(demos.episodes, policy_cfg, task_ids=task_ids,
+                                symmetric=cfg.action_bounds == "symmetric")
     return ds, stats, demo_set_digest(demos.episodes, task_ids)
 
 
@@ -218,7 +226,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     tasks = tuple(get_task(n) for n in task_names)
     image_size = policy_cfg.image_size if policy_cfg is not None else image_size or preset.image_size
     policy_cfg = policy_cfg or policy_config(preset.policy, image_size)
-    prefix, demo_stats, digest = _demo_prefix(demos, tasks, policy_cfg)
+    prefix, demo_stats, digest = _demo_prefix(demos, tasks, policy_cfg, cfg)
     pre = cfg.init_steps
     base = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
     train_cfg = dataclasses.replace(base, steps=pre + cfg.rounds * cfg.train_steps, seed=seed,
@@ -272,7 +280,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
         row = {"round": r, "beta": cfg.beta(r)}
         if r == appended:  # collect round r
             outs, wall = _collect_round(run, r, state.params, stats if stats is not None else IDENTITY_STATS)
-            stats = _fit_stats(outs, policy_cfg) if stats is None else stats
+            stats = _fit_stats(outs, policy_cfg, cfg) if stats is None else stats
             frames = _frames_of(run, outs, stats)
             _save_round(run_dir, r, frames, stats, r + 1)
             appended = r + 1
