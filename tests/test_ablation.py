@@ -96,10 +96,13 @@ def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
 
 
 def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
-    """The two commands as a user runs them, CPU-sized: demos, 2 rows x 1 seed, 2 conditions, LoRA."""
+    """The two commands as a user runs them, CPU-sized: demos, 2 rows x 1 seed, 2 conditions, LoRA
+    (32x32 images and batches of 4, which cost less to run than the preset's sizes; compiling
+    dominates what is left)."""
     run = str(tmp_path)
     cli.main(["ablation", "--preset", "tiny", "--run-dir", run, "--n-demos", "2", "--steps", "2", "--episodes", "2",
-              "--encoder", "hash", "--seeds", "0", "--rows", "full,no_reg", "--conditions", "none,color"])
+              "--encoder", "hash", "--seeds", "0", "--rows", "full,no_reg", "--conditions", "none,color",
+              "--image-size", "32", "--batch-size", "4"])
     out = json.load(open(tmp_path / "ablation.json"))
     assert {(r["row"], r["condition"]) for r in out["results"]} == {
         ("full", "none"), ("full", "color"), ("no_reg", "none"), ("no_reg", "color")}
@@ -114,7 +117,7 @@ def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
     assert log[-1]["loss"][no_reg] == pytest.approx(log[-1]["bc_loss"][no_reg], rel=1e-6)
     assert log[-1]["loss"][full] > log[-1]["bc_loss"][full]
     cli.main(["adapt", "--preset", "tiny", "--run-dir", run, "--n-target-demos", "2", "--adapt-steps", "2",
-              "--episodes", "2", "--seeds", "0"])
+              "--episodes", "2", "--seeds", "0", "--image-size", "32"])
     res = json.load(open(tmp_path / "adapt_color" / "adaptation.json"))
     assert {(r["variant"], r["condition"]) for r in res["results"]} == {
         (v, c) for v in ("base", "lora", "spectral_lora") for c in ("color", "none")}
