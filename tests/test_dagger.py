@@ -14,6 +14,7 @@ import pytest
 from brax.envs.base import State
 
 from arvla_jax import dagger as dagger_lib
+from arvla_jax import normalize as norm_lib
 from arvla_jax.data import WindowedDataset, demo_set_digest, sample_batch
 from arvla_jax.demos import Episode
 from arvla_jax.experiments import dagger as dagger_run
@@ -299,6 +300,11 @@ def test_dagger_from_demonstrations_pretrains_on_them_and_keeps_them(tmp_path, r
     assert steps[0] <= cfg.init_steps and steps[-1] == summary["steps"]
     run = load_run(str(tmp_path))
     assert run.extras["dagger"]["demo_set"] == json.loads(json.dumps(demo_set_digest(demos.episodes, [0, 0])))
+    # the action statistics: the demos' percentiles made symmetric (the default action_bounds)
+    want = norm_lib.symmetric(norm_lib.fit_action_stats(np.concatenate([e.actions for e in demos.episodes])))
+    np.testing.assert_array_equal(np.asarray(run.stats.p01), np.asarray(want.p01))
+    np.testing.assert_array_equal(np.asarray(run.stats.p99), np.asarray(want.p99))
+    assert np.all(np.asarray(run.stats.p01)[:6] == -np.asarray(run.stats.p99)[:6])
     with pytest.raises(ArvlaError, match="demo_set"):
         dagger_run.run_dagger(str(tmp_path), [TASK], cfg=cfg, demos=_demos(3, 6), **kw)
     with pytest.raises(ArvlaError, match="libero_spatial/1"):
@@ -313,3 +319,5 @@ def test_bad_round_settings_name_the_field():
         dagger_lib.DaggerConfig(beta_decay=1.5).check()
     with pytest.raises(ArvlaError, match="worlds"):
         dagger_lib.DaggerConfig(worlds=0).check()
+    with pytest.raises(ArvlaError, match="action_bounds='minmax'; valid: symmetric, percentile"):
+        dagger_lib.DaggerConfig(action_bounds="minmax").check()
