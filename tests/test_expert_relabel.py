@@ -26,7 +26,8 @@ from envs.so101 import experts as so101_ex
 from envs.so101.env import So101Env, So101EnvConfig
 
 PREFIX = 20
-LIBERO_TASKS = ("libero_goal/8", "libero_goal/0")   # bowl on the plate (pick_place), open the middle drawer
+# bowl on the plate (pick_place), open the middle drawer, open the top drawer and put the bowl in it
+LIBERO_TASKS = ("libero_goal/8", "libero_goal/0", "libero_goal/3")
 
 
 def _random_agent(n: int, scale: float) -> Agent:
@@ -35,6 +36,15 @@ def _random_agent(n: int, scale: float) -> Agent:
         action = jnp.clip(0.8 * last + scale * jax.random.normal(key, (n,)), -1.0, 1.0)
         return action, action, {}
     return Agent(lambda state: jnp.zeros(n, jnp.float32), act)
+
+
+def _or_stateless(agent: Agent, cfg, row, stateless) -> Agent:
+    """`agent`, or where `stateless` (a traced bool) the expert whose memory is rebuilt from every
+    state it acts at (`expert_label`, what DAgger's rebuilt labels are); `agent` still runs."""
+    def act(carry, state, key):
+        action, carry, aux = agent.act(carry, state, key)
+        return jnp.where(stateless, expert_label(cfg, row, state.pipeline_state), action), carry, aux
+    return Agent(agent.init, act)
 
 
 def _record(rebuild, geometry=None):
@@ -62,20 +72,23 @@ def libero():
     cfg, plans = task_expert(env)
     n_steps = PREFIX + env.task.max_steps
 
-    def world(task_id, prefix, key):
+    def world(task_id, prefix, stateless, key):
         state = env.reset_to(0, task_index=task_id)
         row = jax.tree.map(lambda x: x[task_id], plans)
-        agent = switched_agent(_random_agent(7, 0.45), resumed_expert_agent(cfg, row), prefix)
+        agent = _or_stateless(switched_agent(_random_agent(7, 0.45), resumed_expert_agent(cfg, row), prefix),
+                              cfg, row, stateless)
         record = _record(lambda s: expert_state_from(cfg, row, s.pipeline_state),
                          lambda phys: _grasp_geometry(cfg, libero_ex._row(row, 0), phys))
         return rollout(env, agent, state, n_steps, key=key, sanitize=unit_clip, record=record).steps
 
-    # worlds: the resumed expert from reset on both tasks (prefix 0: the expert's own episode, its
-    # memory rebuilt once, at reset), then random motion for PREFIX steps followed by the resumed
-    # expert: four on the bowl, two on the drawer
-    task = jnp.array([0, 1, 0, 0, 0, 0, 1, 1])
-    prefix = jnp.array([0, 0] + [PREFIX] * 6)
-    out = jax.jit(jax.vmap(world))(task, prefix, jax.random.split(jax.random.PRNGKey(0), task.shape[0]))
+    # worlds: the resumed expert from reset on the first two tasks (prefix 0: the expert's own
+    # episode, its memory rebuilt once, at reset), then random motion for PREFIX steps followed by
+    # the resumed expert: four on the bowl, two on the drawer; then the stateless expert (its
+    # memory rebuilt at every step, DAgger's labeller driving) on the bowl and on drawer-then-bowl
+    task = jnp.array([0, 1, 0, 0, 0, 0, 1, 1, 0, 2])
+    prefix = jnp.array([0, 0] + [PREFIX] * 6 + [0, 0])
+    stateless = jnp.arange(task.shape[0]) >= 8
+    out = jax.jit(jax.vmap(world))(task, prefix, stateless, jax.random.split(jax.random.PRNGKey(0), task.shape[0]))
     return env, cfg, plans, jax.tree.map(np.asarray, out)
 
 
@@ -171,6 +184,25 @@ def test_libero_expert_finishes_from_random_states(libero):
     assert after[:2].all()
     assert after[2:6].sum() >= 3, after     # bowl on the plate: 4 worlds disturbed for 20 steps
     assert after[6:8].sum() >= 1, after     # the drawer: 2 worlds
+
+
+def test_libero_stateless_expert_releases_backs_away_and_finishes_its_rows(libero):
+    """Rebuilt at every step (no memory of its own), the expert still runs each row to its end:
+    on the bowl it lowers, lets go (RELEASE) and rises (RETREAT) until the row is done; on the top
+    drawer it goes in to the handle (D_INSERT), closes round it (D_CLOSE), pulls (D_MOVE), lets
+    go and backs away, then puts the bowl in the drawer. Both succeed."""
+    _, _, _, out = libero
+    assert out["success"][8].any() and out["success"][9].any(), out["success"][8:].any(axis=1)
+    rows, phases = out["rebuilt"].step, out["rebuilt"].phase
+    bowl = set(phases[8][rows[8] == 0].tolist())
+    assert {libero_ex.LOWER, libero_ex.RELEASE, libero_ex.RETREAT} <= bowl, bowl
+    assert rows[8, -1] == 3          # every row of the plan done (its rows are padded to 3)
+    drawer = set(phases[9][rows[9] == 0].tolist())
+    assert {libero_ex.D_INSERT, libero_ex.D_CLOSE, libero_ex.D_MOVE, libero_ex.D_RETREAT} <= drawer, drawer
+    assert {libero_ex.RELEASE, libero_ex.RETREAT} <= set(phases[9][rows[9] == 1].tolist())
+    # the stateless expert's row index never steps back once the next row has begun its grasp
+    begun = np.flatnonzero((rows[9] == 1) & (phases[9] >= libero_ex.CLOSE))
+    assert begun.size and np.all(rows[9, begun[0]:] >= 1)
 
 
 @pytest.fixture(scope="module")

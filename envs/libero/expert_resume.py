@@ -15,7 +15,9 @@ rebuilds it from the `PhysState`:
   grip not (yet) commanded, or the open fingers at the grasp point -> CLOSE; within
   `CONVERGE_XY_M` of the grasp point horizontally and between it and the approach height ->
   DESCEND (which centres and turns the hand at its height before coming down); otherwise
-  APPROACH (also for a knocked-off or dropped object: grasp it again). Drawers and the knob:
+  APPROACH (also for a knocked-off or dropped object: grasp it again); held at the place point, or
+  the fingers opening round it there -> RELEASE; let go on the target -> BACKOUT out of an opening,
+  then RETREAT (up, until the hand is clear and the row done). Drawers and the knob:
   the handle / bar pinched -> pull / turn; otherwise approach.
 
 The rebuild at a reset state is `expert_init()` (row 0, APPROACH), so an expert started with it
@@ -67,6 +69,13 @@ def _on_segment(p, a, b) -> jax.Array:
     return jnp.linalg.norm((a + t * jnp.concatenate([ab, jnp.zeros(1)]) - p)[:2])
 
 
+def _to_segment(p, a, b) -> jax.Array:
+    """Distance [] of point p from the segment a-b (3-D)."""
+    ab = b - a
+    t = jnp.clip(jnp.dot(p - a, ab) / jnp.maximum(jnp.dot(ab, ab), 1e-9), 0.0, 1.0)
+    return jnp.linalg.norm(a + t * ab - p)
+
+
 def _pick_place_state(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
     """(row done [] bool, phase [] int32) of a pick_place row."""
     tcp, tcp_rot = phys.site_xpos[cfg.tcp_site], phys.site_xmat[cfg.tcp_site]
@@ -97,10 +106,18 @@ def _pick_place_state(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
                   & (tcp[2] <= obj[2] + row.approach_dz + cfg.pos_tol_m))
     free_phase = jnp.where(at_grasp, ex.CLOSE, jnp.where(converging, ex.DESCEND, ex.APPROACH))
     phase = jnp.where(firm, held_phase, jnp.where(pinched, ex.CLOSE, free_phase))
-    rests = ((jnp.linalg.norm((obj - place)[:2]) < PLACED_XY_M) & (obj[2] < place[2] + 0.005)
+    # At the place point (the end of LOWER, or of SLIDE into an opening) the held object is let go:
+    # RELEASE, while the fingers still grip it and while they open round it.
+    at_place = jnp.linalg.norm(obj - place) < cfg.pos_tol_m
+    opening, _ = _fingers(cfg, phys)
+    letting_go = at_place & near & (command > grip_opening + 0.002) & (opening < command - 0.002)
+    phase = jnp.where((firm & at_place) | letting_go, ex.RELEASE, phase)
+    rests = ((jnp.linalg.norm((obj - place)[:2]) < PLACED_XY_M) & (obj[2] < place[2] + cfg.pos_tol_m + 0.005)
              & (obj[2] > place[2] - PLACED_BELOW_M))
-    placed = rests & ~pinched
-    phase = jnp.where(placed, ex.BACKOUT, phase)   # out of an opening first, then up (RETREAT)
+    placed = rests & ~pinched & ~letting_go
+    # let go: back out of an opening (until the hand stands |entry| further from the object), then up
+    backed_out = jnp.linalg.norm(tcp_minus_obj[:2]) > row.grasp_radius + 0.5 * jnp.linalg.norm(row.entry[:2])
+    phase = jnp.where(placed, jnp.where(has_entry & ~backed_out, ex.BACKOUT, ex.RETREAT), phase)
     return placed & (jnp.linalg.norm(tcp - obj) > reach + HAND_CLEAR_M), phase
 
 
@@ -112,7 +129,22 @@ def _drawer_state(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
     holds = jnp.where(opening, q < row.joint_goal, q > row.joint_goal)   # the expert's own end of D_MOVE
     _, command = _fingers(cfg, phys)
     pinched = opening & (gap < 0.04) & (command < 0.005) & _stopped_fingers(cfg, phys, 0.02)
-    phase = jnp.where(pinched, ex.D_MOVE, ex.D_APPROACH)
+    handle, standoff, insert, rot_des = ex.drawer_frame(cfg, row, phys)
+    tcp = phys.site_xpos[cfg.tcp_site]
+    _, rot_err = ex._rot_action(cfg, rot_des, phys.site_xmat[cfg.tcp_site])
+    at = handle + jnp.where(row.from_above, 0.0, insert) * row.axis   # where D_INSERT ends
+    turned = rot_err < ex.DESCEND_ROT_TOL
+    # turned, on the line from the standoff point to the handle: going in; at its end: closing
+    # the fingers round the bar (opening), or pushing it (closing the drawer)
+    going_in = turned & (_to_segment(tcp, at + standoff, at) < 0.012)
+    at_handle = turned & (jnp.linalg.norm(at - tcp) < cfg.pos_tol_m)
+    phase = jnp.where(at_handle, jnp.where(opening, ex.D_CLOSE, ex.D_MOVE),
+                      jnp.where(going_in, ex.D_INSERT, ex.D_APPROACH))
+    phase = jnp.where(pinched, ex.D_MOVE, phase)
+    # let go and away from the handle, a drawer that slid back by less than the expert's overshoot
+    # still counts as moved (the hand backing away may drag it a little)
+    kept = jnp.where(opening, q < row.joint_goal + ex.DRAWER_OVERSHOOT_M, q > row.joint_goal - ex.DRAWER_OVERSHOOT_M)
+    holds = holds | (kept & ~pinched & (gap > 0.02))
     phase = jnp.where(holds, jnp.where(pinched, ex.D_RELEASE, ex.D_RETREAT), phase)
     return holds & (gap > HAND_CLEAR_M), phase
 
@@ -126,7 +158,13 @@ def _knob_state(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
     holds = q >= row.joint_goal   # the expert's own end of K_TURN
     _, command = _fingers(cfg, phys)
     pinched = (gap < 0.01) & (command < 0.005) & _stopped_fingers(cfg, phys, 0.02)
-    phase = jnp.where(pinched, ex.K_TURN, ex.K_APPROACH)
+    _, rot_des = ex.knob_frame(cfg, row, phys)
+    _, rot_err = ex._rot_action(cfg, rot_des, phys.site_xmat[cfg.tcp_site])
+    turned = rot_err < ex.DESCEND_ROT_TOL
+    # turned, on the way down from the point above the bar: descending; at the bar: closing
+    coming_down = turned & (_to_segment(phys.site_xpos[cfg.tcp_site], grasp + jnp.array([0.0, 0.0, 0.08]), grasp) < 0.01)
+    phase = jnp.where(turned & (gap < cfg.pos_tol_m), ex.K_CLOSE, jnp.where(coming_down, ex.K_DESCEND, ex.K_APPROACH))
+    phase = jnp.where(pinched, ex.K_TURN, phase)
     phase = jnp.where(holds, jnp.where(pinched, ex.K_RELEASE, ex.K_RETREAT), phase)
     return holds & (gap > HAND_CLEAR_M), phase
 

@@ -222,6 +222,24 @@ DRAWER_SPEED_M = 0.015     # per step while pulling or pushing (the slide's damp
 DRAWER_PREOPEN_ACTION = 0.35   # gripper action for a 1.3 cm finger opening
 
 
+def drawer_frame(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
+    """(handle [3], standoff [3] (the approach point is handle + standoff), insert [] (the TCP goes
+    to handle + insert * axis, from the side), hand orientation [3, 3] while reaching the handle)
+    of a drawer row."""
+    opening = row.kind == OPEN_DRAWER
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    handle = phys.geom_xpos[row.handle_geom]
+    into = row.axis                                  # world direction of +q: into the cabinet
+    up = jnp.array([0.0, 0.0, 1.0])
+    level = jnp.stack([jnp.cross(-up, into), -up, into], 1)
+    above = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], into))
+    rot_des = jnp.where(row.from_above, above, level)
+    # opening: the pads straddle the bar; closing: closed fingers push on the bar's front
+    insert = jnp.where(opening, 0.002, -0.012)
+    standoff = jnp.where(row.from_above, 0.08 * up, -DRAWER_STANDOFF_M * into)
+    return handle, standoff, insert, rot_des
+
+
 def _drawer(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
     """Open (pinch the handle bar, pull) or close (push the handle) a drawer along row.axis.
 
@@ -233,19 +251,13 @@ def _drawer(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
     opening = row.kind == OPEN_DRAWER
     tcp = phys.site_xpos[cfg.tcp_site]
     tcp_rot = phys.site_xmat[cfg.tcp_site]
-    handle = phys.geom_xpos[row.handle_geom]
     into = row.axis                                  # world direction of +q: into the cabinet
     up = jnp.array([0.0, 0.0, 1.0])
     q = phys.qpos[row.joint_adr]
-    level = jnp.stack([jnp.cross(-up, into), -up, into], 1)
-    above = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], into))
-    rot_des = jnp.where(row.from_above, above, level)
+    handle, standoff, insert, rot_des = drawer_frame(cfg, row, phys)
     home = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], jnp.array([0.0, 1.0, 0.0])))
     rot_des = jnp.where(phase == D_RETREAT, home, rot_des)
     rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
-    # opening: the pads straddle the bar; closing: closed fingers push on the bar's front
-    insert = jnp.where(opening, 0.002, -0.012)
-    standoff = jnp.where(row.from_above, 0.08 * up, -DRAWER_STANDOFF_M * into)
     dq = row.joint_goal - q
     move = dq + jnp.sign(dq) * DRAWER_OVERSHOOT_M
     retreat = jnp.where(row.from_above, handle + 0.12 * up - 0.05 * into,
@@ -287,17 +299,24 @@ K_APPROACH, K_DESCEND, K_CLOSE, K_TURN, K_RELEASE, K_RETREAT = range(6)
 KNOB_TURN_GAIN = 0.6       # rotation action per rad of remaining turn (at most 0.3 rad per step)
 
 
-def _turn_knob(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
-    """Pinch the knob's grip bar from above and turn the wrist about the knob's (vertical) axis."""
-    tcp = phys.site_xpos[cfg.tcp_site]
+def knob_frame(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
+    """(grasp point [3]: on the knob's axis at its grip bar's height, hand orientation [3, 3] that
+    pinches the bar from above) of a turn_on row."""
     tcp_rot = phys.site_xmat[cfg.tcp_site]
     bar = phys.geom_xpos[row.handle_geom]
     axis_xy = phys.xpos[row.obj]                     # the hinge passes through the knob body's origin
     bar_y = phys.geom_xmat[row.handle_geom][:, 1]     # across the bar
     rot_des = _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], bar_y * jnp.array([1.0, 1.0, 0.0])))
+    return jnp.array([axis_xy[0], axis_xy[1], bar[2]]), rot_des
+
+
+def _turn_knob(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
+    """Pinch the knob's grip bar from above and turn the wrist about the knob's (vertical) axis."""
+    tcp = phys.site_xpos[cfg.tcp_site]
+    tcp_rot = phys.site_xmat[cfg.tcp_site]
+    grasp, rot_des = knob_frame(cfg, row, phys)
     rot_action, rot_err = _rot_action(cfg, rot_des, tcp_rot)
     q = phys.qpos[row.joint_adr]
-    grasp = jnp.array([axis_xy[0], axis_xy[1], bar[2]])
     targets = jnp.stack([
         grasp + jnp.array([0.0, 0.0, 0.08]),
         grasp, grasp, grasp, tcp,
