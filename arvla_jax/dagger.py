@@ -9,7 +9,7 @@ A round is two compiled programs, each compiled once for all rounds:
   whoever drives, and its action at the state the world is in is the step's label. The rollout
   returns each world's frames (both cameras, proprioception), labels and which steps count
   (those up to the first success, in healthy worlds). By default the expert keeps no memory of
-  its own (`relabel_agent`): its label at a state is what it would do taking over there, the
+  its own (`envs.libero.expert_resume.stateless_expert_agent`): its label at a state is what it would do taking over there, the
   same whoever drove the world to it.
 * a training step (`arvla_jax.train.make_train_step`, the same step behaviour cloning uses),
   run K times per round by `train.train_loop` on the buffer below.
@@ -36,7 +36,7 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax.agents import libero_frame, policy_agent
 from arvla_jax.data import WindowedDataset
 from envs.errors import ArvlaError
-from envs.libero.expert_resume import expert_label
+from envs.libero.expert_resume import stateless_expert_agent
 from envs.libero.experts import expert_agent, task_expert
 from envs.rollout import Agent, rollout, unit_clip
 
@@ -98,14 +98,6 @@ ACTION_BOUNDS = {  # DaggerConfig.action_bounds
 }
 
 
-def relabel_agent(cfg, plan_row) -> Agent:
-    """The expert with no memory of its own: every step's action is `expert_label` at that state,
-    its memory rebuilt from the state alone. Stateless, so its label at a state never depends on
-    who drove the world there."""
-    return Agent(lambda state: (), lambda carry, state, key: (expert_label(cfg, plan_row, state.pipeline_state),
-                                                               carry, {}))
-
-
 IDENTITY_STATS = norm_lib.ActionStats(p01=-jnp.ones(7, jnp.float32), p99=jnp.ones(7, jnp.float32),
                                       passthrough=jnp.asarray(np.eye(7, dtype=bool)[6]))
 """LIBERO's action space as it is ([-1, 1] per dimension): the statistics a policy acts with
@@ -161,7 +153,7 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt"
         state = env.reset_to(init_index, None, task_index=task_id)
         policy = policy_agent(params, policy_cfg, stats, lang_table[task_id], libero_frame)
         row = jax.tree.map(lambda x: x[task_id], plans)
-        expert = relabel_agent(expert_cfg, row) if labels == "rebuilt" else expert_agent(expert_cfg, row)
+        expert = stateless_expert_agent(expert_cfg, row) if labels == "rebuilt" else expert_agent(expert_cfg, row)
         traj = rollout(env, mixture_agent(policy, expert, beta, noise, per_episode=mixing == "episode"), state,
                        horizon, key=key,
                        stop_on_success=True, sanitize=unit_clip, record=_record, on_step=on_step)

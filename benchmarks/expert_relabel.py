@@ -5,7 +5,9 @@ rebuilt from the state (`envs.libero.expert_resume`, `envs.so101.expert_resume`)
 checks that the rebuilt expert still finishes the task. Every world is ONE `envs.rollout.rollout`
 whose agent is a disturbing policy for `k` steps (k uniform in --prefix-steps, per world) and then
 the expert with its memory rebuilt at the switch state (`switched_agent`), so velocities, contacts
-and grasps carry over exactly. Disturbances, each on the same stored initial states:
+and grasps carry over exactly (with `--expert stateless`, LIBERO only: the expert whose memory is
+rebuilt at EVERY step, DAgger's labeller, takes over). Disturbances, each on the same stored
+initial states:
 
   reset         k = 0: the expert from reset (its memory rebuilt there is `expert_init()`)
   random        smoothed random actions: LIBERO a_t = clip(0.8 a_(t-1) + 0.45 s N(0, 1)), s = 1 for
@@ -117,9 +119,18 @@ def _world_result(traj) -> dict:
     return {**traj.steps, "healthy": traj.healthy}
 
 
-def libero_scene_program(env: LiberoEnv, n_steps: int, on_step=None):
-    """`run(task_ids [B], init_indices [B], modes [B], prefixes [B], keys [B, 2]) -> dict` (jitted)."""
+EXPERTS = {  # --expert: who takes over at the switch
+    "resumed": "the expert with its memory rebuilt once, at the switch state, then carried (resumed_expert_agent)",
+    "stateless": "the expert with its memory rebuilt at every step (stateless_expert_agent): DAgger's labeller "
+                 "driving (LIBERO only)",
+}
+
+
+def libero_scene_program(env: LiberoEnv, n_steps: int, on_step=None, expert: str = "resumed"):
+    """`run(task_ids [B], init_indices [B], modes [B], prefixes [B], keys [B, 2]) -> dict` (jitted);
+    `expert` (EXPERTS) takes over at each world's switch."""
     cfg, plans = task_expert(env)
+    take_over = libero_resume.stateless_expert_agent if expert == "stateless" else libero_resume.resumed_expert_agent
     noise = jnp.array([0.3] * 6 + [0.5], jnp.float32)
 
     def world(task_id, init_index, mode, prefix, key):
@@ -127,7 +138,7 @@ def libero_scene_program(env: LiberoEnv, n_steps: int, on_step=None):
         row = jax.tree.map(lambda x: x[task_id], plans)
         noisy = with_motion_noise(libero_expert_agent(cfg, row), 1.0, noise)
         disturb = mixed_agent(mode, (libero_random_agent(), libero_random_agent(), noisy))
-        agent = libero_resume.switched_agent(disturb, libero_resume.resumed_expert_agent(cfg, row), prefix)
+        agent = libero_resume.switched_agent(disturb, take_over(cfg, row), prefix)
         record = _recorder(row.obj, env.arm.arm_qpos_adr, env.arm.q_min, env.arm.q_max)
         traj = rollout(env, agent, state, n_steps, key=key, sanitize=unit_clip, record=record, on_step=on_step)
         return _world_result(traj)
@@ -198,8 +209,9 @@ def _run_program(run, args: tuple, desc: str) -> tuple[dict, float, float]:
     return out, t1 - t0, t2 - t1
 
 
-def measure_libero(suite: str, n_episodes: int, prefix: tuple[int, int], backend: str, seed: int, bar) -> tuple:
-    """(world rows, seconds) for every task of `suite`, one program per scene."""
+def measure_libero(suite: str, n_episodes: int, prefix: tuple[int, int], backend: str, seed: int, bar,
+                   expert: str = "resumed") -> tuple:
+    """(world rows, seconds) for every task of `suite`, one program per scene, `expert` taking over."""
     rows, wall = [], 0.0
     for scene in sorted({t.scene for t in suite_tasks(suite)}):
         tasks = suite_tasks(suite, scene)
@@ -207,7 +219,7 @@ def measure_libero(suite: str, n_episodes: int, prefix: tuple[int, int], backend
         max_steps = tasks[0].max_steps
         n_steps = prefix[1] + max_steps
         w = _worlds(len(tasks), n_episodes, prefix, seed)
-        run = libero_scene_program(env, n_steps, StepBar.terminal(scene, n_steps))
+        run = libero_scene_program(env, n_steps, StepBar.terminal(scene, n_steps), expert)
         out, c, r = _run_program(run, (w["task"], w["init"], w["mode"], w["prefix"], w["keys"]), scene)
         rows += _score(out, w, max_steps, [t.name for t in tasks])
         wall += c + r
@@ -307,10 +319,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--episodes", type=_positive_int, default=10, help="stored initial states per task and disturbance")
     p.add_argument("--prefix-steps", type=_prefix_range, default=(10, 60),
                    help="disturbed steps before the switch: N, or LO,HI drawn uniformly per world")
+    p.add_argument("--expert", choices=tuple(EXPERTS), default="resumed",
+                   help="who takes over at the switch: " + "; ".join(f"{k}: {v}" for k, v in EXPERTS.items()))
     p.add_argument("--backend", choices=("c", "mjx"), default="c")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="JSON file to write")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.expert == "stateless" and "so101" in args.suites:
+        p.error("--expert stateless is LIBERO's DAgger labeller; leave so101 out of --suites "
+                f"(given: {','.join(args.suites)})")
+    return args
 
 
 def _print_suite(s: dict) -> None:
@@ -325,7 +343,7 @@ def main(argv=None) -> dict:
     n_tasks = sum(len(suite_tasks(s)) for s in args.suites if s in SUITES) + ("so101" in args.suites) * len(PLANS)
     result = dict(benchmark="expert_relabel", machine=platform.node(),
                   processor=platform.processor() or platform.machine(), cpu_count=os.cpu_count(),
-                  device=str(jax.devices()[0]), backend=args.backend, episodes=args.episodes,
+                  device=str(jax.devices()[0]), backend=args.backend, expert=args.expert, episodes=args.episodes,
                   prefix_steps=list(args.prefix_steps), seed=args.seed, target_ratio=TARGET_RATIO, wall_s=0.0,
                   suites=[], tasks=[])
     with tqdm(total=n_tasks, desc="tasks", unit="task", file=sys.stderr) as bar:
@@ -333,7 +351,8 @@ def main(argv=None) -> dict:
             if suite == "so101":
                 rows, secs = measure_so101(args.episodes, args.prefix_steps, args.backend, args.seed, bar)
             else:
-                rows, secs = measure_libero(suite, args.episodes, args.prefix_steps, args.backend, args.seed, bar)
+                rows, secs = measure_libero(suite, args.episodes, args.prefix_steps, args.backend, args.seed, bar,
+                                            args.expert)
             result["suites"].append({**summarize(suite, rows), "wall_s": round(secs, 1)})
             result["tasks"] += [{"suite": suite, **t} for t in per_task(rows)]
             result["wall_s"] = round(result["wall_s"] + secs, 1)

@@ -24,7 +24,7 @@ from arvla_jax.presets import get_preset
 from arvla_jax.runs import DemoSet, load_run
 from envs.errors import ArvlaError
 from envs.libero.env import EnvConfig, LiberoEnv
-from envs.libero.expert_resume import expert_label
+from envs.libero.expert_resume import expert_label, stateless_expert_agent
 from envs.libero.experts import expert_agent, task_expert
 from envs.rollout import Agent, constant_agent, rollout, unit_clip
 
@@ -166,7 +166,7 @@ def test_labels_are_the_experts_action_at_the_state_the_policy_reached(env, labe
     the memory carried to it along the states visited ("carried")."""
     cfg, plans = task_expert(env)
     row = jax.tree.map(lambda x: x[0], plans)
-    expert = dagger_lib.relabel_agent(cfg, row) if labels == "rebuilt" else expert_agent(cfg, row)
+    expert = stateless_expert_agent(cfg, row) if labels == "rebuilt" else expert_agent(cfg, row)
     wander = Agent(lambda s: (), lambda c, s, k: (jax.random.uniform(k, (7,), minval=-1, maxval=1), c, {}))
 
     def rec(state, action, aux, nxt):

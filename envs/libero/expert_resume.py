@@ -22,7 +22,8 @@ rebuilds it from the `PhysState`:
 
 The rebuild at a reset state is `expert_init()` (row 0, APPROACH), so an expert started with it
 from reset runs exactly as the expert always did. `resumed_expert_agent` is the expert as an
-`envs.rollout.Agent` whose `init` rebuilds; `expert_label` is the action at one state;
+`envs.rollout.Agent` whose `init` rebuilds; `expert_label` is the action at one state and
+`stateless_expert_agent` the expert acting with it at every step;
 `switched_agent` runs one agent for a number of steps and then another, started (its `init`)
 at the switch state -- a disturbed prefix, then the resumed expert.
 """
@@ -41,7 +42,8 @@ from envs.libero.experts import ExpertState, expert_step
 from envs.physics import PhysState
 from envs.rollout import Agent
 
-__all__ = ["expert_label", "expert_state_from", "resumed_expert_agent", "row_state", "switched_agent"]
+__all__ = ["expert_label", "expert_state_from", "resumed_expert_agent", "row_state", "stateless_expert_agent",
+           "switched_agent"]
 
 PLACED_XY_M = 0.03        # object origin within this of its target point (horizontally) ...
 PLACED_BELOW_M = 0.06     # ... and at most this far below its release point (it drops when let go)
@@ -224,6 +226,19 @@ def resumed_expert_agent(cfg: ExpertConfig, plan_row: ExpertPlan) -> Agent:
     memory from the state: it may start at any state. Carry: the `ExpertState`."""
     return Agent(lambda state: expert_state_from(cfg, plan_row, state.pipeline_state),
                  lambda est, state, key: (*expert_step(cfg, plan_row, state.pipeline_state, est), {}))
+
+
+def stateless_expert_agent(cfg: ExpertConfig, plan_row: ExpertPlan) -> Agent:
+    """The expert with no memory of its own: every step's action is `expert_label` at that state,
+    its memory rebuilt from the state alone (DAgger's rebuilt labels), so its action at a state
+    never depends on who drove the world there. Its carry is only a record: the memory rebuilt at
+    the last state it acted at (at the first state, by `init`); no action reads it."""
+
+    def act(carry, state, key):
+        est = expert_state_from(cfg, plan_row, state.pipeline_state)
+        return expert_step(cfg, plan_row, state.pipeline_state, est)[0], est, {}
+
+    return Agent(lambda state: expert_state_from(cfg, plan_row, state.pipeline_state), act)
 
 
 def switched_agent(first: Agent, then: Agent, switch_step: jax.Array | int) -> Agent:
