@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from envs.libero import expert_resume
 from envs.libero import experts as libero_ex
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.expert_resume import expert_label, expert_state_from, resumed_expert_agent, switched_agent
@@ -50,7 +51,8 @@ def _or_stateless(agent: Agent, cfg, row, stateless) -> Agent:
 def _record(rebuild, geometry=None):
     def record(state, action, aux, next_state):
         out = {"driven": aux["then_carry"], "rebuilt": rebuild(state), "action": action,
-               "success": next_state.info["success"], "qpos": state.pipeline_state.qpos}
+               "success": next_state.info["success"], "qpos": state.pipeline_state.qpos,
+               "qvel": state.pipeline_state.qvel}
         if geometry is not None:
             out["geometry"] = geometry(state.pipeline_state)
         return out
@@ -114,9 +116,15 @@ def test_libero_rebuild_at_reset_is_expert_init(libero):
 
 def test_libero_rebuild_continues_the_carry_and_the_pull(libero):
     """Wherever the expert carries the bowl (CARRY, but for its last CARRY step, whose done test
-    fires) the rebuild is (row 0, CARRY); wherever it pulls the drawer, (row 0, D_MOVE)."""
-    _, _, _, out = libero
+    fires) and its fingers have stopped closing, the rebuild is (row 0, CARRY); at carry steps
+    where they still close, CLOSE (the grip is not yet firm: the rebuild waits for it); wherever
+    it pulls the drawer, (row 0, D_MOVE)."""
+    _, cfg, _, out = libero
     carry = _steady(out["driven"].phase[0], libero_ex.CARRY)
+    closing = out["qvel"][0, carry][:, list(cfg.finger_dof_adr)].mean(axis=1) <= -expert_resume.SETTLED_MPS
+    assert closing.sum() <= 3, closing          # only the first carry steps, just after the lift
+    np.testing.assert_array_equal(out["rebuilt"].phase[0, carry[closing]], libero_ex.CLOSE)
+    carry = carry[~closing]
     pull = _steady(out["driven"].phase[1], libero_ex.D_MOVE)
     assert carry.size >= 5 and pull.size >= 3
     _same_memory(out, 0, carry)

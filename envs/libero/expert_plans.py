@@ -46,6 +46,7 @@ class ExpertConfig:
     wrist_qpos_adr: int  # joint 7 (its axis is the hand's, vertical when the hand points down)
     finger_qpos_adr: tuple[int, int]  # the two finger joints (each its finger's opening, m)
     gripper_actuator: int  # its ctrl is the commanded opening per finger (m)
+    finger_dof_adr: tuple[int, int] | None = None  # the finger joints' velocities (None: not known)
     approach_height_m: float = 0.10  # above the grasp point before descending
     close_steps: int = 6  # steps with the gripper closing before lifting
     release_steps: int = 5
@@ -329,7 +330,8 @@ def expert_config(info) -> ExpertConfig:
                                                                float(info.robot_base_pos[1])),
                         table_top_z=float(info.table_top_z), wrist_qpos_adr=int(info.arm_qpos_adr[6]),
                         finger_qpos_adr=tuple(int(a) for a in info.finger_qpos_adr),
-                        gripper_actuator=int(info.gripper_actuator))
+                        gripper_actuator=int(info.gripper_actuator),
+                        finger_dof_adr=tuple(int(a) for a in info.finger_dof_adr))
 
 
 def task_expert(env) -> tuple[ExpertConfig, ExpertPlan]:

@@ -45,11 +45,12 @@ from envs.rollout import Agent
 __all__ = ["expert_label", "expert_state_from", "resumed_expert_agent", "row_state", "stateless_expert_agent",
            "switched_agent"]
 
-PLACED_XY_M = 0.03        # object origin within this of its target point (horizontally) ...
-PLACED_BELOW_M = 0.06     # ... and at most this far below its release point (it drops when let go)
+PLACED_XY_M = 0.05        # object origin within this of its target point (horizontally) ...
+PLACED_BELOW_M = 0.10     # ... and at most this far below its release point (it drops when let go)
 HAND_CLEAR_M = 0.06       # the hand this far from a finished row's object / handle: the row is left
 PINCH_SLACK_M = 0.004     # finger opening up to this over the object's half-width: it is pinched
 CONVERGE_XY_M = 0.03      # the TCP this near the grasp point horizontally, below the approach height: descend from there
+SETTLED_MPS = 0.02        # fingers closing slower than this have stopped: the grip is as firm as it gets
 
 
 def _fingers(cfg: ExpertConfig, phys: PhysState):
@@ -62,6 +63,14 @@ def _stopped_fingers(cfg: ExpertConfig, phys: PhysState, half_width) -> jax.Arra
     between them; fingers still closing through free space stand wider)."""
     opening, command = _fingers(cfg, phys)
     return (opening > command + 0.001) & (opening < half_width + PINCH_SLACK_M)
+
+
+def _settled(cfg: ExpertConfig, phys: PhysState) -> jax.Array:
+    """bool []: the fingers no longer close (always, where the config does not know their
+    velocities; an opening is a finger's joint position, so closing is a negative velocity)."""
+    if cfg.finger_dof_adr is None:
+        return jnp.bool_(True)
+    return jnp.mean(phys.qvel[jnp.asarray(cfg.finger_dof_adr)]) > -SETTLED_MPS
 
 
 def _on_segment(p, a, b) -> jax.Array:
@@ -90,7 +99,9 @@ def _pick_place_state(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState):
     pinched = near & _stopped_fingers(cfg, phys, row.pinch_half)
     _, command = _fingers(cfg, phys)
     grip_opening = 0.02 * (1.0 - row.grip)                    # the row's grip action as a finger opening
-    firm = pinched & (command <= grip_opening + 0.002)
+    # the grip commanded and the fingers come to rest on the object (lifting while they still
+    # close, the grip not yet built, lets a flat box slip out)
+    firm = pinched & (command <= grip_opening + 0.002) & _settled(cfg, phys)
     tcp_minus_obj = tcp - obj
     lifted = jnp.abs(row.carry_z + tcp_minus_obj[2] - tcp[2]) < 0.015
     carry_xy = place[:2] + row.entry[:2] + tcp_minus_obj[:2]

@@ -139,6 +139,7 @@ class SceneInfo:
     arm_qpos_adr: tuple[int, ...]     # 7 qpos addresses of joint1..7
     arm_dof_adr: tuple[int, ...]      # 7 dof addresses
     finger_qpos_adr: tuple[int, int]
+    finger_dof_adr: tuple[int, int]
     arm_actuators: tuple[int, ...]    # 7 actuator ids
     gripper_actuator: int
     tcp_site: int
@@ -360,6 +361,7 @@ def _scene_info(model: mujoco.MjModel, names: Sequence[str], arena: Arena) -> Sc
         arm_qpos_adr=tuple(int(j.qposadr[0]) for j in arm_joints),
         arm_dof_adr=tuple(int(j.dofadr[0]) for j in arm_joints),
         finger_qpos_adr=(int(fingers[0].qposadr[0]), int(fingers[1].qposadr[0])),
+        finger_dof_adr=(int(fingers[0].dofadr[0]), int(fingers[1].dofadr[0])),
         arm_actuators=tuple(model.actuator(f"actuator{i}").id for i in range(1, 8)),
         gripper_actuator=model.actuator("gripper").id,
         tcp_site=model.site("tcp").id,
