@@ -15,7 +15,7 @@ from arvla_jax.data import read_demos, write_demos
 from envs.env import INFO_KEYS, LOW_DIM_KEYS, ActionSpec, RobotEnv, camera_key
 from envs.errors import ArvlaError
 from envs.libero import predicates
-from envs.libero.experts import expert_for_task
+from envs.libero.pick_place_expert import expert_for_task
 from envs.libero.env import EnvConfig, LiberoEnv, make_env
 from envs.libero.tasks import TASKS, get_task
 from envs.so101 import robot as so101

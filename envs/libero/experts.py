@@ -27,13 +27,12 @@ Primitives (`KINDS`), each a small closed-loop phase machine:
 Wherever the fingers' closing axis may point either way (the fingers are symmetric), the sign
 that keeps joint 7 nearest mid-range is taken (`_closing_axis`): after a drawer or the knob the
 wrist may sit far from home, and the nearer-looking sign can run it into its limit. A finished
-plan holds still with the gripper open. `expert_for_task` keeps the single pick-and-place form
-(one task's config, index and step function) on top of the plan expert.
+plan holds still with the gripper open. `envs.libero.pick_place_expert.expert_for_task` keeps the
+single pick-and-place form (one task's config, index and step function) on top of the plan expert.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -42,15 +41,13 @@ import jax.numpy as jnp
 
 from envs.geometry import mat_to_axis_angle, quat_to_mat as _quat_rot, yaw_of_quat
 from envs.libero.expert_plans import (CLOSE_DOOR, CLOSE_DRAWER, KINDS, MAX_STEPS, NONE, OPEN_DRAWER, PICK_PLACE,
-                                      PUSH, TURN_ON, ExpertConfig, ExpertPlan, expert_config, grasp_geometry,
+                                      PUSH, TURN_ON, ExpertConfig, ExpertPlan, expert_config,
                                       place_turn_rad, plan_for_task, task_expert)
-from envs.libero.objects import object_type
 from envs.physics import PhysState
 from envs.rollout import Agent
 
-__all__ = ["ExpertConfig", "ExpertPlan", "ExpertState", "KINDS", "MAX_STEPS", "PickPlaceConfig", "PickPlaceIndex",
-           "expert_agent", "expert_config", "expert_for_task", "expert_init", "expert_step", "pick_place_action",
-           "plan_for_task", "task_expert"]
+__all__ = ["ExpertConfig", "ExpertPlan", "ExpertState", "KINDS", "MAX_STEPS", "expert_agent", "expert_config",
+           "expert_init", "expert_step", "plan_for_task", "task_expert"]
 
 MAX_GRASP_DIRS = 8
 # Horizontal distance from the robot base within which the Panda reaches down to the table with
@@ -475,45 +472,3 @@ def expert_agent(cfg: ExpertConfig, plan_row: ExpertPlan) -> Agent:
     of `task_expert`'s stacked plans); its carry is the `ExpertState`. It never looks at the key."""
     return Agent(lambda state: expert_init(),
                  lambda est, state, key: (*expert_step(cfg, plan_row, state.pipeline_state, est), {}))
-
-
-# ------------------------------------------------------------------------------------------------
-# the single pick-and-place expert of one task (the form the first tasks used)
-
-@dataclasses.dataclass(frozen=True)
-class PickPlaceConfig:
-    grasp_radius_m: float  # object origin -> middle of the grasped wall, horizontally
-    grasp_height_m: float  # TCP height above the object origin when grasping
-    n_walls: int = 8  # walls around the object, the first at the object's yaw
-    expert: ExpertConfig | None = None
-    plan: ExpertPlan | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class PickPlaceIndex:
-    pick_body: int
-    place_body: int
-    tcp_site: int
-    finger_qpos_adr: tuple[int, int]
-    robot_base_xy: tuple[float, float]
-    table_top_z: float
-
-
-def pick_place_action(cfg: PickPlaceConfig, idx: PickPlaceIndex, phys: PhysState, est: ExpertState):
-    """One step of the task's plan expert: (LIBERO action [7], next ExpertState)."""
-    del idx
-    return expert_step(cfg.expert, cfg.plan, phys, est)
-
-
-def expert_for_task(env):
-    """(config, index, step_fn, init_fn) of the scripted expert of `env.task` (its first task)."""
-    task, info = env.task, env.scene
-    cfg, plans = task_expert(env)
-    plan = jax.tree.map(lambda x: x[0], plans)
-    pick, place = task.pick, task.place
-    radius, height, n_walls, _, _ = grasp_geometry(object_type(pick))
-    idx = PickPlaceIndex(pick_body=env.body[pick], place_body=env.body.get(place, -1), tcp_site=info.tcp_site,
-                         finger_qpos_adr=tuple(info.finger_qpos_adr), robot_base_xy=cfg.robot_base_xy,
-                         table_top_z=float(info.table_top_z))
-    return (PickPlaceConfig(grasp_radius_m=radius, grasp_height_m=height, n_walls=n_walls, expert=cfg, plan=plan),
-            idx, pick_place_action, expert_init)
