@@ -64,7 +64,8 @@ def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
     run = os.path.join(args.runs, f"{recipe}_{chunk}", f"seed{seed}")
     os.makedirs(run, exist_ok=True)
     log = os.path.join(run, "recipe.log")
-    common = ["--preset", args.preset, "--run-dir", run, "--backend", args.backend]
+    common = ["--preset", args.preset, "--run-dir", run, "--backend", args.backend,
+              *(["--encoder", args.encoder] if args.encoder else [])]
     t0 = time.perf_counter()
     rounds = ["--rounds", str(args.rounds), "--worlds", str(args.worlds), "--round-steps", str(args.round_steps),
               "--seed", str(seed), *CHUNKS[chunk]]
@@ -124,6 +125,7 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--preset", default="tiny")
     p.add_argument("--backend", default="c")
+    p.add_argument("--encoder", default=None, help="instruction encoder passed to every command (default: arvla's)")
     p.add_argument("--n-demos", type=_positive, default=50)
     p.add_argument("--train-steps", type=_positive, default=2500)
     p.add_argument("--rounds", type=_positive, default=4)
