@@ -20,7 +20,18 @@ r mod buffer_rounds, so the oldest round is evicted first (FIFO by round). Every
 window is built when it is appended (frames of one world's episode are contiguous in a block,
 and a window never reaches before its episode's first frame, as in `data.make_windowed_dataset`);
 `valid` marks the frames a batch may draw: counted steps of rounds appended so far, and
-`episode_last` each frame's episode's last counted frame, where an action chunk stops.
+`episode_last` each frame's episode's last counted frame, where an action chunk stops (with the
+expert's gate, `DaggerConfig.takeover`, the last frame of the expert's takeover it belongs to).
+
+The gate is the other way to collect (HG-DAgger, Kelly et al. 2019; LazyDAgger, Hoque et al.
+2021): the policy drives, and where its action strays from the expert's by more than `takeover`,
+the expert takes over for `takeover_steps` steps; only the steps it drove are labelled frames.
+Plain DAgger labels every state the policy visits, also those where the policy does fine in its
+own way, and the expert's action there can differ a lot from the demonstrations' (on
+libero_spatial/0 the BC policy's own successful episodes differ from the labels by 0.43 in z on
+average, in LIBERO's action units): trained on, such labels took a 100 % policy to 0 % in one
+round. A takeover's frames are the expert's own trajectory from the state the policy reached, so
+their action chunks are the expert's own plan, not labels of states the policy went on to.
 """
 
 from __future__ import annotations
@@ -55,12 +66,14 @@ class DaggerConfig:
     mixing: str = "step"  # who drives, drawn with probability beta: per "step" or per "episode"
     init_steps: int = 0  # behaviour-cloning steps on the given demonstrations before round 0 (0: none)
     action_bounds: str = "symmetric"  # the normalised actions' bounds: ACTION_BOUNDS
+    takeover: float = 0.0  # the expert's gate (module docstring): takes over above this discrepancy; 0: off
+    takeover_steps: int = 10  # steps the expert drives once it takes over
 
     def beta(self, round_index: int) -> float:
         return float(self.beta0 * self.beta_decay ** round_index)
 
     def check(self) -> None:
-        for name in ("rounds", "worlds", "train_steps", "buffer_rounds"):
+        for name in ("rounds", "worlds", "train_steps", "buffer_rounds", "takeover_steps"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ArvlaError(f"DaggerConfig.{name}={value!r}: must be an integer >= 1")
@@ -68,6 +81,8 @@ class DaggerConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or not 0.0 <= value <= 1.0:
                 raise ArvlaError(f"DaggerConfig.{name}={value!r}: must be in [0, 1]")
+        if not np.isfinite(self.takeover) or self.takeover < 0:
+            raise ArvlaError(f"DaggerConfig.takeover={self.takeover!r}: must be a finite number >= 0 (0: no gate)")
         if not np.isfinite(self.motion_noise) or self.motion_noise < 0:
             raise ArvlaError(f"DaggerConfig.motion_noise={self.motion_noise!r}: must be a finite number >= 0")
         if self.mixing not in MIXING:
@@ -105,14 +120,20 @@ before any have been fitted (round 0, which the expert drives when beta0 = 1).""
 
 
 def mixture_agent(policy: Agent, expert: Agent, beta: jax.Array, motion_noise: jax.Array, *,
-                  per_episode: bool = False) -> Agent:
+                  per_episode: bool = False, takeover: float = 0.0, takeover_steps: int = 1) -> Agent:
     """Executes the expert's action with probability `beta` per step (or, with `per_episode`, for
     the whole episode, the coin drawn at its first step), the policy's otherwise, plus
     `motion_noise * N(0, 1)` (drawn from the step key); `aux["label"]` is the expert's action
-    (unit-clipped) at the state the world is in. Both agents' carries advance every step."""
+    (unit-clipped) at the state the world is in. Both agents' carries advance every step.
+
+    With `takeover` > 0 the expert also takes over by itself (a gate, as in HG-DAgger and
+    LazyDAgger): where the policy's action differs from the label by more than `takeover` in some
+    dimension (`discrepancy`), the expert drives that step and the next `takeover_steps` - 1,
+    then hands back. `aux["expert_drove"]` says who drove."""
 
     def init(state):
-        return policy.init(state), expert.init(state), jnp.float32(-1.0)  # the episode's coin, drawn at step 0
+        # the episode's coin (drawn at step 0), the steps left of the expert's takeover
+        return policy.init(state), expert.init(state), jnp.float32(-1.0), jnp.int32(0)
 
     def act(carry, state, key):
         coin_key, noise_key, policy_key = jax.random.split(key, 3)
@@ -122,11 +143,23 @@ def mixture_agent(policy: Agent, expert: Agent, beta: jax.Array, motion_noise: j
         coin = jax.random.uniform(coin_key)
         episode_coin = jnp.where(carry[2] < 0, coin, carry[2])
         use_expert = (episode_coin if per_episode else coin) < beta
+        left = carry[3]
+        if takeover > 0:
+            start = (left == 0) & (discrepancy(a_policy, label) > takeover)
+            use_expert = use_expert | start | (left > 0)
+            left = jnp.where(start, jnp.int32(takeover_steps - 1), jnp.maximum(left - 1, 0))
         action = jnp.where(use_expert, label, a_policy)
         action = action + motion_noise * jax.random.normal(noise_key, action.shape)
-        return action, (policy_carry, expert_carry, episode_coin), {"label": label, "expert_drove": use_expert}
+        return action, (policy_carry, expert_carry, episode_coin, left), {"label": label, "expert_drove": use_expert}
 
     return Agent(init, act)
+
+
+def discrepancy(a_policy: jax.Array, label: jax.Array) -> jax.Array:
+    """The gate's measure: the largest absolute difference over the action's dimensions between
+    the policy's action (unit-clipped, as it would execute) and the expert's label, in LIBERO's
+    action units. The gripper's is about 2 where they disagree on open or closed."""
+    return jnp.max(jnp.abs(unit_clip(a_policy) - label))
 
 
 def _record(state, action, aux, next_state) -> dict:
@@ -135,16 +168,18 @@ def _record(state, action, aux, next_state) -> dict:
 
 
 def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt", mixing: str = "step",
-                       on_step=None):
+                       takeover: float = 0.0, takeover_steps: int = 1, on_step=None):
     """`rollout(params, stats, lang_table [L, Dl], task_ids [N], init_indices [N], beta [], noise [],
     keys [N, 2]) -> dict` over N worlds of `env` (a LiberoEnv over the tasks of one scene; world n
     runs task `task_ids[n]` from initial state `init_indices[n]`, fed `lang_table[task_ids[n]]`).
 
     Returns images uint8 [N, T, 2, H, W, 3], proprio [N, T, 8], label [N, T, 7] (the expert's
     action at each step's state), valid [N, T] (steps up to and including the first success, in
-    healthy worlds), expert_drove [N, T], success, length, healthy, nan_action [N] (un-jitted:
-    `evaluate.compile_rollout` compiles it once). `labels` picks the expert (`LABELS`), `mixing`
-    whether beta's coin is drawn per step or per episode; `on_step`: envs.rollout's per-step host hook."""
+    healthy worlds; with `takeover` > 0 only the steps the expert drove), expert_drove [N, T], success,
+    length, healthy, nan_action [N] (un-jitted: `evaluate.compile_rollout` compiles it once). `labels`
+    picks the expert (`LABELS`), `mixing` whether beta's coin is drawn per step or per episode,
+    `takeover` and `takeover_steps` the expert's gate (`mixture_agent`); `on_step`: envs.rollout's
+    per-step host hook."""
     if not env.cfg.render:
         raise ArvlaError("DAgger's rollout needs the cameras: build the env with render=True")
     expert_cfg, plans = task_expert(env)
@@ -154,10 +189,11 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt"
         policy = policy_agent(params, policy_cfg, stats, lang_table[task_id], libero_frame)
         row = jax.tree.map(lambda x: x[task_id], plans)
         expert = stateless_expert_agent(expert_cfg, row) if labels == "rebuilt" else expert_agent(expert_cfg, row)
-        traj = rollout(env, mixture_agent(policy, expert, beta, noise, per_episode=mixing == "episode"), state,
-                       horizon, key=key,
+        agent = mixture_agent(policy, expert, beta, noise, per_episode=mixing == "episode", takeover=takeover,
+                              takeover_steps=takeover_steps)
+        traj = rollout(env, agent, state, horizon, key=key,
                        stop_on_success=True, sanitize=unit_clip, record=_record, on_step=on_step)
-        valid = (jnp.arange(horizon) < traj.length) & traj.healthy
+        valid = counted_steps(traj.length, traj.healthy, traj.steps["expert_drove"], gated=takeover > 0)
         return {**traj.steps, "valid": valid, "success": traj.success, "length": traj.length,
                 "healthy": traj.healthy, "nan_action": traj.nan_action}
 
@@ -166,6 +202,14 @@ def make_round_rollout(env, policy_cfg, horizon: int, *, labels: str = "rebuilt"
             params, stats, lang_table, task_ids, init_indices, beta, noise, keys)
 
     return run
+
+
+def counted_steps(length: jax.Array, healthy: jax.Array, expert_drove: jax.Array, *, gated: bool) -> jax.Array:
+    """bool [T]: the steps of one world's round rollout that become frames: those up to and
+    including its first success (`length` steps), if the world stayed healthy; with the expert's
+    gate (`gated`) only those the expert drove."""
+    valid = (jnp.arange(expert_drove.shape[-1]) < length) & healthy
+    return valid & expert_drove if gated else valid
 
 
 def empty_buffer(capacity_rounds: int, round_frames: int, image_shape: tuple[int, ...], n_frames: int,
@@ -228,10 +272,15 @@ def append_round(buffer: WindowedDataset, block: jax.Array, frames: RoundFrames,
     t = f % episode_steps  # step within the episode
     back = jnp.minimum(jnp.arange(k - 1, -1, -1, dtype=jnp.int32)[None, :], t[:, None])  # [F, K], oldest first
     windows = base + f[:, None] - back
-    # an episode's last counted frame (its first frame if none counts): where its chunks stop
+    # where a counted frame's chunk stops: the last frame of its run of counted frames (the
+    # episode's last counted frame where they are a prefix, as without a gate); an uncounted
+    # frame's is its episode's last counted frame (its first frame if none counts)
+    valid = frames.valid
+    run_end = valid & ~(jnp.concatenate([valid[1:], jnp.zeros((1,), bool)]) & (t < episode_steps - 1))
+    ends = jax.lax.cummin(jnp.where(run_end, f, size), axis=0, reverse=True)
     start = f - t
-    counted = frames.valid.reshape(-1, episode_steps).sum(axis=1).astype(jnp.int32)  # [worlds]
-    last = base + start + jnp.maximum(jnp.repeat(counted, episode_steps) - 1, 0)
+    counted = valid.reshape(-1, episode_steps).sum(axis=1).astype(jnp.int32)  # [worlds]
+    last = base + jnp.where(valid, ends, start + jnp.maximum(jnp.repeat(counted, episode_steps) - 1, 0))
 
     def put(dst, src):
         return jax.lax.dynamic_update_slice_in_dim(dst, src.astype(dst.dtype), base, axis=0)

@@ -150,6 +150,66 @@ def test_mixture_executes_the_expert_with_probability_beta_and_always_labels_wit
     assert abs(drove[:, 0].mean() - 0.5) < 0.2
 
 
+def test_the_gate_hands_the_expert_the_wheel_for_takeover_steps_where_the_policy_strays():
+    """The policy agrees with the expert (0.1) except at steps 5 and 7 (-0.9, 1.0 away) and, by
+    0.3 only, at step 20. With takeover 0.5 for 3 steps the expert drives steps 5-7 (step 7's
+    stray falls inside the takeover, so it starts none) and nothing else; the labels stay the
+    expert's everywhere."""
+    stray = jnp.zeros(40).at[5].set(-1.0).at[7].set(-1.0).at[20].set(-0.3)
+    policy = Agent(lambda s: jnp.int32(0),
+                   lambda c, s, k: (jnp.full(7, 0.1) + stray[c], c + 1, {}))
+    expert = constant_agent(jnp.full(7, 0.1))
+    s0 = State(pipeline_state=jnp.float32(0), obs={}, reward=jnp.float32(0), done=jnp.float32(0), metrics={},
+               info={"success": jnp.bool_(False)})
+
+    def record(state, action, aux, next_state):
+        return {"a": action[0], "label": aux["label"], "drove": aux["expert_drove"]}
+
+    agent = dagger_lib.mixture_agent(policy, expert, jnp.float32(0.0), jnp.float32(0.0), takeover=0.5,
+                                     takeover_steps=3)
+    steps = jax.jit(lambda k: rollout(_Line(), agent, s0, 40, key=k, record=record).steps)(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(steps["drove"])), [5, 6, 7])
+    np.testing.assert_allclose(np.asarray(steps["label"]), 0.1, rtol=1e-6)
+    want = np.array(0.1 + stray)
+    want[5:8] = 0.1
+    np.testing.assert_allclose(np.asarray(steps["a"]), want, rtol=1e-6)
+    assert float(dagger_lib.discrepancy(jnp.asarray([3.0, 0, 0, 0, 0, 0, -1]), jnp.asarray([1.0, 0, 0, 0, 0, 0, 1]))) == 2.0
+
+
+def test_counted_steps_keep_only_the_experts_takeovers_with_the_gate():
+    drove = jnp.asarray([0, 1, 1, 0, 1, 1, 0, 1], bool)
+    np.testing.assert_array_equal(dagger_lib.counted_steps(jnp.int32(6), jnp.bool_(True), drove, gated=False),
+                                  [1, 1, 1, 1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(dagger_lib.counted_steps(jnp.int32(6), jnp.bool_(True), drove, gated=True),
+                                  [0, 1, 1, 0, 1, 1, 0, 0])
+    assert not dagger_lib.counted_steps(jnp.int32(6), jnp.bool_(False), drove, gated=True).any()
+
+
+def test_a_chunk_stops_at_the_end_of_its_takeover():
+    """Counted frames in runs (takeovers): a chunk drawn in a run takes the run's labels and then
+    repeats its last one, never a label of the policy-driven steps after it."""
+    valid = jnp.asarray([1, 1, 0, 1, 1, 1, 0, 1], bool)
+    frames = dagger_lib.RoundFrames(images=jnp.zeros((8, 2, 2, 2, 3), jnp.uint8), proprio=jnp.zeros((8, 8)),
+                                    actions=jnp.arange(8, dtype=jnp.float32)[:, None] * jnp.ones(7),
+                                    task_id=jnp.zeros(8, jnp.int32), valid=valid)
+    buf = dagger_lib.append_round(dagger_lib.empty_buffer(1, 8, (2, 2, 2, 3), 2), jnp.int32(0), frames, 8)
+    last = np.asarray(buf.episode_last)
+    np.testing.assert_array_equal(last[np.asarray(valid)], [1, 1, 5, 5, 5, 7])
+    batch = sample_batch(buf, jax.random.PRNGKey(0), 256, horizon=4)
+    first = np.asarray(batch["frame"])
+    chunks = np.asarray(batch["actions"])[:, :, 0]
+    ends = np.where(first < 2, 1, np.where(first < 6, 5, 7))
+    np.testing.assert_array_equal(chunks, np.minimum(first[:, None] + np.arange(4), ends[:, None]))
+    assert set(first.tolist()) == {0, 1, 3, 4, 5, 7}
+
+
+def test_a_negative_takeover_is_refused():
+    with pytest.raises(ArvlaError, match="takeover=-1"):
+        dagger_lib.DaggerConfig(takeover=-1.0).check()
+    with pytest.raises(ArvlaError, match="takeover_steps=0"):
+        dagger_lib.DaggerConfig(takeover=1.0, takeover_steps=0).check()
+
+
 # ------------------------------------------------------------------------------------------------
 # on the LIBERO env
 

@@ -99,6 +99,13 @@ def add_dagger(sub) -> None:
                          "so the policy can follow corrections against the demos' motion; or percentile (p1, p99)")
     sp.add_argument("--mixing", default="step", type=checks.one_of(known.DAGGER_MIXING, "mixing"),
                     help="draw who drives (the expert with probability beta) per step (default) or per episode")
+    sp.add_argument("--takeover", type=flags.std, default=0.0,
+                    help="the expert's gate (HG-DAgger / LazyDAgger): where the policy's action differs from the "
+                         "expert's by more than this in some dimension (LIBERO's action units; the gripper's is "
+                         "about 2 where they disagree), the expert drives the next --takeover-steps steps, and only "
+                         "the steps it drove are labelled frames (default 0: no gate, every visited state labelled)")
+    sp.add_argument("--takeover-steps", type=flags.POSITIVE, default=10,
+                    help="steps the expert drives once it takes over (default 10)")
     sp.add_argument("--demos", default=None,
                     help="expert demonstrations (HDF5 path, a directory of them or a comma list, as `arvla train` "
                          "takes): DAgger's first dataset, kept in the buffer for every round")

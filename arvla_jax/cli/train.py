@@ -37,7 +37,8 @@ def cmd_dagger(args) -> dict:
     cfg = DaggerConfig(rounds=args.rounds, worlds=args.worlds, train_steps=args.round_steps,
                        buffer_rounds=args.buffer_rounds, beta0=args.beta0, beta_decay=args.beta_decay,
                        motion_noise=expert_noise(args.expert_noise), horizon=args.horizon, labels=args.labels,
-                       mixing=args.mixing, init_steps=args.init_steps, action_bounds=args.action_bounds)
+                       mixing=args.mixing, init_steps=args.init_steps, action_bounds=args.action_bounds,
+                       takeover=args.takeover, takeover_steps=args.takeover_steps)
     demos = None if args.demos is None else load_demos(args.demos, args.task, action_dim=ACTION_DIM, gather=True)
     preset = get_preset(args.preset)
     policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))

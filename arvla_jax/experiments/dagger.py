@@ -79,16 +79,17 @@ def _init_indices(tasks, cfg: DaggerConfig, n_init: int, round_index: int) -> np
 class _Scene:
     """One scene's env and compiled round rollout."""
 
-    def __init__(self, tasks, task_idx, worlds, *, backend, image_size, policy_cfg, horizon, labels: str,
-                 mixing: str, progress: bool, mesh=None):
+    def __init__(self, tasks, task_idx, worlds, *, backend, image_size, policy_cfg, horizon, cfg: DaggerConfig,
+                 progress: bool, mesh=None):
         self.task_idx, self.worlds = np.asarray(task_idx), worlds
         self.env = LiberoEnv(EnvConfig(tasks=tuple(tasks[i].name for i in task_idx), backend=backend,
                                        image_size=image_size, render=True))
         bar = StepBar.terminal(f"rollout ({tasks[task_idx[0]].scene}, {len(worlds)} worlds)", horizon) \
             if progress and mesh is None else None
         # with a mesh the worlds split over devices; params, stats, instructions, beta, noise go whole
-        self.run = compile_rollout(make_round_rollout(self.env, policy_cfg, horizon, labels=labels, mixing=mixing,
-                                                      on_step=bar), mesh=mesh, n_shared=(0, 1, 2, 5, 6))
+        rollout = make_round_rollout(self.env, policy_cfg, horizon, labels=cfg.labels, mixing=cfg.mixing,
+                                     takeover=cfg.takeover, takeover_steps=cfg.takeover_steps, on_step=bar)
+        self.run = compile_rollout(rollout, mesh=mesh, n_shared=(0, 1, 2, 5, 6))
 
     def rollout(self, params, stats, lang_table, world_task, init_idx, beta, noise, keys) -> dict:
         local = np.searchsorted(self.task_idx, world_task[self.worlds]).astype(np.int32)
@@ -148,7 +149,9 @@ def _append_log(path: str, row: dict, keep_below: int) -> None:
 def _round_row(r: int, beta: float, outs: list[dict], frames: RoundFrames, buffer, wall: float) -> dict:
     success = np.concatenate([o["success"] for o in outs])
     healthy = np.concatenate([o["healthy"] for o in outs])
-    drove = np.concatenate([o["expert_drove"][o["valid"]] for o in outs])
+    # over the steps each healthy world ran (with the gate only the expert's are counted frames)
+    ran = [(np.arange(o["valid"].shape[1]) < o["length"][:, None]) & o["healthy"][:, None] for o in outs]
+    drove = np.concatenate([o["expert_drove"][m] for o, m in zip(outs, ran)])
     return {"round": r, "beta": beta, "worlds": int(success.size),
             "success_rate": float(success[healthy].mean()) if healthy.any() else None,
             "unhealthy": int((~healthy).sum()), "expert_step_fraction": float(drove.mean()) if drove.size else None,
@@ -234,7 +237,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
                                     log_every=min(base.log_every, cfg.train_steps), ckpt_every=cfg.train_steps)
     horizon = cfg.horizon or max(t.max_steps for t in tasks)
     scenes = [_Scene(tasks, idx, worlds, backend=backend, image_size=image_size, policy_cfg=policy_cfg,
-                     horizon=horizon, labels=cfg.labels, mixing=cfg.mixing, progress=progress, mesh=mesh)
+                     horizon=horizon, cfg=cfg, progress=progress, mesh=mesh)
               for idx, worlds in _scene_worlds(tasks, cfg)]
     instructions = [t.instruction for t in tasks]
     key, init_key, rollout_key = jax.random.split(jax.random.PRNGKey(seed), 3)
