@@ -15,6 +15,7 @@ from brax.envs.base import State
 
 from arvla_jax import dagger as dagger_lib
 from arvla_jax import normalize as norm_lib
+from arvla_jax import train as train_lib
 from arvla_jax.data import WindowedDataset, demo_set_digest, sample_batch
 from arvla_jax.demos import Episode
 from arvla_jax.experiments import dagger as dagger_run
@@ -370,6 +371,38 @@ def test_dagger_from_demonstrations_pretrains_on_them_and_keeps_them(tmp_path, r
     with pytest.raises(ArvlaError, match="libero_spatial/1"):
         dagger_run.run_dagger(str(tmp_path / "other"), [TASK], cfg=cfg, demos=demos._replace(
             task_names=["libero_spatial/1"]), **kw)
+
+
+def test_dagger_from_a_trained_run_starts_from_its_policy_with_the_gate(tmp_path, resumed):
+    """`init_from`: round 0's rollout gets the trained run's parameters and action statistics
+    (recorded by digest), and with the gate only the steps the expert drove become frames."""
+    source = resumed[0]
+    cfg = dataclasses.replace(resumed[5], rounds=1, beta0=0.0, takeover=0.5, takeover_steps=3)
+    kw = dict(backend="c", preset=get_preset("tiny"), encoder=get_encoder("hash"), batch_size=4, policy_cfg=CFG,
+              progress=False)
+    seen, collect = {}, dagger_run._collect_round
+
+    def spy(run, r, params, stats):
+        outs, wall = collect(run, r, params, stats)
+        seen.update(params=params, stats=stats, outs=outs)
+        return outs, wall
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(dagger_run, "_collect_round", spy)
+        summary = dagger_run.run_dagger(str(tmp_path), [TASK], cfg=cfg, init_from=source, **kw)
+    src = load_run(source)
+    assert train_lib.params_digest(seen["params"]) == train_lib.params_digest(src.params)
+    np.testing.assert_array_equal(np.asarray(seen["stats"].p99), np.asarray(src.stats.p99))
+    assert load_run(str(tmp_path)).extras["dagger"]["init_from"] == {
+        "step": resumed[1]["steps"], "params": train_lib.params_digest(src.params)}
+    out = seen["outs"][0]
+    assert out["valid"].any() and not (out["valid"] & ~out["expert_drove"]).any()
+    assert summary["rounds"][0]["frames_appended"] == int(out["valid"].sum())
+    with pytest.raises(ArvlaError, match="not both"):
+        dagger_run.run_dagger(str(tmp_path / "b"), [TASK], cfg=dataclasses.replace(cfg, init_steps=2),
+                              demos=_demos(2, 6), init_from=source, **kw)
+    with pytest.raises(ArvlaError, match="no checkpoints"):
+        dagger_run.run_dagger(str(tmp_path / "c"), [TASK], cfg=cfg, init_from=str(tmp_path / "nowhere"), **kw)
 
 
 def test_bad_round_settings_name_the_field():

@@ -111,6 +111,9 @@ def add_dagger(sub) -> None:
                          "takes): DAgger's first dataset, kept in the buffer for every round")
     sp.add_argument("--init-steps", type=flags.NON_NEGATIVE, default=0,
                     help="behaviour-cloning steps on --demos before round 0 (default 0)")
+    sp.add_argument("--init-from", default=None, metavar="RUN_DIR",
+                    help="start from a trained run's policy (e.g. `arvla train`'s run directory, same preset, "
+                         "tasks and encoder) and its action statistics, instead of a fresh one")
     flags.batch_size(sp)
     flags.chunks(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")

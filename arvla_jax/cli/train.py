@@ -44,7 +44,8 @@ def cmd_dagger(args) -> dict:
     policy_cfg = policy_config(preset.policy, given(args.image_size, preset.image_size), **policy_overrides(args))
     summary = run_dagger(args.run_dir, tasks, backend=resolve_backend(args.backend), preset=preset, cfg=cfg,
                          encoder=get_encoder(given(args.encoder, DEFAULT_ENCODER)), batch_size=args.batch_size,
-                         policy_cfg=policy_cfg, seed=args.seed, demos=demos, mesh=sharding.mesh_from_flag(args.mesh))
+                         policy_cfg=policy_cfg, seed=args.seed, demos=demos, init_from=args.init_from,
+                         mesh=sharding.mesh_from_flag(args.mesh))
     print(f"DAgger: {len(summary['rounds'])} round(s) run, policy at step {summary['steps']} -> "
           f"{summary['checkpoint_dir']} (evaluate it with `arvla eval --run-dir {args.run_dir}`)")
     return summary

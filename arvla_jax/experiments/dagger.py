@@ -43,13 +43,15 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import sharding
 from arvla_jax import tb_log
+from arvla_jax.checkpoint import latest_step
 from arvla_jax.dagger import (IDENTITY_STATS, DaggerConfig, RoundFrames, append_round, empty_buffer,
                               make_round_rollout, prefix_frames, round_frames)
 from arvla_jax.data import demo_set_digest
 from arvla_jax.evaluate import compile_rollout
 from arvla_jax.presets import Preset, policy_config
-from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, TrainState, action_passthrough, make_optimizer,
-                             make_schedule, make_train_step, prepare_dataset, restore, run_config, train_loop)
+from arvla_jax.train import (CheckpointSpec, LogSpec, TrainConfig, TrainState, action_passthrough, load_policy,
+                             make_optimizer, make_schedule, make_train_step, params_digest, prepare_dataset, restore,
+                             run_config, train_loop)
 from envs.errors import ArvlaError
 from envs.fileio import atomic_write, write_json
 from envs.libero.env import EnvConfig, LiberoEnv
@@ -201,35 +203,44 @@ def _fit_stats(outs: list[dict], policy_cfg, cfg: DaggerConfig) -> norm_lib.Acti
     return norm_lib.symmetric(stats) if cfg.action_bounds == "symmetric" else stats
 
 
-def _demo_prefix(demos, tasks, policy_cfg, cfg: DaggerConfig):
+def _demo_prefix(demos, tasks, policy_cfg, cfg: DaggerConfig, stats=None):
     """(the demonstrations as a WindowedDataset with normalised actions, their ActionStats with
-    `cfg.action_bounds`, their digest), or (None, None, None) without demonstrations."""
+    `cfg.action_bounds` (or `stats` where given), their digest), or (None, `stats`, None) without
+    demonstrations."""
     if demos is None:
-        return None, None, None
+        return None, stats, None
     names = [t.name for t in tasks]
     unknown = sorted(set(demos.task_names) - set(names))
     if unknown:
         raise ArvlaError(f"the demonstrations hold task(s) {', '.join(unknown)}, which this DAgger run does not "
                          f"train on; its tasks: {', '.join(names)}")
     task_ids = [names.index(demos.task_names[i]) for i in demos.task_ids]
-    ds, stats = prepare_dataset(demos.episodes, policy_cfg, task_ids=task_ids,
+    ds, stats = prepare_dataset(demos.episodes, policy_cfg, task_ids=task_ids, stats=stats,
                                 symmetric=cfg.action_bounds == "symmetric")
     return ds, stats, demo_set_digest(demos.episodes, task_ids)
 
 
 def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: DaggerConfig, encoder,
                batch_size: int | None = None, image_size: int | None = None, policy_cfg=None, seed: int = 0,
-               progress: bool = True, demos=None, mesh=None) -> dict:
+               progress: bool = True, demos=None, init_from: str | None = None, mesh=None) -> dict:
     """DAgger on `task_names` (LIBERO tasks, any scenes) into `run_dir` (module docstring); `image_size`,
     `batch_size`, `policy_cfg` (an ARVLATConfig) override the preset's; `demos` (a `runs.DemoSet` of
-    these tasks) seeds the dataset, `cfg.init_steps` pre-train on it; `mesh` splits worlds and batches."""
+    these tasks) seeds the dataset, `cfg.init_steps` pre-train on it; `init_from` (a trained run's
+    directory, e.g. `arvla train`'s, of the same policy, tasks and encoder) gives the first policy and
+    its action statistics instead; `mesh` splits worlds and batches."""
     cfg.check()
     if cfg.init_steps and demos is None:
         raise ArvlaError(f"init_steps={cfg.init_steps} behaviour-cloning steps need demonstrations (--demos)")
+    if cfg.init_steps and init_from is not None:
+        raise ArvlaError(f"init_steps={cfg.init_steps} and init_from={init_from!r}: start from a trained run or "
+                         "pre-train on the demonstrations, not both")
     tasks = tuple(get_task(n) for n in task_names)
     image_size = policy_cfg.image_size if policy_cfg is not None else image_size or preset.image_size
     policy_cfg = policy_cfg or policy_config(preset.policy, image_size)
-    prefix, demo_stats, digest = _demo_prefix(demos, tasks, policy_cfg, cfg)
+    instructions = [t.instruction for t in tasks]
+    config = run_config(policy_cfg, [t.name for t in tasks], encoder.name)
+    start_params, start_stats, start = _start_from(init_from, policy_cfg, config)
+    prefix, demo_stats, digest = _demo_prefix(demos, tasks, policy_cfg, cfg, start_stats)
     pre = cfg.init_steps
     base = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
     train_cfg = dataclasses.replace(base, steps=pre + cfg.rounds * cfg.train_steps, seed=seed,
@@ -239,18 +250,16 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     scenes = [_Scene(tasks, idx, worlds, backend=backend, image_size=image_size, policy_cfg=policy_cfg,
                      horizon=horizon, cfg=cfg, progress=progress, mesh=mesh)
               for idx, worlds in _scene_worlds(tasks, cfg)]
-    instructions = [t.instruction for t in tasks]
     key, init_key, rollout_key = jax.random.split(jax.random.PRNGKey(seed), 3)
     run = _Run(run_dir, cfg, tasks, scenes, horizon, int(scenes[0].env.init_qpos.shape[0]), rollout_key,
                jnp.asarray(encoder.encode(instructions), jnp.float32), pre, make_schedule(train_cfg))
     optimizer = make_optimizer(train_cfg)
-    params = policy_lib.init(init_key, policy_cfg)
+    params = policy_lib.init(init_key, policy_cfg) if start_params is None else start_params
     appended, stats = _read_state(run_dir)
     stats = demo_stats if stats is None else stats
     # what a resume must keep (more rounds may be asked for, as `arvla train` may train longer)
     settings = {**{k: v for k, v in dataclasses.asdict(cfg).items() if k != "rounds"}, "seed": seed,
-                "horizon": horizon, "backend": backend, "demo_set": digest}
-    config = run_config(policy_cfg, [t.name for t in tasks], encoder.name)
+                "horizon": horizon, "backend": backend, "demo_set": digest, "init_from": start}
 
     def ckpt_spec(stats):
         extras = {"action_stats": norm_lib.to_dict(stats), "instructions": instructions, "dagger": settings}
@@ -297,6 +306,19 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
         _print_round(row, cfg.rounds)
     return {"run_dir": run_dir, "rounds": rows, "steps": state.step, "start_round": start,
             "checkpoint_dir": os.path.join(run_dir, "checkpoints"), "action_stats": norm_lib.to_dict(stats)}
+
+
+def _start_from(init_from: str | None, policy_cfg, config: dict):
+    """(params, ActionStats, {"step", "params": their digest}) of the trained run `init_from`'s latest
+    checkpoint, checked against this run's policy, tasks and encoder; (None, None, None) without."""
+    if init_from is None:
+        return None, None, None
+    if not os.path.isdir(os.path.join(init_from, "checkpoints")):
+        raise ArvlaError(f"--init-from {init_from!r}: no checkpoints/ there; give the directory of a trained run")
+    params, stats, _, _ = load_policy(init_from, policy_cfg, expected_config=config)
+    step = latest_step(os.path.join(init_from, "checkpoints"))
+    print(f"DAgger's first policy: {init_from} (step {step})", flush=True)
+    return params, stats, {"step": step, "params": params_digest(params)}
 
 
 def _replicate(mesh, state, buffer, run: _Run):
