@@ -28,6 +28,9 @@ RECIPES = {
     "bc_noise": "BC on 50 expert demos per task with executed-motion noise 0.05 (the default)",
     "dagger": "DAgger from scratch: rounds of policy rollouts labelled by the memory-less expert",
     "dagger_demos": "BC on the noisy demos (bc_noise), then DAgger rounds driven by that policy, demos kept",
+    "dagger_gate": "the bc_noise row's policy (same chunks and seed; run first if missing), then DAgger rounds with "
+                   "the expert's gate (--takeover): it drives where the policy strays, and only its steps are "
+                   "labelled; demos kept",
 }
 CHUNKS = {"single": [], "chunk4": ["--action-horizon", "4", "--chunk-exec", "ensemble"],
           "chunk8": ["--action-horizon", "8", "--chunk-exec", "ensemble"]}
@@ -60,39 +63,70 @@ def _success(run_dir: str, args) -> tuple[float, int]:
     return ok / max(counted, 1), sum(r["episodes"] for r in rows)
 
 
-def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
+def _collect(recipe: str, run: str, seed: int, args, log: str) -> None:
+    """`arvla collect` of the row's demos into `run` (noise-free for bc_clean)."""
+    noise = "0" if recipe == "bc_clean" else "0.05"
+    _arvla("collect", *_target(args), *_common(run, args), "--expert-noise", noise, "--n-demos", str(args.n_demos),
+           "--seed", str(seed), "--out", _demos_path(run, args), log=log)
+
+
+def _common(run: str, args) -> list[str]:
+    return ["--preset", args.preset, "--run-dir", run, "--backend", args.backend,
+            *(["--encoder", args.encoder] if args.encoder else [])]
+
+
+def _demos_path(run: str, args) -> str:
+    return os.path.join(run, "demos" if args.suite else "demos.hdf5")
+
+
+def run_row(recipe: str, chunk: str, seed: int, args, done: list[dict] = ()) -> dict:
     run = os.path.join(args.runs, f"{recipe}_{chunk}", f"seed{seed}")
     os.makedirs(run, exist_ok=True)
     log = os.path.join(run, "recipe.log")
-    common = ["--preset", args.preset, "--run-dir", run, "--backend", args.backend,
-              *(["--encoder", args.encoder] if args.encoder else [])]
+    common = _common(run, args)
     t0 = time.perf_counter()
     rounds = ["--rounds", str(args.rounds), "--worlds", str(args.worlds), "--round-steps", str(args.round_steps),
               "--seed", str(seed), *CHUNKS[chunk]]
+    before = 0.0  # wall time of the bc_noise row this row starts from, where it ran before
     if recipe == "dagger":
         _arvla("dagger", *_target(args), *common, *rounds, log=log)
         steps = args.rounds * args.round_steps
         demos = f"{args.rounds} rounds x {args.worlds} worlds"
+    elif recipe == "dagger_gate":
+        base = os.path.join(args.runs, f"bc_noise_{chunk}", f"seed{seed}")
+        prior = [r for r in done if (r["recipe"], r["chunk"], r["seed"], r["target"]) ==
+                 ("bc_noise", chunk, seed, args.suite or args.task)]
+        if prior and os.path.isdir(os.path.join(base, "checkpoints")):
+            before = prior[0]["data_and_train_s"]
+        else:
+            os.makedirs(base, exist_ok=True)
+            _collect("bc_noise", base, seed, args, log)
+            _arvla("train", *_common(base, args), "--demos", _demos_path(base, args), "--steps", str(args.train_steps),
+                   *CHUNKS[chunk], log=log)
+        _arvla("dagger", *_target(args), *common, *rounds, "--init-from", base, "--demos", _demos_path(base, args),
+               "--beta0", "0", "--takeover", str(args.takeover), "--takeover-steps", str(args.takeover_steps),
+               "--horizon", str(args.horizon), "--buffer-rounds", str(args.rounds), log=log)
+        steps = args.train_steps + args.rounds * args.round_steps
+        demos = f"{args.n_demos} per task + {args.rounds} rounds x {args.worlds} worlds (gated)"
     else:
-        noise = "0" if recipe == "bc_clean" else "0.05"
-        out = os.path.join(run, "demos" if args.suite else "demos.hdf5")
-        _arvla("collect", *_target(args), *common, "--expert-noise", noise, "--n-demos", str(args.n_demos),
-               "--seed", str(seed), "--out", out, log=log)
+        _collect(recipe, run, seed, args, log)
         steps, demos = args.train_steps, f"{args.n_demos} per task"
         if recipe == "dagger_demos":
-            _arvla("dagger", *_target(args), *common, *rounds, "--demos", out, "--init-steps", str(args.train_steps),
-                   "--beta0", "0", "--horizon", str(args.horizon), "--buffer-rounds", str(args.rounds), log=log)
+            _arvla("dagger", *_target(args), *common, *rounds, "--demos", _demos_path(run, args), "--init-steps",
+                   str(args.train_steps), "--beta0", "0", "--horizon", str(args.horizon), "--buffer-rounds",
+                   str(args.rounds), log=log)
             steps += args.rounds * args.round_steps
             demos += f" + {args.rounds} rounds x {args.worlds} worlds"
         else:
-            _arvla("train", *common, "--demos", out, "--steps", str(args.train_steps), *CHUNKS[chunk], log=log)
-    train_wall = time.perf_counter() - t0
+            _arvla("train", *common, "--demos", _demos_path(run, args), "--steps", str(args.train_steps),
+                   *CHUNKS[chunk], log=log)
+    train_wall = time.perf_counter() - t0 + before
     _arvla("eval", *_target(args), *common, "--episodes", str(args.episodes), "--video", "0", log=log)
     rate, episodes = _success(run, args)
     return {"recipe": recipe, "chunk": chunk, "seed": seed, "success_rate": rate, "episodes": episodes,
-            "demos": demos, "train_steps": steps, "wall_s": time.perf_counter() - t0, "data_and_train_s": train_wall,
-            "target": args.suite or args.task, "preset": args.preset, "backend": args.backend,
-            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
+            "demos": demos, "train_steps": steps, "wall_s": time.perf_counter() - t0 + before,
+            "data_and_train_s": train_wall, "target": args.suite or args.task, "preset": args.preset,
+            "backend": args.backend, "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
 
 
 def table(rows: list[dict]) -> str:
@@ -131,7 +165,10 @@ def main(argv=None) -> None:
     p.add_argument("--rounds", type=_positive, default=4)
     p.add_argument("--worlds", type=_positive, default=16)
     p.add_argument("--round-steps", type=_positive, default=500)
-    p.add_argument("--horizon", type=_positive, default=150, help="dagger_demos: control steps per round rollout")
+    p.add_argument("--horizon", type=_positive, default=150,
+                   help="dagger_demos, dagger_gate: control steps per round rollout")
+    p.add_argument("--takeover", type=float, default=1.0, help="dagger_gate: the expert's gate (arvla dagger --takeover)")
+    p.add_argument("--takeover-steps", type=_positive, default=10, help="dagger_gate: steps per takeover")
     p.add_argument("--episodes", type=_positive, default=50)
     p.add_argument("--runs", default="runs/recipes")
     p.add_argument("--out", default="benchmarks/results/recipes_cpu.jsonl")
@@ -154,7 +191,7 @@ def main(argv=None) -> None:
                 if any((r["recipe"], r["chunk"], r["seed"], r["target"]) == (recipe, chunk, seed, target) for r in done):
                     continue
                 print(f"{recipe} {chunk} seed {seed} on {target} ...", flush=True)
-                row = run_row(recipe, chunk, seed, args)
+                row = run_row(recipe, chunk, seed, args, done)
                 print(f"  success {100 * row['success_rate']:.1f}% in {row['wall_s'] / 60:.1f} min", flush=True)
                 with open(args.out, "a") as f:
                     f.write(json.dumps(row) + "\n")
