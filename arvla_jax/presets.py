@@ -32,14 +32,16 @@ class Preset:
     dagger_worlds: int = 16  # worlds rolled out per round
     dagger_round_steps: int = 500  # optimizer steps per round
     dagger_horizon: int = 150  # control steps per round rollout (the expert needs about 70 on libero_spatial/0)
+    dagger_takeover: float = 1.0  # the expert's gate (DaggerConfig.takeover): ungated rounds collapsed there
+    dagger_takeover_steps: int = 10  # steps per takeover
     demo_action_horizon: int = 1  # actions per predicted chunk in `arvla demo` (1: the paper's single-step policy)
     demo_chunk_exec: str = "receding"  # how the demo's chunks are executed (policy.CHUNK_EXEC)
 
 
 RECIPES = {
     "bc": "behaviour cloning on the expert demos (executed-motion noise, clean labels)",
-    "dagger": "behaviour cloning on the demos, then DAgger rounds: the policy drives, the expert labels every "
-              "state it visits, the demos stay in the dataset",
+    "dagger": "behaviour cloning on the demos, then DAgger rounds: the policy drives, the expert takes over where "
+              "it strays and labels the steps it drove, the demos stay in the dataset",
 }
 
 

@@ -414,3 +414,11 @@ def test_bad_round_settings_name_the_field():
         dagger_lib.DaggerConfig(worlds=0).check()
     with pytest.raises(ArvlaError, match="action_bounds='minmax'; valid: symmetric, percentile"):
         dagger_lib.DaggerConfig(action_bounds="minmax").check()
+
+
+def test_the_demos_dagger_recipe_is_gated():
+    from arvla_jax.experiments.pipeline import dagger_config
+    preset = get_preset("tiny")
+    cfg = dagger_config(preset, init_steps=7, motion_noise=0.05)
+    cfg.check()
+    assert (cfg.takeover, cfg.takeover_steps, cfg.beta0, cfg.init_steps) == (1.0, 10, 0.0, 7)

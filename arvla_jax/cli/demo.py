@@ -47,8 +47,9 @@ def _train_stage(args, preset, recipe: str, demos: str, backend: str, steps: int
     encoder = given(args.encoder, DEFAULT_ENCODER)
     if recipe == "dagger":
         t = _stage(3, f"train: {steps} steps of the ARVLAT policy on the demos, then {preset.dagger_rounds} DAgger "
-                      f"rounds: {preset.dagger_worlds} worlds driven by the policy and labelled by the expert, "
-                      f"{preset.dagger_round_steps} steps each (progress bars per stage)")
+                      f"rounds: {preset.dagger_worlds} worlds driven by the policy, the expert taking over where it "
+                      f"strays and labelling those steps, {preset.dagger_round_steps} steps each (progress bars per "
+                      "stage)")
         summary = pipeline.dagger_on_demos(args.run_dir, demos, task=args.task, backend=backend, preset=preset,
                                            steps=args.steps, batch_size=args.batch_size, encoder=encoder,
                                            motion_noise=expert_noise(args.expert_noise),

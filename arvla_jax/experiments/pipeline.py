@@ -40,11 +40,13 @@ def train_config(preset: Preset, *, steps: int | None = None, batch_size: int | 
 
 
 def dagger_config(preset: Preset, *, init_steps: int, motion_noise: float) -> DaggerConfig:
-    """The preset's DAgger rounds after `init_steps` of BC on the demos: the policy drives every
-    episode (beta 0), every round stays in the dataset beside the demos."""
+    """The preset's DAgger rounds after `init_steps` of BC on the demos: the policy drives (beta 0)
+    and the expert takes over where it strays (the gate), every round stays in the dataset beside
+    the demos."""
     return DaggerConfig(rounds=preset.dagger_rounds, worlds=preset.dagger_worlds, train_steps=preset.dagger_round_steps,
                         buffer_rounds=preset.dagger_rounds, beta0=0.0, motion_noise=motion_noise,
-                        horizon=preset.dagger_horizon, init_steps=init_steps)
+                        horizon=preset.dagger_horizon, init_steps=init_steps, takeover=preset.dagger_takeover,
+                        takeover_steps=preset.dagger_takeover_steps)
 
 
 def spin_config(preset: Preset) -> SpinTrainConfig:
