@@ -28,9 +28,8 @@ RECIPES = {
     "bc_noise": "BC on 50 expert demos per task with executed-motion noise 0.05 (the default)",
     "dagger": "DAgger from scratch: rounds of policy rollouts labelled by the memory-less expert",
     "dagger_demos": "BC on the noisy demos (bc_noise), then DAgger rounds driven by that policy, demos kept",
-    "dagger_gate": "the bc_noise row's policy (same chunks and seed; run first if missing), then DAgger rounds with "
-                   "the expert's gate (--takeover): it drives where the policy strays, and only its steps are "
-                   "labelled; demos kept",
+    "dagger_gate": "as dagger_demos, with the expert's gate (--takeover): the expert drives where the policy strays, "
+                   "and only its steps are labelled",
 }
 CHUNKS = {"single": [], "chunk4": ["--action-horizon", "4", "--chunk-exec", "ensemble"],
           "chunk8": ["--action-horizon", "8", "--chunk-exec", "ensemble"]}
@@ -79,7 +78,7 @@ def _demos_path(run: str, args) -> str:
     return os.path.join(run, "demos" if args.suite else "demos.hdf5")
 
 
-def run_row(recipe: str, chunk: str, seed: int, args, done: list[dict] = ()) -> dict:
+def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
     run = os.path.join(args.runs, f"{recipe}_{chunk}", f"seed{seed}")
     os.makedirs(run, exist_ok=True)
     log = os.path.join(run, "recipe.log")
@@ -87,44 +86,29 @@ def run_row(recipe: str, chunk: str, seed: int, args, done: list[dict] = ()) -> 
     t0 = time.perf_counter()
     rounds = ["--rounds", str(args.rounds), "--worlds", str(args.worlds), "--round-steps", str(args.round_steps),
               "--seed", str(seed), *CHUNKS[chunk]]
-    before = 0.0  # wall time of the bc_noise row this row starts from, where it ran before
     if recipe == "dagger":
         _arvla("dagger", *_target(args), *common, *rounds, log=log)
         steps = args.rounds * args.round_steps
         demos = f"{args.rounds} rounds x {args.worlds} worlds"
-    elif recipe == "dagger_gate":
-        base = os.path.join(args.runs, f"bc_noise_{chunk}", f"seed{seed}")
-        prior = [r for r in done if (r["recipe"], r["chunk"], r["seed"], r["target"]) ==
-                 ("bc_noise", chunk, seed, args.suite or args.task)]
-        if prior and os.path.isdir(os.path.join(base, "checkpoints")):
-            before = prior[0]["data_and_train_s"]
-        else:
-            os.makedirs(base, exist_ok=True)
-            _collect("bc_noise", base, seed, args, log)
-            _arvla("train", *_common(base, args), "--demos", _demos_path(base, args), "--steps", str(args.train_steps),
-                   *CHUNKS[chunk], log=log)
-        _arvla("dagger", *_target(args), *common, *rounds, "--init-from", base, "--demos", _demos_path(base, args),
-               "--beta0", "0", "--takeover", str(args.takeover), "--takeover-steps", str(args.takeover_steps),
-               "--horizon", str(args.horizon), "--buffer-rounds", str(args.rounds), log=log)
-        steps = args.train_steps + args.rounds * args.round_steps
-        demos = f"{args.n_demos} per task + {args.rounds} rounds x {args.worlds} worlds (gated)"
     else:
         _collect(recipe, run, seed, args, log)
         steps, demos = args.train_steps, f"{args.n_demos} per task"
-        if recipe == "dagger_demos":
+        if recipe in ("dagger_demos", "dagger_gate"):
+            gate = ["--takeover", str(args.takeover), "--takeover-steps", str(args.takeover_steps)] \
+                if recipe == "dagger_gate" else []
             _arvla("dagger", *_target(args), *common, *rounds, "--demos", _demos_path(run, args), "--init-steps",
                    str(args.train_steps), "--beta0", "0", "--horizon", str(args.horizon), "--buffer-rounds",
-                   str(args.rounds), log=log)
+                   str(args.rounds), *gate, log=log)
             steps += args.rounds * args.round_steps
-            demos += f" + {args.rounds} rounds x {args.worlds} worlds"
+            demos += f" + {args.rounds} rounds x {args.worlds} worlds" + (" (gated)" if gate else "")
         else:
             _arvla("train", *common, "--demos", _demos_path(run, args), "--steps", str(args.train_steps),
                    *CHUNKS[chunk], log=log)
-    train_wall = time.perf_counter() - t0 + before
+    train_wall = time.perf_counter() - t0
     _arvla("eval", *_target(args), *common, "--episodes", str(args.episodes), "--video", "0", log=log)
     rate, episodes = _success(run, args)
     return {"recipe": recipe, "chunk": chunk, "seed": seed, "success_rate": rate, "episodes": episodes,
-            "demos": demos, "train_steps": steps, "wall_s": time.perf_counter() - t0 + before,
+            "demos": demos, "train_steps": steps, "wall_s": time.perf_counter() - t0,
             "data_and_train_s": train_wall, "target": args.suite or args.task, "preset": args.preset,
             "backend": args.backend, "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
 
@@ -191,7 +175,7 @@ def main(argv=None) -> None:
                 if any((r["recipe"], r["chunk"], r["seed"], r["target"]) == (recipe, chunk, seed, target) for r in done):
                     continue
                 print(f"{recipe} {chunk} seed {seed} on {target} ...", flush=True)
-                row = run_row(recipe, chunk, seed, args, done)
+                row = run_row(recipe, chunk, seed, args)
                 print(f"  success {100 * row['success_rate']:.1f}% in {row['wall_s'] / 60:.1f} min", flush=True)
                 with open(args.out, "a") as f:
                     f.write(json.dumps(row) + "\n")

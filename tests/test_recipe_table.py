@@ -38,25 +38,26 @@ def _main(tmp_path, *extra):
     return [json.loads(line) for line in out.read_text().splitlines()]
 
 
-def test_the_gated_row_starts_from_the_bc_row_of_its_seed_and_chunks(tmp_path, calls):
+def test_the_gated_row_is_bc_inside_dagger_then_gated_rounds(tmp_path, calls):
     rows = _main(tmp_path, "--recipes", "bc_noise,dagger_gate", "--chunks", "chunk8", "--seeds", "1",
-                 "--takeover", "0.8")
+                 "--takeover", "0.8", "--rounds", "3")
     assert [(r["recipe"], r["seed"], r["success_rate"]) for r in rows] == [("bc_noise", 1, 0.7), ("dagger_gate", 1, 0.7)]
-    assert [c[0] for c in calls] == ["collect", "train", "eval", "dagger", "eval"]  # no second BC for the gate
-    bc_run = str(tmp_path / "runs" / "bc_noise_chunk8" / "seed1")
-    dagger = calls[3]
-    assert dagger[dagger.index("--init-from") + 1] == bc_run
-    assert dagger[dagger.index("--demos") + 1] == bc_run + "/demos.hdf5"
-    assert dagger[dagger.index("--takeover") + 1] == "0.8" and dagger[dagger.index("--beta0") + 1] == "0"
+    assert [c[0] for c in calls] == ["collect", "train", "eval", "collect", "dagger", "eval"]
+    gate_run = str(tmp_path / "runs" / "dagger_gate_chunk8" / "seed1")
+    collect, dagger = calls[3], calls[4]
+    assert collect[collect.index("--seed") + 1] == "1" and collect[collect.index("--expert-noise") + 1] == "0.05"
+    assert dagger[dagger.index("--demos") + 1] == gate_run + "/demos.hdf5"
+    assert dagger[dagger.index("--init-steps") + 1] == "2500" and dagger[dagger.index("--beta0") + 1] == "0"
+    assert dagger[dagger.index("--takeover") + 1] == "0.8" and dagger[dagger.index("--takeover-steps") + 1] == "10"
     assert dagger[dagger.index("--action-horizon") + 1] == "8" and "hash" in dagger
-    assert rows[1]["train_steps"] == 2500 + 4 * 500
-    assert rows[1]["data_and_train_s"] >= rows[0]["data_and_train_s"]  # the BC row's time is counted in
-    # a rerun skips both rows; a gated row alone runs its BC first, in the BC row's directory
-    assert _main(tmp_path, "--recipes", "bc_noise,dagger_gate", "--chunks", "chunk8", "--seeds", "1") == rows
+    assert rows[1]["train_steps"] == 2500 + 3 * 500 and "(gated)" in rows[1]["demos"]
+    # the ungated row gives no gate; a rerun skips the rows already written
     calls.clear()
-    _main(tmp_path, "--recipes", "dagger_gate", "--chunks", "single", "--seeds", "0")
-    assert [c[0] for c in calls] == ["collect", "train", "dagger", "eval"]
-    assert calls[1][calls[1].index("--run-dir") + 1] == str(tmp_path / "runs" / "bc_noise_single" / "seed0")
+    _main(tmp_path, "--recipes", "dagger_demos", "--chunks", "chunk8", "--seeds", "1")
+    assert [c[0] for c in calls] == ["collect", "dagger", "eval"] and "--takeover" not in calls[1]
+    calls.clear()
+    _main(tmp_path, "--recipes", "bc_noise,dagger_gate,dagger_demos", "--chunks", "chunk8", "--seeds", "1")
+    assert calls == []
 
 
 def test_the_table_is_mean_and_population_std_over_seeds():
