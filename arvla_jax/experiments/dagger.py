@@ -228,24 +228,16 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     these tasks) seeds the dataset, `cfg.init_steps` pre-train on it; `init_from` (a trained run's
     directory, e.g. `arvla train`'s, of the same policy, tasks and encoder) gives the first policy and
     its action statistics instead; `mesh` splits worlds and batches."""
-    cfg.check()
-    if cfg.init_steps and demos is None:
-        raise ArvlaError(f"init_steps={cfg.init_steps} behaviour-cloning steps need demonstrations (--demos)")
-    if cfg.init_steps and init_from is not None:
-        raise ArvlaError(f"init_steps={cfg.init_steps} and init_from={init_from!r}: start from a trained run or "
-                         "pre-train on the demonstrations, not both")
+    _check_start(cfg, demos, init_from)
     tasks = tuple(get_task(n) for n in task_names)
     image_size = policy_cfg.image_size if policy_cfg is not None else image_size or preset.image_size
     policy_cfg = policy_cfg or policy_config(preset.policy, image_size)
     instructions = [t.instruction for t in tasks]
     config = run_config(policy_cfg, [t.name for t in tasks], encoder.name)
-    start_params, start_stats, start = _start_from(init_from, policy_cfg, config)
+    start_params, start_stats, origin = _start_from(init_from, policy_cfg, config)
     prefix, demo_stats, digest = _demo_prefix(demos, tasks, policy_cfg, cfg, start_stats)
     pre = cfg.init_steps
-    base = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
-    train_cfg = dataclasses.replace(base, steps=pre + cfg.rounds * cfg.train_steps, seed=seed,
-                                    batch_size=batch_size or base.batch_size,
-                                    log_every=min(base.log_every, cfg.train_steps), ckpt_every=cfg.train_steps)
+    train_cfg = _train_config(preset, cfg, seed, batch_size)
     horizon = cfg.horizon or max(t.max_steps for t in tasks)
     scenes = [_Scene(tasks, idx, worlds, backend=backend, image_size=image_size, policy_cfg=policy_cfg,
                      horizon=horizon, cfg=cfg, progress=progress, mesh=mesh)
@@ -259,7 +251,7 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
     stats = demo_stats if stats is None else stats
     # what a resume must keep (more rounds may be asked for, as `arvla train` may train longer)
     settings = {**{k: v for k, v in dataclasses.asdict(cfg).items() if k != "rounds"}, "seed": seed,
-                "horizon": horizon, "backend": backend, "demo_set": digest, "init_from": start}
+                "horizon": horizon, "backend": backend, "demo_set": digest, "init_from": origin}
 
     def ckpt_spec(stats):
         extras = {"action_stats": norm_lib.to_dict(stats), "instructions": instructions, "dagger": settings}
@@ -306,6 +298,24 @@ def run_dagger(run_dir: str, task_names, *, backend: str, preset: Preset, cfg: D
         _print_round(row, cfg.rounds)
     return {"run_dir": run_dir, "rounds": rows, "steps": state.step, "start_round": start,
             "checkpoint_dir": os.path.join(run_dir, "checkpoints"), "action_stats": norm_lib.to_dict(stats)}
+
+
+def _check_start(cfg: DaggerConfig, demos, init_from: str | None) -> None:
+    cfg.check()
+    if cfg.init_steps and demos is None:
+        raise ArvlaError(f"init_steps={cfg.init_steps} behaviour-cloning steps need demonstrations (--demos)")
+    if cfg.init_steps and init_from is not None:
+        raise ArvlaError(f"init_steps={cfg.init_steps} and init_from={init_from!r}: start from a trained run or "
+                         "pre-train on the demonstrations, not both")
+
+
+def _train_config(preset: Preset, cfg: DaggerConfig, seed: int, batch_size: int | None) -> TrainConfig:
+    """The preset's training settings over the pre-training and every round's steps, checkpointed
+    at each round's end."""
+    base = TrainConfig.tiny() if preset.train == "tiny" else TrainConfig()
+    return dataclasses.replace(base, steps=cfg.init_steps + cfg.rounds * cfg.train_steps, seed=seed,
+                               batch_size=batch_size or base.batch_size,
+                               log_every=min(base.log_every, cfg.train_steps), ckpt_every=cfg.train_steps)
 
 
 def _start_from(init_from: str | None, policy_cfg, config: dict):
