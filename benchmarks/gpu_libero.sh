@@ -10,6 +10,9 @@
 #   bash benchmarks/gpu_libero.sh dagger            # per suite: DAgger from scratch (the expert labels every
 #                                                   # visited state), one multi-task policy, evaluated in
 #                                                   # distribution and under each perturbation
+#   bash benchmarks/gpu_libero.sh gated             # per suite: BC on 50 demos/task inside arvla dagger, then
+#                                                   # gated rounds (--takeover 1: the expert drives where the
+#                                                   # policy strays), 8-action chunks, evaluated as above
 # Outputs land under $OUT (JSON, tables, logs). The wheels come along in .whl/ (see DEVICE.md).
 # The same steps run on a CPU machine with the project's venv: PY=.venv/bin/python SKIP_WHEELS=1
 # BACKEND=c PRESET=tiny (then the outputs are CPU figures).
@@ -64,6 +67,26 @@ dagger() {
           "$OUT/dagger/$suite/" 2>/dev/null
     done
 }
+collect_once() {  # $1 suite, $2 data dir, $3 log: the suite's demos, unless a manifest says they are there
+    [ -f "$2/manifest.json" ] && return 0
+    arvla collect --suite "$1" --backend "$BACKEND" --preset "$PRESET" --out "$2" \
+      --batch-worlds "${COLLECT_BATCH:-250}" ${NDEMOS:+--n-demos $NDEMOS} 2>&1 | grep -v "demo/s" | tee -a "$3"
+}
+gated() {
+    for suite in ${SUITES//,/ }; do
+        data=$DATA/$suite run=$RUNS/gated_$suite log="$OUT/gated_$suite.log"
+        collect_once "$suite" "$data" "$log" || return 1
+        arvla dagger --suite "$suite" --backend "$BACKEND" --preset "$PRESET" --run-dir "$run" --demos "$data" \
+          --init-steps "${STEPS:-10000}" --beta0 0 --takeover "${TAKEOVER:-1}" --takeover-steps 10 \
+          --rounds "${ROUNDS:-6}" --worlds "${WORLDS:-500}" --round-steps "${ROUND_STEPS:-1000}" \
+          --buffer-rounds "${ROUNDS:-6}" --action-horizon 8 --chunk-exec ensemble 2>&1 | grep -v "step/s" \
+          | tee -a "$log" || return 1
+        arvla eval --suite "$suite" --backend "$BACKEND" --preset "$PRESET" --run-dir "$run" --episodes "$EPISODES" \
+          --perturb none,light,color,camera,distractor,paraphrase --batch-worlds "${BATCH:-500}" 2>&1 | tee -a "$log"
+        mkdir -p "$OUT/gated/$suite" && cp "$run"/dagger_log.jsonl "$run"/eval_*.json "$run"/train_log.jsonl \
+          "$OUT/gated/$suite/" 2>/dev/null
+    done
+}
 for step in "$@"; do
     case "$step" in
       expert) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert); expert" ;;
@@ -71,6 +94,7 @@ for step in "$@"; do
       policy_time) timeout "${POLICY_S:-540}" bash -o pipefail -c "$(declare -f policy_time); policy_time" ;;
       baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
       dagger) timeout "${DAGGER_S:-540}" bash -o pipefail -c "$(declare -f arvla dagger); dagger" ;;
-      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger)"; exit 2 ;;
+      gated) timeout "${GATED_S:-540}" bash -o pipefail -c "$(declare -f arvla collect_once gated); gated" ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger, gated)"; exit 2 ;;
     esac
 done
