@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+from arvla_jax.experiments.ablation import mean_std
+
 RECIPES = {
     "bc_clean": "BC on 50 noise-free expert demos per task",
     "bc_noise": "BC on 50 expert demos per task with executed-motion noise 0.05 (the default)",
@@ -114,14 +116,14 @@ def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| recipe | chunks | seeds | success (mean +- std) | episodes/seed | demos | train steps | wall/seed |",
+    lines = ["| recipe | chunks | seeds | success (mean ± sample std) | episodes/seed | demos | train steps | wall/seed |",
              "|---|---|---|---|---|---|---|---|"]
     keys = sorted({(r["recipe"], r["chunk"]) for r in rows}, key=lambda k: (list(RECIPES).index(k[0]), k[1]))
     for recipe, chunk in keys:
         rs = [r for r in rows if (r["recipe"], r["chunk"]) == (recipe, chunk)]
         rates = 100 * np.array([r["success_rate"] for r in rs])
         lines.append(f"| {recipe} | {CHUNK_NAMES[chunk]} | {len(rs)} | "
-                     f"{rates.mean():.1f} +- {rates.std():.1f} ({', '.join(f'{x:.0f}' for x in rates)}) | "
+                     f"{mean_std(rates / 100)} ({', '.join(f'{x:.0f}' for x in rates)}) | "
                      f"{rs[0]['episodes']} | {rs[0]['demos']} | {rs[0]['train_steps']} | "
                      f"{np.mean([r['wall_s'] for r in rs]) / 60:.1f} min |")
     return "\n".join(lines)

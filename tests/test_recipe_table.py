@@ -1,6 +1,5 @@
 """benchmarks/recipe_table.py without running anything: the commands each row gives `arvla`, the
-gated DAgger row's reuse of the BC row it starts from, the skip of rows already written, and the
-table's mean and std."""
+skip of rows already written, and the table's mean and sample std."""
 
 import importlib.util
 import json
@@ -60,11 +59,11 @@ def test_the_gated_row_is_bc_inside_dagger_then_gated_rounds(tmp_path, calls):
     assert calls == []
 
 
-def test_the_table_is_mean_and_population_std_over_seeds():
+def test_the_table_is_mean_and_sample_std_over_seeds():
     rows = [dict(recipe="bc_noise", chunk="chunk8", seed=s, success_rate=x, episodes=50, demos="50 per task",
                  train_steps=2500, wall_s=600.0) for s, x in enumerate((0.9, 0.8, 1.0))]
     md = table.table(rows)
-    assert "| bc_noise | H=8 ensemble | 3 | 90.0 +- 8.2 (90, 80, 100) | 50 | 50 per task | 2500 | 10.0 min |" in md
+    assert "| bc_noise | H=8 ensemble | 3 | 90.0 ± 10.0 (90, 80, 100) | 50 | 50 per task | 2500 | 10.0 min |" in md
 
 
 def test_an_unknown_recipe_is_refused_with_the_valid_ones(tmp_path, calls, capsys):

@@ -176,7 +176,8 @@ def run_ablation(run_dir: str, env, episodes, *, policy_cfg, train_cfg, spin, se
     return out
 
 
-def _mean_std(values) -> str:
+def mean_std(values) -> str:
+    """Success fractions as "mean ± sample std" in percent (std 0 for one value)."""
     v = 100 * np.asarray(values, np.float64)
     std = v.std(ddof=1) if v.size > 1 else 0.0
     return f"{v.mean():.1f} ± {std:.1f}"
@@ -191,7 +192,7 @@ def ablation_table(results, row_keys, conditions, task: str) -> str:
         cells = [labels[key]]
         for c in conditions:
             vals = [r["success_rate"] for r in results if r["row"] == key and r["condition"] == c]
-            cells.append(_mean_std(vals) if vals else "–")
+            cells.append(mean_std(vals) if vals else "–")
         lines.append("| " + " | ".join(cells) + " |")
     seeds = sorted({r["seed"] for r in results})
     n = results[0]["episodes"] if results else 0
@@ -326,7 +327,7 @@ def adaptation_table(results, conditions, task: str, n_demos: int) -> str:
         cells = [names[variant]]
         for c in conditions:
             vals = [r["success_rate"] for r in results if r["variant"] == variant and r["condition"] == c]
-            cells.append(_mean_std(vals) if vals else "–")
+            cells.append(mean_std(vals) if vals else "–")
         lines.append("| " + " | ".join(cells) + " |")
     lines.append(f"\nLoRA fine-tuned on {n_demos} demonstrations recorded under the {conditions[0]} perturbation "
                  "(other draws than the evaluation's); success % as mean ± std over seeds.")
