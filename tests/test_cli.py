@@ -133,7 +133,7 @@ def test_defaults_as_before_the_split():
         "train": libero,
         "dagger": {**libero, "run_dir": "runs/dagger", "rounds": 8, "worlds": 16, "round_steps": 300,
                    "buffer_rounds": 8, "beta0": 1.0, "beta_decay": 0.5, "labels": "rebuilt", "mixing": "step",
-                   "action_bounds": "symmetric",
+                   "action_bounds": "symmetric", "takeover": 0.0, "takeover_steps": 10,
                    "seed": 0, "init_steps": 0},
         "eval": {**libero, "perturb": "none", "perturb_seed": 0},
         "demo": {**libero, "run_dir": "runs/demo"},
