@@ -10,14 +10,6 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("ARVLA_RENDER_CULL", "none")
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
-# Most of the suite's time is XLA:CPU compiling programs that then run for a few steps, and most of
-# compiling is LLVM optimising the generated code. At -O0 without the expensive passes a compile-bound
-# test takes 30-40 % less time (the stacked SpinVLA step on a mesh: 106 s -> 60-66 s; test_flow and
-# test_policy together: 291 s -> 204 s) while the few run-bound ones slow by up to a quarter. Numbers
-# are unchanged in meaning: every tolerance is against a float64 reference or another program built
-# with the same flags. A caller's own optimisation level wins.
-if "xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]:
-    os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 import jax  # noqa: E402
 
