@@ -10,6 +10,9 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("ARVLA_RENDER_CULL", "none")
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+# XLA's LLVM at -O0 (--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true) was
+# measured and dropped: compile-bound tests ran 30-40 % faster, but the whole suite went from 30 min
+# to over 55 min on the 2-core CPU, since the unoptimised programs of the run-bound tests crawl.
 
 import jax  # noqa: E402
 
