@@ -2,6 +2,7 @@
 # One GPU-machine session, as run through the device tool from the repo root:
 #   bash benchmarks/gpu_session.sh pipeline   # default preset: expert, 50 demos, >=10k steps, eval
 #   bash benchmarks/gpu_session.sh bench      # throughput figures, JSON lines
+#   bash benchmarks/gpu_session.sh scale      # MJX physics at 4,096 and 16,384 worlds, closed loop at 4,096
 # The machine has jax+CUDA but no mujoco/mjx/brax: the wheels come along in .whl/ (see DEVICE.md).
 set -uo pipefail
 source benchmarks/gpu_env.sh
@@ -23,8 +24,15 @@ bench() {
     $b --what rollout --backends mjx --worlds 1024
     timeout ${SOAK_S:-420} python3 benchmarks/soak.py --backends mjx --worlds 1024 --time-budget-s 30 --no-progress --out "$OUT/soak_mjx.jsonl"
 }
+scale() {  # issue 16's sizes above 1,024 worlds, each size in its own time box (each compiles anew)
+    b="python3 -m arvla_jax.cli bench --out $OUT/bench_scale.jsonl"
+    timeout ${SCALE_S:-200} $b --what physics --backends mjx --worlds 4096
+    timeout ${SCALE_S:-200} $b --what physics --backends mjx --worlds 16384
+    timeout ${SCALE_S:-170} $b --what rollout --backends mjx --worlds 4096
+}
 case "${1:-pipeline}" in
   all) export -f pipeline bench; timeout ${PIPELINE_S:-330} bash -c pipeline; timeout ${BENCH_S:-240} bash -c bench ;;
   pipeline) pipeline ;;
   bench) bench ;;
+  scale) scale ;;
 esac
