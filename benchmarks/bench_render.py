@@ -2,14 +2,18 @@
 
     python benchmarks/bench_render.py --batch 64 --size 64 128 --geom-loop scan unroll --scan-unroll 1 4
     python benchmarks/bench_render.py --scene suite --task libero_spatial/0 --batch 16 --cull none frustum strips
+    python benchmarks/bench_render.py --scene suite --batch 16 --size 128 --cull strips_seq --static-cache 0 1
 
 The scene is a floor, a table and `--objects` primitives of every supported type on free bodies,
 seen by two cameras (a fixed agentview and one on a moving body), or, with `--scene project`,
 the project scene from envs.libero.scene.build_scene (cameras agentview and eye_in_hand), or, with
 `--scene suite`, the compiled suite scene of `--task` at its stored initial states (arm and objects
 as the LIBERO protocol starts them). Each synthetic or project world gets its own random object
-poses. `--cull` takes several culling modes (envs.render_cull), measured back to back. Compilation is timed on its own through `.lower().compile()`,
-then a burn-in call, then `--iters` timed calls each ended by `block_until_ready`.
+poses. `--cull` takes several culling modes (envs.render_cull), measured back to back; `--static-cache 1`
+draws the fixed cameras' static geoms once per world beforehand (`render_static`, untimed: the env
+does it once per episode) and times the per-step frames over it. Compilation is timed on its own
+through `.lower().compile()`, then a burn-in call, then `--iters` timed calls each ended by
+`block_until_ready`.
 """
 
 from __future__ import annotations
@@ -92,12 +96,17 @@ def suite_worlds(task: str, batch: int):
 
 
 def bench(model, cameras, batch, size, geom_loop, iters, scan_unroll=None, cull="none", cull_tile=16,
-          worlds=None):
+          worlds=None, static_cache=False):
     spec = R.make_render_spec(model, cameras, height=size, width=size, geom_loop=geom_loop,
-                              scan_unroll=scan_unroll, cull=cull, cull_tile=cull_tile)
+                              scan_unroll=scan_unroll, cull=cull, cull_tile=cull_tile, static_cache=static_cache)
     params = R.default_params(spec)
     args = world_batch(model, batch) if worlds is None else worlds
-    fn = jax.jit(jax.vmap(lambda gp, gm, cp, cm: R.render(spec, gp, gm, cp, cm, params)))
+    static = None
+    if spec.static_cache:
+        static = jax.jit(jax.vmap(lambda gp, gm, cp, cm: R.render_static(spec, gp, gm, cp, cm, params)))(*args)
+    fn = jax.jit(jax.vmap(lambda gp, gm, cp, cm, st: R.render(spec, gp, gm, cp, cm, params, st),
+                          in_axes=(0, 0, 0, 0, None if static is None else 0)))
+    args = (*args, static)
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
@@ -122,6 +131,8 @@ def bench(model, cameras, batch, size, geom_loop, iters, scan_unroll=None, cull=
         "scan_unroll": spec.scan_unroll if geom_loop == "scan" else None,
         "cull": cull,
         "cull_tile": cull_tile if cull in ("strips", "strips_seq") else None,
+        "static_cache": spec.static_cache,
+        "static_geoms": len(spec.static) if spec.static_cache else 0,
         "compile_s": round(compile_s, 3),
         "temp_mib": None if memory is None else round(memory.temp_size_in_bytes / 2**20, 1),
         "ms_per_batch": round(1e3 * elapsed / iters, 3),
@@ -141,6 +152,8 @@ def main():
     ap.add_argument("--task", default="libero_spatial/0", help="task whose suite scene --scene suite draws")
     ap.add_argument("--cull", nargs="+", default=["none"], choices=R.CULLS)
     ap.add_argument("--cull-tile", type=int, nargs="+", default=[16], help="tile side, pixels")
+    ap.add_argument("--static-cache", type=int, nargs="+", default=[0], choices=(0, 1),
+                    help="1: fixed cameras draw the static geoms once beforehand (render_static)")
     ap.add_argument("--iters", type=int, default=5, help="timed calls per result")
     args = ap.parse_args()
     worlds = None
@@ -158,12 +171,14 @@ def main():
                 for unroll in args.scan_unroll if geom_loop == "scan" else [None]:
                     for cull in args.cull:
                         for tile in args.cull_tile if cull in ("strips", "strips_seq") else [None]:
-                            result = bench(model, cameras, batch, size, geom_loop, args.iters, unroll,
-                                           cull, tile or 16,
-                                           None if worlds is None else tuple(w[:batch] for w in worlds))
-                            if args.scene == "suite":
-                                result["task"] = args.task
-                            print(json.dumps(result), flush=True)
+                            for static_cache in args.static_cache:
+                                result = bench(model, cameras, batch, size, geom_loop, args.iters, unroll,
+                                               cull, tile or 16,
+                                               None if worlds is None else tuple(w[:batch] for w in worlds),
+                                               bool(static_cache))
+                                if args.scene == "suite":
+                                    result["task"] = args.task
+                                print(json.dumps(result), flush=True)
 
 
 if __name__ == "__main__":

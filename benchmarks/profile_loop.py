@@ -152,7 +152,8 @@ def stage_functions(env: LiberoEnv, cfg) -> dict:
         "callback_noop": lambda params, s, c, a, w: _noop_callback(physics, s.pipeline_state, c),
         "controller": lambda params, s, c, a, w: action_to_ctrl(env.controller, env.arm, s.pipeline_state, a),
         "observation": lambda params, s, c, a, w: observation(s),
-        "render": lambda params, s, c, a, w: env.camera_images(s.pipeline_state, s.info["render_params"]),
+        "render": lambda params, s, c, a, w: env.camera_images(
+            s.pipeline_state, s.info["render_params"], s.info.get("render_static")),
         "policy": lambda params, s, c, a, w: policy_chunk(params, cfg, stats, w[0], w[1], lang),
     }
     return {name: jax.vmap(fn, in_axes=(None, 0, 0, 0, 0)) for name, fn in per_world.items()}

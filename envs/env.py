@@ -26,7 +26,9 @@ Observation layout, the same keys for every robot (robosuite's names):
                   position and jaw servo target, rad)
   state           float32 [S], only with the config's `state_obs` on: the flat vector brax's
                   trainers read (`flat_state`; each robot's docstring lists its joints and bodies)
-`state.info` holds at least `INFO_KEYS`; `state.reward` and `state.done` are the success as float32.
+`state.info` holds at least `INFO_KEYS`, and "render_static" (`envs.render.StaticLayer`) where the
+render spec caches the static geoms of its fixed cameras (drawn once at reset, read by every step);
+`state.reward` and `state.done` are the success as float32.
 """
 
 from __future__ import annotations
@@ -134,14 +136,23 @@ class RobotEnv(Env):
     def action_size(self) -> int:
         return self.action_spec.size
 
-    def camera_images(self, phys, render_params) -> dict:
+    def camera_images(self, phys, render_params, static=None) -> dict:
         """{`camera_key(c)`: uint8 [H, W, 3]} for every rendered camera (`self.render_spec`), or {}
-        with rendering off."""
+        with rendering off; `static`: the episode's `render_static` (the same images, less work)."""
         if self.render_spec is None:
             return {}
         frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
-                                   phys.cam_xmat, render_params)
+                                   phys.cam_xmat, render_params, static)
         return {camera_key(cam): frames.rgb[i] for i, cam in enumerate(self.cameras)}
+
+    def render_static(self, phys, render_params) -> dict:
+        """{"render_static": the fixed cameras' static geoms (`envs.render.render_static`)} for
+        `state.info` at reset, or {} where the render spec caches nothing (or rendering is off)."""
+        spec = self.render_spec
+        if spec is None or not spec.static_cache:
+            return {}
+        return {"render_static": render_lib.render_static(spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
+                                                          phys.cam_xmat, render_params)}
 
     @property
     def backend(self) -> str:

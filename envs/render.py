@@ -23,6 +23,16 @@ Conventions follow MuJoCo's OpenGL renderer (`mujoco.Renderer`), which the tests
 Supported geom types: plane, sphere, capsule, ellipsoid, cylinder, box. Mesh, height-field and
 SDF geoms are skipped (never drawn); this project's scenes use primitives only.
 
+Static layer: a camera that never moves (fixed mode, on a body welded to the world: LIBERO's
+agentview, SO-101's top and side views) sees the geoms that never move (table, floor, walls: no
+joint and no mocap body between them and the world) the same way all episode long. With
+`spec.static_cache`, `render_static` draws those once per episode into a `StaticLayer` (nearest
+depth and geom id per pixel; the envs do it at reset and carry it in `state.info`), and `render`
+starts those cameras' per-pixel search from it, drawing only the geoms that move. The nearest hit
+is a minimum over geoms, so the images are the same bit for bit (an exact tie in depth between a
+static and a moving geom could change which id wins; none occurs on the test scenes,
+tests/test_render_static.py).
+
 Memory: a running (z-depth, geom id) pair per ray is carried across geoms, so no [G, H*W] array is
 built; surface normals are recomputed once per pixel from the winning geom afterwards, through
 per-pixel gathers of that geom's frame and size (XLA:CPU materialises them: about 100 bytes of
@@ -71,6 +81,9 @@ class RenderSpec(NamedTuple):
     scan_unroll: int                                   # geoms per scan step (XLA may fuse them)
     cull: str = "none"                                 # one of CULLS (envs.render_cull); "none": every geom meets every ray
     cull_tile: int = 16                                # rows per strip for cull "strips" / "strips_seq"
+    static: tuple[int, ...] = ()                       # drawn geoms that never move (welded to the world, no mocap)
+    fixed_cams: tuple[int, ...] = ()                   # indices into cam_ids of the cameras that never move
+    static_cache: bool = False                         # fixed cameras take `static` from a StaticLayer (render_static)
 
     @property
     def ngeom(self) -> int:
@@ -87,6 +100,13 @@ class RenderParams(NamedTuple):
     background: jax.Array       # [3] colour of pixels that hit nothing, in [0, 1]
     cam_offset_pos: jax.Array | None = None  # [C, 3] camera shift in its own frame, m (None: none)
     cam_offset_rot: jax.Array | None = None  # [C, 3, 3] camera rotation after the shift, own frame (None: none)
+
+
+class StaticLayer(NamedTuple):
+    """What the fixed cameras see of the static geoms, drawn once per episode by `render_static`."""
+
+    depth: jax.Array  # float32 [F, H, W] per fixed camera (spec.fixed_cams); spec.zfar where no static geom
+    segmentation: jax.Array  # int32 [F, H, W] the static geom hit; -1 where none
 
 
 class Frames(NamedTuple):
@@ -116,6 +136,7 @@ def make_render_spec(
     scan_unroll: int | None = None,
     cull: str | None = None,
     cull_tile: int = 16,
+    static_cache: bool | None = None,
 ) -> RenderSpec:
     """Reads geoms and cameras from `mj_model` (host side). `cameras` are camera names.
 
@@ -130,6 +151,11 @@ def make_render_spec(
     None: the environment variable ARVLA_RENDER_CULL when set (the test suite sets "none": the same
     images, tested against every mode in tests/test_render_cull.py, with 10-15 s less compile per
     renderer), else "strips_seq" on CPU (2.7-3.3x "none" on a suite scene), "none" on GPU (not measured).
+    static_cache: whether the cameras that never move (fixed mode, on a body welded to the world) take
+    the geoms that never move from a `StaticLayer` drawn once per episode (`render_static`; the env
+    does this at reset) and draw only the rest per step, the same images (tests/test_render_static.py).
+    None: ARVLA_RENDER_STATIC ("0" or "1") when set (the test suite sets "0", for compile time), else
+    on on CPU and off on GPU (not measured there).
     """
     if scan_unroll is None:
         scan_unroll = 4 if jax.default_backend() == "gpu" else 1
@@ -166,6 +192,15 @@ def make_render_spec(
         and int(m.geom_group[g]) in _DRAWN_GROUPS
         and rgba[g, 3] > 0.0
     )
+    if static_cache is None:
+        flag = os.environ.get("ARVLA_RENDER_STATIC") or ("0" if jax.default_backend() == "gpu" else "1")
+        if flag not in ("0", "1"):
+            raise ArvlaError(f"ARVLA_RENDER_STATIC must be 0 or 1, got {flag!r}")
+        static_cache = flag == "1"
+    static = tuple(g for g in drawn if _never_moves(m, int(m.geom_bodyid[g])))
+    fixed_cams = tuple(i for i, cid in enumerate(cam_ids)
+                       if int(m.cam_mode[cid]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+                       and _never_moves(m, int(m.cam_bodyid[cid])))
     extent = float(m.stat.extent)
     return RenderSpec(
         geom_type=tuple(int(t) for t in m.geom_type),
@@ -184,7 +219,19 @@ def make_render_spec(
         scan_unroll=int(scan_unroll),
         cull=cull,
         cull_tile=int(cull_tile),
+        static=static,
+        fixed_cams=fixed_cams,
+        static_cache=bool(static_cache) and bool(static) and bool(fixed_cams),
     )
+
+
+def _never_moves(m: mujoco.MjModel, body: int) -> bool:
+    """Whether `body` is welded to the world: no joint and no mocap body on its way up to it."""
+    while body != 0:
+        if int(m.body_jntnum[body]) > 0 or int(m.body_mocapid[body]) >= 0:
+            return False
+        body = int(m.body_parentid[body])
+    return True
 
 
 def default_params(spec: RenderSpec) -> RenderParams:
@@ -212,17 +259,23 @@ def _pixel_grid(spec: RenderSpec):
     return jnp.asarray(u), jnp.asarray(v)
 
 
-def _by_type(spec) -> dict[int, list[int]]:
-    """Drawn geom ids grouped by type, groups in order of first appearance, ids ascending."""
+def _by_type(spec, ids=None) -> dict[int, list[int]]:
+    """Geom ids `ids` (default: the drawn ones) grouped by type, groups in order of first
+    appearance, ids ascending."""
     by_type: dict[int, list[int]] = {}
-    for g in spec.drawn:
+    for g in spec.drawn if ids is None else ids:
         by_type.setdefault(spec.geom_type[g], []).append(g)
     return by_type
 
 
-def _nearest_hits(spec, geoms, u, v):
-    """(depth [H, W], geom id [H, W]) with every drawn geom tested against every ray."""
+def _no_hits(spec):
+    """The (depth, geom id) carry before any geom: spec.zfar and -1 everywhere, [H, W]."""
     H, W = spec.height, spec.width
+    return jnp.full((H, W), spec.zfar, jnp.float32), jnp.full((H, W), -1, jnp.int32)
+
+
+def _nearest_hits(spec, geoms, u, v, ids, carry):
+    """(depth [H, W], geom id [H, W]): the geoms `ids` tested against every ray, on top of `carry`."""
     origin_local, cam_to_local, geom_size = geoms
 
     def ray_dir(M):
@@ -236,37 +289,45 @@ def _nearest_hits(spec, geoms, u, v):
         better = (t > spec.znear) & (t < t_best)
         return jnp.where(better, t, t_best), jnp.where(better, gid, id_best)
 
-    carry = (jnp.full((H, W), spec.zfar, jnp.float32), jnp.full((H, W), -1, jnp.int32))
     if spec.geom_loop == "unroll":
-        for g in spec.drawn:
+        for g in ids:
             hit = HIT[spec.geom_type[g]]
             o = tuple(origin_local[g, i] for i in range(3))
             t = hit(o, ray_dir(cam_to_local[g]), spec.geom_size[g], dd, inv_dd)
             carry = update(carry, t, jnp.int32(g))
         return carry
-    for gtype, ids in _by_type(spec).items():
-        carry = scan_group(HIT[gtype], (u, v, dd, inv_dd), geoms, carry, ids, spec.znear, spec.scan_unroll)
+    for gtype, group in _by_type(spec, ids).items():
+        carry = scan_group(HIT[gtype], (u, v, dd, inv_dd), geoms, carry, group, spec.znear, spec.scan_unroll)
     return carry
 
 
-def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, tiles, params):
-    """One camera: cam_pos [3], cam_mat [3, 3] (camera-to-world), u [1, W], v [H, 1];
-    tiles: this camera's (u, v, bounds) of render_cull.tile_rays, or None without culling."""
-    H, W = spec.height, spec.width
+def _hits(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, tiles, ids, carry):
+    """One camera's nearest hits of the geoms `ids` on top of `carry` (depth, geom id [H, W]), and
+    the per-geom camera frames the shading reuses: ((depth, seg), geoms)."""
     geom_size = jnp.asarray(np.array(spec.geom_size, np.float32).reshape(spec.ngeom, 3))
     # Per geom: camera origin and the camera-to-local rotation, so that a ray's local direction is
     # M @ (u, v, -1): nine multiply-adds per ray and geom, with no [G, H*W] array anywhere.
     origin_local = jnp.einsum("gji,gj->gi", geom_mat, cam_pos[None, :] - geom_pos)  # [G, 3]
     cam_to_local = jnp.einsum("gji,jk->gik", geom_mat, cam_mat)                    # [G, 3, 3]
     geoms = (origin_local, cam_to_local, geom_size)
-    by_type = _by_type(spec)
     if tiles is None:
-        depth, seg = _nearest_hits(spec, geoms, u, v)
-    else:
-        dd = u * u + v * v + 1.0
-        image_rays = (u, v, dd, 1.0 / dd)
-        depth, seg = render_cull.nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles,
-                                              image_rays)
+        return _nearest_hits(spec, geoms, u, v, ids, carry), geoms
+    dd = u * u + v * v + 1.0
+    image_rays = (u, v, dd, 1.0 / dd)
+    return render_cull.nearest_hits(spec, _by_type(spec, ids), geoms, geom_pos, cam_pos, cam_mat, tiles,
+                                    image_rays, carry), geoms
+
+
+def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, tiles, params, ids=None, carry=None):
+    """One camera: cam_pos [3], cam_mat [3, 3] (camera-to-world), u [1, W], v [H, 1];
+    tiles: this camera's (u, v, bounds) of render_cull.tile_rays, or None without culling;
+    ids: the geoms to draw (default: every drawn geom) over `carry` (default: nothing hit)."""
+    H, W = spec.height, spec.width
+    ids = spec.drawn if ids is None else ids
+    carry = _no_hits(spec) if carry is None else carry
+    (depth, seg), (origin_local, cam_to_local, geom_size) = _hits(
+        spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, tiles, ids, carry)
+    by_type = _by_type(spec)
 
     # Shade once per pixel from the winning geom: local hit point -> local normal -> Lambert.
     gid = jnp.maximum(seg, 0)
@@ -299,13 +360,9 @@ def _render_camera(spec, geom_pos, geom_mat, cam_pos, cam_mat, u, v, tiles, para
     return rgb, depth, seg
 
 
-def render(spec: RenderSpec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params: RenderParams) -> Frames:
-    """Renders the cameras of `spec` for one world.
-
-    geom_xpos [G, 3], geom_xmat [G, 3, 3] or [G, 9] (world, as in mjx.Data / MjData);
-    cam_xpos [ncam, 3], cam_xmat [ncam, 3, 3] or [ncam, 9] for ALL model cameras.
-    Returns Frames with rgb uint8 [C, H, W, 3], depth float32 [C, H, W], segmentation int32 [C, H, W].
-    """
+def _world_inputs(spec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params):
+    """Checked float32 geom poses, the rendered cameras' poses (with the params' pose offsets) and
+    the params: (geom_pos [G, 3], geom_mat [G, 3, 3], cam_pos [C, 3], cam_mat [C, 3, 3], params)."""
     G = spec.ngeom
     if geom_xpos.shape[-2:] != (G, 3):
         raise ArvlaError(f"geom_xpos must be [{G}, 3] for this spec, got {tuple(geom_xpos.shape)}")
@@ -314,17 +371,67 @@ def render(spec: RenderSpec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params: R
     cam_idx = np.asarray(spec.cam_ids, np.int32)
     cam_pos = jnp.asarray(cam_xpos, jnp.float32).reshape(-1, 3)[cam_idx]
     cam_mat = jnp.asarray(cam_xmat, jnp.float32).reshape(-1, 3, 3)[cam_idx]
-    u, v = _pixel_grid(spec)
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params)
     if params.cam_offset_pos is not None:  # pose perturbation, in each camera's own frame
         cam_pos = cam_pos + jnp.einsum("cij,cj->ci", cam_mat, params.cam_offset_pos)
     if params.cam_offset_rot is not None:
         cam_mat = jnp.einsum("cij,cjk->cik", cam_mat, params.cam_offset_rot)
+    return geom_pos, geom_mat, cam_pos, cam_mat, params
 
-    tiles = None if spec.cull == "none" else render_cull.tile_rays(spec)
 
-    def one(cp, cm, cu, cv, ct):
-        return _render_camera(spec, geom_pos, geom_mat, cp, cm, cu, cv, ct, params)
+def _rays(spec):
+    """The rendered cameras' ray grids: (u [C, 1, W], v [C, H, 1], tiles of render_cull.tile_rays or None)."""
+    u, v = _pixel_grid(spec)
+    return u, v, None if spec.cull == "none" else render_cull.tile_rays(spec)
 
-    rgb, depth, seg = jax.vmap(one)(cam_pos, cam_mat, u, v, tiles)
+
+def render(spec: RenderSpec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params: RenderParams,
+           static: StaticLayer | None = None) -> Frames:
+    """Renders the cameras of `spec` for one world.
+
+    geom_xpos [G, 3], geom_xmat [G, 3, 3] or [G, 9] (world, as in mjx.Data / MjData);
+    cam_xpos [ncam, 3], cam_xmat [ncam, 3, 3] or [ncam, 9] for ALL model cameras; `static`: this
+    world's `render_static` with the same params (with spec.static_cache, the fixed cameras then
+    draw only the geoms that move over it; without it, or None, every camera draws every geom).
+    Returns Frames with rgb uint8 [C, H, W, 3], depth float32 [C, H, W], segmentation int32 [C, H, W].
+    """
+    geom_pos, geom_mat, cam_pos, cam_mat, params = _world_inputs(spec, geom_xpos, geom_xmat, cam_xpos,
+                                                                 cam_xmat, params)
+    u, v, tiles = _rays(spec)
+    if static is None or not spec.static_cache:
+        def one(cp, cm, cu, cv, ct):
+            return _render_camera(spec, geom_pos, geom_mat, cp, cm, cu, cv, ct, params)
+
+        rgb, depth, seg = jax.vmap(one)(cam_pos, cam_mat, u, v, tiles)
+        return Frames(rgb=rgb, depth=depth, segmentation=seg)
+    moving = tuple(g for g in spec.drawn if g not in set(spec.static))
+    frames = []
+    for c in range(len(spec.cam_ids)):  # per camera: its own geoms, so no vmap over cameras
+        tile = None if tiles is None else tuple(t[c] for t in tiles)
+        if c in spec.fixed_cams:
+            f = spec.fixed_cams.index(c)
+            ids, carry = moving, (static.depth[f], static.segmentation[f])
+        else:
+            ids, carry = spec.drawn, None
+        frames.append(_render_camera(spec, geom_pos, geom_mat, cam_pos[c], cam_mat[c], u[c], v[c], tile, params,
+                                     ids, carry))
+    rgb, depth, seg = (jnp.stack(x) for x in zip(*frames))
     return Frames(rgb=rgb, depth=depth, segmentation=seg)
+
+
+def render_static(spec: RenderSpec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params: RenderParams) -> StaticLayer:
+    """The static geoms as each fixed camera sees them, for `render(..., static=)`: once per episode
+    (the geoms and cameras it covers never move, and the params are the episode's). Arguments as
+    `render`; an empty layer ([0, H, W]) when the spec has no static cache."""
+    if not spec.static_cache:
+        H, W = spec.height, spec.width
+        return StaticLayer(jnp.zeros((0, H, W), jnp.float32), jnp.zeros((0, H, W), jnp.int32))
+    geom_pos, geom_mat, cam_pos, cam_mat, _ = _world_inputs(spec, geom_xpos, geom_xmat, cam_xpos, cam_xmat, params)
+    u, v, tiles = _rays(spec)
+    layers = []
+    for c in spec.fixed_cams:
+        tile = None if tiles is None else tuple(t[c] for t in tiles)
+        layers.append(_hits(spec, geom_pos, geom_mat, cam_pos[c], cam_mat[c], u[c], v[c], tile, spec.static,
+                            _no_hits(spec))[0])
+    depth, seg = (jnp.stack(x) for x in zip(*layers))
+    return StaticLayer(depth=depth, segmentation=seg)

@@ -132,8 +132,10 @@ def _group_hits(spec, gtype, ids, geoms, rays, cand, carry):
     return jax.lax.while_loop(lambda s: s[0] < count, body, (jnp.int32(0), carry))[1]
 
 
-def nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles, image_rays):
-    """(depth [H, W], geom id [H, W]) of one camera with culling; by_type {gtype: [geom ids]}.
+def nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles, image_rays, carry):
+    """(depth [H, W], geom id [H, W]) of one camera with culling, the geoms of by_type {gtype: [geom
+    ids]} drawn over `carry` (depth, geom id [H, W]; envs.render starts from nothing hit, or from a
+    static layer).
 
     tiles = (u [T, 1, tw], v [T, th, 1], bounds [T, 4]) of this camera, from tile_rays;
     image_rays = (u [1, W], v [H, 1], dd, inv_dd [H, W]) of the whole image. A type with a single
@@ -143,8 +145,6 @@ def nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles, image_
     u, v, bounds = tiles
     dd = u * u + v * v + 1.0
     tile_rays_ = (u, v, dd, 1.0 / dd)
-    H, W = spec.height, spec.width
-    carry = (jnp.full((H, W), spec.zfar, jnp.float32), jnp.full((H, W), -1, jnp.int32))
     for gtype, ids in by_type.items():
         if len(ids) == 1:
             carry = rc.scan_group(rc.HIT[gtype], image_rays, geoms, carry, ids, spec.znear)

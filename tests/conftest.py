@@ -8,6 +8,9 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 # against "none" on real scenes) and costs 10-15 s more compile per renderer: most of the suite's
 # renderers are compiled once and run for a few frames, so they are built unculled here.
 os.environ.setdefault("ARVLA_RENDER_CULL", "none")
+# Likewise the fixed cameras' static layer (tests/test_render_static.py checks it against drawing
+# every geom): it splits the cameras into programs of their own and adds one at reset.
+os.environ.setdefault("ARVLA_RENDER_STATIC", "0")
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
 # XLA's LLVM at -O0 (--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true) was

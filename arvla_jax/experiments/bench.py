@@ -85,11 +85,14 @@ def bench_render(task: str, n_worlds: int, image_size: int) -> dict:
     phys = states.pipeline_state
     spec, params = env.render_spec, env.render_params
 
-    def run(p):
-        return jax.vmap(lambda gp, gm, cp, cm: render_lib.render(spec, gp, gm, cp, cm, params).rgb)(
-            p.geom_xpos, p.geom_xmat, p.cam_xpos, p.cam_xmat)
+    static = states.info.get("render_static")  # drawn at reset, once per episode, as the env does
 
-    compile_s, wall = _timeit(run, phys)
+    def run(p, st):
+        return jax.vmap(lambda gp, gm, cp, cm, s: render_lib.render(spec, gp, gm, cp, cm, params, s).rgb,
+                        in_axes=(0, 0, 0, 0, None if st is None else 0))(
+            p.geom_xpos, p.geom_xmat, p.cam_xpos, p.cam_xmat, st)
+
+    compile_s, wall = _timeit(run, phys, static)
     n_cams = len(spec.camera_ids) if hasattr(spec, "camera_ids") else 2
     return {"bench": "render", "n_worlds": n_worlds, "image_size": image_size, "cameras": n_cams,
             "compile_s": compile_s, "frames_per_s": n_worlds * n_cams / wall}

@@ -163,17 +163,18 @@ class LiberoEnv(RobotEnv):
         params = self.render_params if render_params is None else render_params
         success = self.goal_holds(phys, task_index)
         info = {"success": success, "init_index": jnp.asarray(init_index, jnp.int32), "task_index": task_index,
-                "render_params": params}
+                "render_params": params, **self.render_static(phys, params)}
         zero = jnp.zeros((), jnp.float32)
-        return State(pipeline_state=phys, obs=self._obs(phys, params), reward=zero, done=zero,
-                     metrics={"success": success.astype(jnp.float32)}, info=info)
+        return State(pipeline_state=phys, obs=self._obs(phys, params, info.get("render_static")), reward=zero,
+                     done=zero, metrics={"success": success.astype(jnp.float32)}, info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         phys = self._physics_step(state.pipeline_state, action)
         success = self.goal_holds(phys, state.info["task_index"])
         info = dict(state.info, success=success)
         reward = success.astype(jnp.float32)  # LIBERO's sparse reward
-        return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
+        return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"], info.get("render_static")),
+                             reward=reward,
                              done=reward, metrics={**state.metrics, "success": reward}, info=info)
 
     def hold_action(self, state: State) -> jax.Array:
@@ -203,8 +204,8 @@ class LiberoEnv(RobotEnv):
         return {"ee_pos": ee_pos, "ee_ori": ee_ori, "gripper_states": fingers, "joint_states": joints,
                 "proprio": proprio_from_obs(ee_pos, ee_ori, fingers)}
 
-    def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
-        obs = {**self.proprio_parts(phys), **self.camera_images(phys, render_params)}
+    def _obs(self, phys: phys_lib.PhysState, render_params, static=None) -> dict:
+        obs = {**self.proprio_parts(phys), **self.camera_images(phys, render_params, static)}
         if self.cfg.state_obs:
             bodies = jnp.asarray(self.state_bodies)
             obs["state"] = flat_state(phys.qpos[jnp.asarray(self.state_qpos_adr)],

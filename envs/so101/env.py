@@ -159,10 +159,11 @@ class So101Env(RobotEnv):
         success = self.task.success(self.scene, phys, goal)
         score = hm.score_update(self.task, self.scene, phys, goal, jnp.zeros((), jnp.float32))
         info = {"success": success, "score": score, "init_index": jnp.asarray(init_index, jnp.int32),
-                "task_index": jnp.asarray(task_index, jnp.int32), "goal": goal, "render_params": params}
+                "task_index": jnp.asarray(task_index, jnp.int32), "goal": goal, "render_params": params,
+                **self.render_static(phys, params)}
         zero = jnp.zeros((), jnp.float32)
-        return State(pipeline_state=phys, obs=self._obs(phys, params), reward=zero, done=zero,
-                     metrics={"success": success.astype(jnp.float32), "score": score}, info=info)
+        return State(pipeline_state=phys, obs=self._obs(phys, params, info.get("render_static")), reward=zero,
+                     done=zero, metrics={"success": success.astype(jnp.float32), "score": score}, info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         phys = self.physics_step(state.pipeline_state, action, state.info["goal"])
@@ -171,7 +172,8 @@ class So101Env(RobotEnv):
         score = hm.score_update(self.task, self.scene, phys, goal, state.info["score"])
         info = dict(state.info, success=success, score=score)
         reward = success.astype(jnp.float32)
-        return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"]), reward=reward,
+        return state.replace(pipeline_state=phys, obs=self._obs(phys, info["render_params"], info.get("render_static")),
+                             reward=reward,
                              done=reward, metrics={**state.metrics, "success": reward, "score": score}, info=info)
 
     def hold_action(self, state: State) -> jax.Array:
@@ -217,7 +219,7 @@ class So101Env(RobotEnv):
         q = phys.qpos[jnp.asarray(self.scene.robot_qpos_adr)]
         return so101.rad_to_normalized(q) if self.cfg.action_mode == "joint_normalized" else q
 
-    def _obs(self, phys: phys_lib.PhysState, render_params) -> dict:
+    def _obs(self, phys: phys_lib.PhysState, render_params, static=None) -> dict:
         site = self.scene.tcp_site
         jaw_qpos, jaw_servo = self.scene.robot_qpos_adr[5], self.scene.robot_actuators[5]
         obs = {"proprio": self.joint_state(phys), "joint_states": phys.qpos[jnp.asarray(self.scene.robot_qpos_adr)],
@@ -227,7 +229,7 @@ class So101Env(RobotEnv):
             bodies = jnp.asarray(self.state_bodies)
             obs["state"] = flat_state(obs["joint_states"], phys.qvel[jnp.asarray(self.scene.robot_dof_adr)],
                                       obs["ee_pos"], obs["ee_ori"], phys.xpos[bodies], phys.xquat[bodies])
-        return {**obs, **self.camera_images(phys, render_params)}
+        return {**obs, **self.camera_images(phys, render_params, static)}
 
 
 def make_so101_env(cfg: So101EnvConfig = So101EnvConfig(), *, batched: bool = False,
