@@ -126,6 +126,46 @@ def _resolve_cull(cull: str | None) -> str:
     return cull
 
 
+def _read_cameras(m: mujoco.MjModel, cameras: Sequence[str]) -> tuple[list[int], list[float]]:
+    """The ids and vertical fields of view of the named cameras; clear errors for any the renderer can't draw."""
+    cam_ids, fovy = [], []
+    valid_names = [m.camera(i).name for i in range(m.ncam)]
+    for name in cameras:
+        cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if cid < 0:
+            raise ArvlaError(f"unknown camera {name!r}; valid cameras: {', '.join(valid_names) or '(none)'}")
+        if int(m.cam_projection[cid]) != int(mujoco.mjtProjection.mjPROJ_PERSPECTIVE):
+            raise ArvlaError(f"camera {name!r} is orthographic; only perspective cameras are supported")
+        if np.any(m.cam_sensorsize[cid] > 0):
+            raise ArvlaError(f"camera {name!r} uses sensorsize/intrinsics; only fovy cameras are supported")
+        cam_ids.append(int(cid))
+        fovy.append(float(m.cam_fovy[cid]))
+    return cam_ids, fovy
+
+
+def _drawn_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Each geom's colour (its material's where the geom keeps MuJoCo's default) and the geoms drawn."""
+    rgba = np.array(m.geom_rgba, dtype=np.float64)
+    for g in range(m.ngeom):
+        matid = int(m.geom_matid[g])
+        if matid >= 0 and np.allclose(rgba[g], _MJ_DEFAULT_RGBA):
+            rgba[g] = m.mat_rgba[matid]
+    drawn = tuple(g for g in range(m.ngeom)
+                  if int(m.geom_type[g]) in SUPPORTED_TYPES and int(m.geom_group[g]) in _DRAWN_GROUPS
+                  and rgba[g, 3] > 0.0)
+    return rgba, drawn
+
+
+def _resolve_static_cache(static_cache: bool | None) -> bool:
+    """`static_cache` as given, else ARVLA_RENDER_STATIC ("0" / "1"), else on on CPU and off on GPU."""
+    if static_cache is not None:
+        return bool(static_cache)
+    flag = os.environ.get("ARVLA_RENDER_STATIC") or ("0" if jax.default_backend() == "gpu" else "1")
+    if flag not in ("0", "1"):
+        raise ArvlaError(f"ARVLA_RENDER_STATIC must be 0 or 1, got {flag!r}")
+    return flag == "1"
+
+
 def make_render_spec(
     mj_model: mujoco.MjModel,
     cameras: Sequence[str],
@@ -167,36 +207,10 @@ def make_render_spec(
     if height < 1 or width < 1:
         raise ArvlaError(f"image size must be positive, got height={height}, width={width}")
     m = mj_model
-    cam_ids, fovy = [], []
-    valid_names = [m.camera(i).name for i in range(m.ncam)]
-    for name in cameras:
-        cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, name)
-        if cid < 0:
-            raise ArvlaError(f"unknown camera {name!r}; valid cameras: {', '.join(valid_names) or '(none)'}")
-        if int(m.cam_projection[cid]) != int(mujoco.mjtProjection.mjPROJ_PERSPECTIVE):
-            raise ArvlaError(f"camera {name!r} is orthographic; only perspective cameras are supported")
-        if np.any(m.cam_sensorsize[cid] > 0):
-            raise ArvlaError(f"camera {name!r} uses sensorsize/intrinsics; only fovy cameras are supported")
-        cam_ids.append(int(cid))
-        fovy.append(float(m.cam_fovy[cid]))
+    cam_ids, fovy = _read_cameras(m, cameras)
 
-    rgba = np.array(m.geom_rgba, dtype=np.float64)
-    for g in range(m.ngeom):
-        matid = int(m.geom_matid[g])
-        if matid >= 0 and np.allclose(rgba[g], _MJ_DEFAULT_RGBA):
-            rgba[g] = m.mat_rgba[matid]
-    drawn = tuple(
-        g
-        for g in range(m.ngeom)
-        if int(m.geom_type[g]) in SUPPORTED_TYPES
-        and int(m.geom_group[g]) in _DRAWN_GROUPS
-        and rgba[g, 3] > 0.0
-    )
-    if static_cache is None:
-        flag = os.environ.get("ARVLA_RENDER_STATIC") or ("0" if jax.default_backend() == "gpu" else "1")
-        if flag not in ("0", "1"):
-            raise ArvlaError(f"ARVLA_RENDER_STATIC must be 0 or 1, got {flag!r}")
-        static_cache = flag == "1"
+    rgba, drawn = _drawn_geoms(m)
+    static_cache = _resolve_static_cache(static_cache)
     static = tuple(g for g in drawn if _never_moves(m, int(m.geom_bodyid[g])))
     fixed_cams = tuple(i for i, cid in enumerate(cam_ids)
                        if int(m.cam_mode[cid]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
