@@ -13,6 +13,9 @@
 #   bash benchmarks/gpu_libero.sh gated             # per suite: BC on 50 demos/task inside arvla dagger, then
 #                                                   # gated rounds (--takeover 1: the expert drives where the
 #                                                   # policy strays), 8-action chunks, evaluated as above
+#   bash benchmarks/gpu_libero.sh arvlat            # ARVLAT paper Tables 3-7 at a real size: 100 demos of
+#                                                   # libero_spatial/0 at 128x128, every configuration x 3 seeds
+#                                                   # (arvla arvlat-report; each finished cell is kept)
 # Outputs land under $OUT (JSON, tables, logs). The wheels come along in .whl/ (see DEVICE.md).
 # The same steps run on a CPU machine with the project's venv: PY=.venv/bin/python SKIP_WHEELS=1
 # BACKEND=c PRESET=tiny (then the outputs are CPU figures).
@@ -85,6 +88,18 @@ gated() {
           "$OUT/gated/$suite/" 2>/dev/null
     done
 }
+arvlat() {
+    data=$DATA/arvlat_demos.hdf5 log="$OUT/arvlat.log"
+    [ -f "$data" ] || arvla collect --task "${TASK:-libero_spatial/0}" --backend "$BACKEND" --preset "$PRESET" \
+      --n-demos "${NDEMOS:-100}" --image-size 128 --out "$data" 2>&1 | grep -v "demo/s" | tee -a "$log" || return 1
+    arvla arvlat-report --demos "$data" --run-dir "$RUNS/arvlat_report" --preset "${REPORT_PRESET:-$PRESET}" \
+      --seeds "${SEEDS:-0,1,2}" --steps "${STEPS:-2000}" --batch-size "${BATCH_SIZE:-64}" 2>&1 | grep -v "it/s" \
+      | tee -a "$log"
+}
+keep_arvlat() {  # the report's finished cells and tables, also after a timeout
+    mkdir -p "$OUT/arvlat_report" && cp -r "$RUNS/arvlat_report"/*.json "$RUNS/arvlat_report"/*.md \
+      "$RUNS/arvlat_report/results" "$RUNS/arvlat_report/dataset/meta.json" "$OUT/arvlat_report/" 2>/dev/null; true
+}
 for step in "$@"; do
     case "$step" in
       expert) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert); expert" ;;
@@ -93,6 +108,7 @@ for step in "$@"; do
       baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
       dagger) timeout "${DAGGER_S:-540}" bash -o pipefail -c "$(declare -f arvla dagger); dagger" ;;
       gated) timeout "${GATED_S:-540}" bash -o pipefail -c "$(declare -f arvla collect_once gated); gated" ;;
-      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger, gated)"; exit 2 ;;
+      arvlat) timeout "${ARVLAT_S:-540}" bash -o pipefail -c "$(declare -f arvla arvlat); arvlat"; keep_arvlat ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger, gated, arvlat)"; exit 2 ;;
     esac
 done

@@ -86,8 +86,9 @@ def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
     log = os.path.join(run, "recipe.log")
     common = _common(run, args)
     t0 = time.perf_counter()
+    policy = [*CHUNKS[chunk], *(["--n-rec", str(args.n_rec)] if args.n_rec else [])]
     rounds = ["--rounds", str(args.rounds), "--worlds", str(args.worlds), "--round-steps", str(args.round_steps),
-              "--seed", str(seed), *CHUNKS[chunk]]
+              "--seed", str(seed), *policy]
     if recipe == "dagger":
         _arvla("dagger", *_target(args), *common, *rounds, log=log)
         steps = args.rounds * args.round_steps
@@ -105,13 +106,14 @@ def run_row(recipe: str, chunk: str, seed: int, args) -> dict:
             demos += f" + {args.rounds} rounds x {args.worlds} worlds" + (" (gated)" if gate else "")
         else:
             _arvla("train", *common, "--demos", _demos_path(run, args), "--steps", str(args.train_steps),
-                   *CHUNKS[chunk], log=log)
+                   *policy, log=log)
     train_wall = time.perf_counter() - t0
     _arvla("eval", *_target(args), *common, "--episodes", str(args.episodes), "--video", "0", log=log)
     rate, episodes = _success(run, args)
     return {"recipe": recipe, "chunk": chunk, "seed": seed, "success_rate": rate, "episodes": episodes,
             "demos": demos, "train_steps": steps, "wall_s": time.perf_counter() - t0,
             "data_and_train_s": train_wall, "target": args.suite or args.task, "preset": args.preset,
+            **({"n_rec": args.n_rec} if args.n_rec else {}),
             "backend": args.backend, "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
 
 
@@ -144,6 +146,9 @@ def main(argv=None) -> None:
     p.add_argument("--chunks", default=",".join(CHUNKS))
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--preset", default="tiny")
+    p.add_argument("--n-rec", type=_positive, default=None,
+                   help="ARVLAT's recursion depth for every row (arvla train --n-rec; default: the preset's 2); "
+                        "give such rows their own --out")
     p.add_argument("--backend", default="c")
     p.add_argument("--encoder", default=None, help="instruction encoder passed to every command (default: arvla's)")
     p.add_argument("--n-demos", type=_positive, default=50)

@@ -70,8 +70,16 @@ def test_params_timing_and_markdown(report):
     assert out["variants"]["new"]["params"] == out["variants"]["recursive"]["params"]  # tied weights
     assert out["variants"]["recursive"]["mean_depth"] == 2.0
     assert out["timing"]["new"]["8"]["ratio_to_new"] == 1.0
+    # memory: the parameters are arguments of both programs; the training step's also hold the
+    # optimizer's two moments and the dataset it samples from, so they exceed 3x the parameters
+    param_bytes = 4 * out["variants"]["new"]["params"]
+    for name in ("new", "recursive"):
+        train, infer = out["variants"][name]["train_memory"], out["timing"][name]["8"]["memory"]
+        assert infer["arguments"] >= param_bytes and train["arguments"] > 3 * param_bytes
+        for m in (train, infer):
+            assert m["peak"] == m["arguments"] + m["outputs"] + m["temp"] - m["alias"] and m["temp"] > 0
     md = open(os.path.join(run_dir, "report.md")).read()
-    for title in ("Table 3", "Table 4", "Table 5", "Table 6", "Table 7", "t(7)"):
+    for title in ("Table 3", "Table 4", "Table 5", "Table 6", "Table 7", "t(7)", "Peak memory"):
         assert title in md
 
 

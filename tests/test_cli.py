@@ -39,7 +39,7 @@ COUNT_FLAGS = [
     ("collect", "--n-demos", 1), ("collect", "--batch-worlds", 1), ("collect", "--image-size", 1),
     ("expert", "--episodes", 1), ("expert", "--batch-worlds", 1),
     ("train", "--steps", 1), ("train", "--batch-size", 1), ("train", "--action-horizon", 1),
-    ("train", "--chunk-steps", 0),
+    ("train", "--chunk-steps", 0), ("train", "--n-rec", 1), ("dagger", "--n-rec", 1), ("demo", "--n-rec", 1),
     ("dagger", "--rounds", 1), ("dagger", "--worlds", 1), ("dagger", "--round-steps", 1),
     ("dagger", "--buffer-rounds", 1), ("dagger", "--horizon", 1), ("dagger", "--batch-size", 1),
     ("eval", "--episodes", 1), ("eval", "--video", 0), ("eval", "--batch-worlds", 1),
@@ -121,6 +121,13 @@ def test_count_flags_refuse_values_below_their_range(capsys, command, flag, mini
 def test_video_zero_means_no_video_not_the_presets():
     assert _parse("eval", "--video", "0").video == 0
     assert _parse("demo", "--video", "0").video == 0
+
+
+def test_n_rec_reaches_the_policy_config_and_only_when_given():
+    from arvla_jax.cli.common import policy_overrides
+    assert policy_overrides(_parse("train", "--n-rec", "1", "--action-horizon", "8")) == {"n_rec": 1, "action_horizon": 8}
+    assert policy_overrides(_parse("dagger")) == {}
+    assert presets.policy_config("tiny", 64, **policy_overrides(_parse("demo", "--n-rec", "3"))).n_rec == 3
 
 
 def test_defaults_as_before_the_split():

@@ -59,6 +59,14 @@ def test_the_gated_row_is_bc_inside_dagger_then_gated_rounds(tmp_path, calls):
     assert calls == []
 
 
+def test_n_rec_goes_to_train_and_dagger_and_into_the_row(tmp_path, calls):
+    rows = _main(tmp_path, "--recipes", "bc_noise,dagger", "--chunks", "chunk8", "--seeds", "0", "--n-rec", "1")
+    train, dagger = calls[1], calls[3]
+    assert [c[0] for c in calls] == ["collect", "train", "eval", "dagger", "eval"]
+    assert train[train.index("--n-rec") + 1] == "1" and dagger[dagger.index("--n-rec") + 1] == "1"
+    assert [r["n_rec"] for r in rows] == [1, 1] and "--n-rec" not in calls[0]
+
+
 def test_the_table_is_mean_and_sample_std_over_seeds():
     rows = [dict(recipe="bc_noise", chunk="chunk8", seed=s, success_rate=x, episodes=50, demos="50 per task",
                  train_steps=2500, wall_s=600.0) for s, x in enumerate((0.9, 0.8, 1.0))]

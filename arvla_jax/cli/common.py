@@ -44,6 +44,8 @@ def floats(text: str) -> tuple[float, ...]:
 
 
 def policy_overrides(args) -> dict:
-    """The ARVLATConfig fields the chunk flags (`flags.chunks`) set, for `presets.policy_config`."""
-    fields = {"action_horizon": args.action_horizon, "chunk_exec": args.chunk_exec, "chunk_steps": args.chunk_steps}
+    """The ARVLATConfig fields the chunk and recursion flags (`flags.chunks`, `flags.recursion`) set, for
+    `presets.policy_config`."""
+    fields = {"action_horizon": args.action_horizon, "chunk_exec": args.chunk_exec, "chunk_steps": args.chunk_steps,
+              "n_rec": args.n_rec}
     return {k: v for k, v in fields.items() if v is not None}

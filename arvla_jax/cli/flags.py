@@ -166,6 +166,12 @@ def action_space(parser) -> None:
                              "where the policy acts)")
 
 
+def recursion(parser) -> None:
+    """The policy's recursion depth (ARVLAT's N_rec: passes of the tied encoder)."""
+    parser.add_argument("--n-rec", type=POSITIVE, default=None,
+                        help="passes of the weight-tied encoder (default: the preset's 2; 1 = non-recursive)")
+
+
 def chunks(parser) -> None:
     """The policy's action chunks: H actions per prediction and how they are executed."""
     parser.add_argument("--action-horizon", type=POSITIVE, default=None,

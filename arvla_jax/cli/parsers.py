@@ -69,6 +69,7 @@ def add_train(sub) -> None:
     flags.steps(sp)
     flags.batch_size(sp)
     flags.chunks(sp)
+    flags.recursion(sp)
     flags.action_space(sp)
     flags.mesh(sp)
     sp.set_defaults(fn=command("train", "cmd_train", checks.train))
@@ -116,6 +117,7 @@ def add_dagger(sub) -> None:
                          "tasks and encoder) and its action statistics, instead of a fresh one")
     flags.batch_size(sp)
     flags.chunks(sp)
+    flags.recursion(sp)
     flags.seed(sp, help="seed of the policy's initialisation, the mixture draws and the motion noise")
     flags.mesh(sp)
     sp.set_defaults(fn=command("train", "cmd_dagger"))
@@ -180,6 +182,7 @@ def add_demo(sub) -> None:
     flags.episodes(sp)
     flags.video(sp)
     flags.chunks(sp)
+    flags.recursion(sp)
     sp.add_argument("--recipe", default=None, type=checks.one_of(known.DEMO_RECIPES, "recipe"),
                     help="bc: behaviour cloning on the demos; dagger: BC, then DAgger rounds driven by the "
                          "policy and labelled by the expert (default: the preset's)")

@@ -30,7 +30,7 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import train as train_lib
 from arvla_jax.experiments.arvlat_tables import markdown
-from arvla_jax.experiments.bench import device_name
+from arvla_jax.experiments.bench import device_name, program_memory
 from arvla_jax.presets import policy_config
 from envs.errors import ArvlaError
 from envs.fileio import write_json
@@ -93,12 +93,15 @@ def _train(run_dir: str, cfg: ReportConfig, name: str, seed: int, ds, lang_table
                                     every=train_cfg.ckpt_every, resume_checks=("dataset", "action_stats"))
     state = train_lib.restore(ckpt, params, jax.jit(optimizer.init)(params))
     step = jax.jit(train_lib.make_train_step(policy_cfg, optimizer, train_cfg.batch_size))
+    t0 = time.perf_counter()  # compiled here, so its memory is known even when nothing is left to train
+    step = step.lower(state.params, state.opt_state, ds, lang_table, key).compile()
+    compile_s = time.perf_counter() - t0
     log = train_lib.LogSpec(train_cfg.log_every, os.path.join(directory, "train_log.jsonl"),
                             bar=f"{name} seed {seed}", tensorboard=False)
     out = train_lib.train_loop(step, state, (ds, lang_table), steps=train_cfg.steps,
                                key_for=lambda s: jax.random.fold_in(key, s), log=log, ckpt=ckpt, progress=progress)
-    return out.state.params, {"steps": train_cfg.steps, "steps_run": out.n_steps, "compile_s": out.compile_s,
-                              "train_wall_s": out.wall_s, "final": out.final}
+    return out.state.params, {"steps": train_cfg.steps, "steps_run": out.n_steps, "compile_s": compile_s,
+                              "train_wall_s": out.wall_s, "final": out.final, "memory": program_memory(step)}
 
 
 def _compiled_predict(policy_cfg, params, batch: dict, lang_table, size: int, programs: dict | None = None):
@@ -136,7 +139,7 @@ def predict_all(policy_cfg, params, batch: dict, lang_table, size: int, programs
 
 
 def time_inference(policy_cfg, params, batch, lang_table, sizes, reps: int, programs: dict | None = None) -> dict:
-    """{batch size: {"compile_s", "call_s" (median), "per_window_ms"}}."""
+    """{batch size: {"compile_s", "call_s" (median), "per_window_ms", "memory" (`program_memory`)}}."""
     out = {}
     for size in sizes:
         compiled, compile_s, args = _compiled_predict(policy_cfg, params, batch, lang_table, size, programs)
@@ -148,7 +151,8 @@ def time_inference(policy_cfg, params, batch, lang_table, sizes, reps: int, prog
             jax.block_until_ready(compiled(*args))
             times.append(time.perf_counter() - t0)
         call = float(np.median(times))
-        out[str(size)] = {"compile_s": compile_s, "call_s": call, "per_window_ms": 1e3 * call / size}
+        out[str(size)] = {"compile_s": compile_s, "call_s": call, "per_window_ms": 1e3 * call / size,
+                          "memory": program_memory(compiled)}
     return out
 
 
@@ -247,7 +251,8 @@ def summarize(run_dir: str, cfg: ReportConfig, results: dict, targets, timing: d
         std = jax.tree.map(lambda *v: float(np.std(v)), *[r["metrics"] for r in rows])
         per_variant[name] = {"label": VARIANTS[name].label, "mean": mean, "std": std, "params": rows[0]["params"],
                              "mean_depth": float(np.mean([r["mean_depth"] for r in rows])),
-                             "criteria": am.criteria(mean), "seeds": [r["seed"] for r in rows]}
+                             "criteria": am.criteria(mean), "seeds": [r["seed"] for r in rows],
+                             "train_memory": rows[0]["train"].get("memory")}
     tests = {}
     for a, b in (("new", "recursive"), ("old", "recursive")):
         if a in results and b in results:

@@ -71,6 +71,22 @@ def _efficiency(report: dict) -> list[str]:
     return lines + [""]
 
 
+def _memory(report: dict) -> list[str]:
+    """Peak memory per configuration: XLA's buffer assignment of the training step (the dataset it
+    samples from is one of its arguments, so its temporaries are shown apart) and of inference."""
+    sizes = list(next(iter(report["timing"].values())))
+    mib = lambda m, k="peak": "n/a" if not m else f"{m[k] / 2**20:,.1f}"
+    head = ["Configuration", "training step peak", "of it temporaries"] + [f"inference peak @ {s}" for s in sizes]
+    lines = ["### Peak memory (MiB, XLA's buffer assignment of each compiled program)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name in report["order"]:
+        v, t = report["variants"][name], report["timing"][name]
+        train = v.get("train_memory")
+        lines.append("| " + " | ".join([v["label"], mib(train), mib(train, "temp")]
+                                       + [mib(t[s].get("memory")) for s in sizes]) + " |")
+    return lines + [""]
+
+
 def _ttests(report: dict) -> list[str]:
     lines = ["### Paired t-tests over held-out windows (per-window MSE, seed mean)", ""]
     for key, t in report["ttests"].items():
@@ -95,4 +111,4 @@ def markdown(report: dict) -> str:
         ".2f", pct=True)
     lines += _table(report, "Table 6: error percentiles (per-window L2 norm)", [
         (f"P{p}", lambda m, p=p: m["percentiles"][f"P{p}"]) for p in am.PERCENTILES], ".4f")
-    return "\n".join(lines + _table7(report) + _ttests(report) + _efficiency(report))
+    return "\n".join(lines + _table7(report) + _ttests(report) + _efficiency(report) + _memory(report))

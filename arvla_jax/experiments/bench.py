@@ -38,6 +38,19 @@ def device_name() -> str:
     return f"{d.platform} {d.device_kind}"
 
 
+def program_memory(compiled) -> dict | None:
+    """XLA's buffer assignment of one compiled program, in bytes: its arguments, outputs and
+    temporaries, and the peak they add up to (arguments + outputs + temporaries - the buffers the
+    outputs alias); None where the backend gives no analysis."""
+    m = compiled.memory_analysis()
+    if m is None:
+        return None
+    out = {"arguments": m.argument_size_in_bytes, "outputs": m.output_size_in_bytes, "temp": m.temp_size_in_bytes,
+           "alias": m.alias_size_in_bytes}
+    out = {k: int(v) for k, v in out.items()}
+    return {**out, "peak": out["arguments"] + out["outputs"] + out["temp"] - out["alias"]}
+
+
 def _timeit(fn, *args, repeats: int = 3):
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
