@@ -7,6 +7,7 @@ with `block_until_ready`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -129,6 +130,30 @@ def bench_rollout(task: str, backend: str, n_worlds: int, image_size: int, polic
             "episodes_per_min_220_steps": 60 * n_worlds / (wall * 230 / (n_steps + 10))}
 
 
+_PHASE_NAMES = {"jaxpr_trace": "trace", "jaxpr_to_mlir_module": "to_mlir", "backend_compile": "backend_compile"}
+
+
+@contextlib.contextmanager
+def compile_phases():
+    """Seconds JAX spends per compile phase inside the block, summed by its monitoring events:
+    yields a dict that fills with {"trace", "to_mlir", "backend_compile", ...} (the event names'
+    last part, "_duration" dropped), so the time left after tracing and lowering is XLA's, the
+    part the persistent cache can save."""
+    phases = {}
+
+    def listen(event: str, seconds: float, **_):
+        if event.startswith("/jax/"):
+            name = event.rsplit("/", 1)[-1].removesuffix("_duration")
+            name = _PHASE_NAMES.get(name, name)
+            phases[name] = phases.get(name, 0.0) + float(seconds)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield phases
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
 def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, policy: str, n_episodes: int = 50,
                      batch_worlds: int | None = None, params=None, stats=None, encoder=None) -> dict:
     """Wall time of LIBERO's full protocol over `suites` (50 episodes per task, the suites' step
@@ -144,16 +169,17 @@ def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, pol
     encoder = encoder or get_encoder("hash")
     per_suite, compile_s, run_s, episodes = {}, 0.0, 0.0, 0
     for suite in suites:
-        out = evaluate_suite(suite, n_episodes=n_episodes, backend=backend, image_size=image_size, policy_cfg=cfg,
-                             params=params, stats=stats, encoder=encoder, batch_worlds=batch_worlds)
+        with compile_phases() as phases:
+            out = evaluate_suite(suite, n_episodes=n_episodes, backend=backend, image_size=image_size,
+                                 policy_cfg=cfg, params=params, stats=stats, encoder=encoder, batch_worlds=batch_worlds)
         s = out["suite"]
         per_suite[suite] = {"compile_s": s["compile_s"], "run_s": s["wall_s"], "episodes": s["episodes"],
-                            "compiled_programs": s["compiled_programs"]}
+                            "compiled_programs": s["compiled_programs"], "phases_s": phases}
         compile_s += s["compile_s"]
         run_s += s["wall_s"]
         episodes += s["episodes"]
-        print(f"  {suite}: compile {s['compile_s']:.1f} s, run {s['wall_s']:.1f} s, {s['episodes']} episodes",
-              flush=True)
+        print(f"  {suite}: compile {s['compile_s']:.1f} s, run {s['wall_s']:.1f} s, {s['episodes']} episodes; "
+              f"compile phases {', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}", flush=True)
     return {"bench": "suite_eval", "backend": backend, "image_size": image_size, "policy": policy,
             "suites": list(suites), "episodes": episodes, "compile_s": compile_s, "run_s": run_s,
             "total_s": compile_s + run_s, "episodes_per_min_run": 60 * episodes / max(run_s, 1e-9),
