@@ -16,6 +16,8 @@
 #   bash benchmarks/gpu_libero.sh arvlat            # ARVLAT paper Tables 3-7 at a real size: 100 demos of
 #                                                   # libero_spatial/0 at 128x128, every configuration x 3 seeds
 #                                                   # (arvla arvlat-report; each finished cell is kept)
+#   bash benchmarks/gpu_libero.sh nrec              # closed loop, N_rec = 1 vs 2: per suite, BC with noise and 8-action
+#                                                   # chunks (benchmarks/recipe_table.py), 3 seeds each, 50 episodes/task
 # Outputs land under $OUT (JSON, tables, logs). The wheels come along in .whl/ (see DEVICE.md).
 # The same steps run on a CPU machine with the project's venv: PY=.venv/bin/python SKIP_WHEELS=1
 # BACKEND=c PRESET=tiny (then the outputs are CPU figures).
@@ -96,6 +98,16 @@ arvlat() {
       --seeds "${SEEDS:-0,1,2}" --steps "${STEPS:-2000}" --batch-size "${BATCH_SIZE:-64}" 2>&1 | grep -v "it/s" \
       | tee -a "$log"
 }
+nrec() {
+    for suite in ${SUITES//,/ }; do
+        for n in 1 2; do
+            $PY benchmarks/recipe_table.py --suite "$suite" --recipes bc_noise --chunks chunk8 --seeds "${SEEDS:-0,1,2}" \
+              --n-rec "$n" --preset "$PRESET" --backend "$BACKEND" --encoder "$ENCODER" --train-steps "${STEPS:-10000}" \
+              --episodes "$EPISODES" --runs "$RUNS/nrec$n" --out "$OUT/nrec/recipes_nrec$n.jsonl" 2>&1 \
+              | tee -a "$OUT/nrec.log" || return 1
+        done
+    done
+}
 keep_arvlat() {  # the report's finished cells and tables, also after a timeout
     mkdir -p "$OUT/arvlat_report" && cp -r "$RUNS/arvlat_report"/*.json "$RUNS/arvlat_report"/*.md \
       "$RUNS/arvlat_report/results" "$RUNS/arvlat_report/dataset/meta.json" "$OUT/arvlat_report/" 2>/dev/null; true
@@ -108,7 +120,8 @@ for step in "$@"; do
       baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
       dagger) timeout "${DAGGER_S:-540}" bash -o pipefail -c "$(declare -f arvla dagger); dagger" ;;
       gated) timeout "${GATED_S:-540}" bash -o pipefail -c "$(declare -f arvla collect_once gated); gated" ;;
+      nrec) mkdir -p "$OUT/nrec"; timeout "${NREC_S:-540}" bash -o pipefail -c "$(declare -f nrec); nrec" ;;
       arvlat) timeout "${ARVLAT_S:-540}" bash -o pipefail -c "$(declare -f arvla arvlat); arvlat"; keep_arvlat ;;
-      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger, gated, arvlat)"; exit 2 ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, baseline, dagger, gated, arvlat, nrec)"; exit 2 ;;
     esac
 done
