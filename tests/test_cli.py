@@ -164,7 +164,7 @@ def test_defaults_as_before_the_split():
                   "backends": "c,mjx", "worlds": "16,64", "image_size": 128, "policy": "tiny",
                   "out": "benchmarks/results.jsonl"},
         "serve": {"run_dir": "runs/latest", "host": "127.0.0.1", "port": 8000},
-        "retrieval-eval": {**libero, "perturb": "none", "n_per_task": 20, "lambdas": "5,10,20,30", "seeds": "0",
+        "retrieval-eval": {**libero, "task": None, "perturb": "none", "n_per_task": 20, "lambdas": "5,10,20,30", "seeds": "0",
                            "progress_pointer": False, "keypoint_size": 64, "keypoint_radius": 0.03,
                            "no_gripper_keypoints": False},
     }
@@ -270,6 +270,17 @@ def test_missing_paths_and_clashing_flags_are_refused_before_the_command_runs(ca
         code, err = _run(capsys, *argv)
         assert code == 2 and err.startswith(f"arvla {argv[0]}: error: ") and message in err, (argv, err)
     assert not (tmp_path / "missing").exists()
+
+
+def test_retrieval_eval_takes_a_suite_alone_and_refuses_a_suite_with_a_task(tmp_path):
+    from arvla_jax.cli import checks
+    (tmp_path / "run_config.json").write_text("{}")
+    (tmp_path / "d.hdf5").touch()
+    common = ("retrieval-eval", "--run-dir", str(tmp_path), "--demos", str(tmp_path / "d.hdf5"))
+    checks.retrieval_eval(_parse(*common, "--suite", "libero_spatial"))  # --task is not implied
+    assert _parse(*common).task is None  # the command falls back to libero_spatial/0
+    with pytest.raises(ArvlaError, match="either --suite .*'libero_spatial'.* or --task .*'libero_spatial/0'.*not both"):
+        checks.retrieval_eval(_parse(*common, "--suite", "libero_spatial", "--task", "libero_spatial/0"))
 
 
 def test_mistakes_are_reported_before_jax_or_mujoco_is_imported():

@@ -162,7 +162,7 @@ def add_retrieval_eval(sub) -> None:
     sp.add_argument("--no-gripper-keypoints", action="store_true",
                     help="keypoints of the task's objects only (the paper's); default: the gripper too")
     sp.add_argument("--out", default=None, help="where retrieval_eval.json goes (default RUN_DIR)")
-    sp.set_defaults(fn=command("retrieval", "cmd_retrieval_eval", checks.retrieval_eval))
+    sp.set_defaults(fn=command("retrieval", "cmd_retrieval_eval", checks.retrieval_eval), task=None)
 
 
 def add_serve(sub) -> None:

@@ -17,7 +17,7 @@ def cmd_retrieval_eval(args) -> dict:
     encoder = run_encoder(run, args.encoder)
     cfg = KeypointConfig(image_size=args.keypoint_size, radius_m=args.keypoint_radius,
                          with_gripper=not args.no_gripper_keypoints)
-    return retrieval_eval(run, encoder, task=None if args.suite else args.task, suites=names(args.suite or ""),
+    return retrieval_eval(run, encoder, task=None if args.suite else given(args.task, "libero_spatial/0"), suites=names(args.suite or ""),
                           demos=args.demos, memory=args.memory, out_dir=args.out or args.run_dir,
                           lambdas=floats(args.lambdas), seeds=ints(args.seeds),
                           n_episodes=given(args.episodes, preset.eval_episodes), backend=resolve_backend(args.backend),
