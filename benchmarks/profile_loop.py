@@ -5,8 +5,8 @@
 Every stage of `envs.rollout.rollout`'s step is compiled as its own program, vmapped over the
 worlds, and timed on the same batch of states (the task's stored initial states after reset):
 
-  physics          `envs.physics.step`: the C backend's callback (substeps + mj_forward + copies)
-  derived          the same callback with 0 substeps: only mj_forward and the derived quantities
+  physics          `envs.physics.step`: the C backend's callback (substeps, `c_derived`, copies)
+  derived          the same callback with 0 substeps: only the derived quantities (`c_derived`)
   callback_noop    a `jax.pure_callback` with the physics step's operands and result shapes that
                    returns preallocated arrays: the host<->device transfer and dispatch alone
   controller       `action_to_ctrl` (damped-least-squares IK on the TCP Jacobian)

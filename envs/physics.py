@@ -4,11 +4,13 @@ Both advance a `PhysState` by one control period (`n_substeps` physics steps wit
 and return the quantities that the controller, renderer and predicates read, computed at the
 *end* of the period: body/geom/site/camera poses, the TCP Jacobian and a body-contact matrix.
 
-* ``"mjx"``: `mjx.step` under `lax.scan`, then one `mjx.forward` for the derived quantities.
+* ``"mjx"``: `mjx.step` under `lax.scan`, then the part of `mjx.forward` that the derived
+  quantities need (`mjx_derived`: no mass matrix, constraints or solver).
   This is the backend for GPUs/TPUs.
 * ``"c"``: MuJoCo C, called from inside the jitted program through `jax.pure_callback`.
   The callback receives the whole batch of worlds at once (``vmap_method="broadcast_all"``),
-  steps them with `mujoco.rollout` on a thread pool and runs `mj_forward` on each result.
+  steps them with `mujoco.rollout` on a thread pool and fills the derived quantities of each
+  result with the same part of `mj_forward` (`c_derived`).
   On a CPU this is thousands of times faster than MJX for a 7-link arm (see DEVICE.md), and the
   jitted program around it (renderer, policy, expert) does not change.
 
@@ -45,6 +47,7 @@ import mujoco.rollout
 import numpy as np
 from mujoco import mjx
 
+from envs.batching import batched_like
 from envs.errors import ArvlaError
 
 BACKENDS = ("c", "mjx")
@@ -121,7 +124,7 @@ def step(physics: Physics, state: PhysState, ctrl: jax.Array) -> PhysState:
 def _forward(physics: Physics, time, qpos, qvel, ctrl) -> PhysState:
     if physics.backend == "mjx":
         d = _mjx_data(physics, time, qpos, qvel, ctrl)
-        return _from_mjx(physics, mjx.forward(physics.mjx_model, d), ctrl)
+        return _from_mjx(physics, mjx_derived(physics.mjx_model, d), ctrl)
     return _c_call(physics, time, qpos, qvel, ctrl, n_substeps=0)
 
 
@@ -140,8 +143,18 @@ def _mjx_step(physics: Physics, state: PhysState, ctrl: jax.Array) -> PhysState:
     def substep(d, _):
         return mjx.step(m, d), None
 
-    d, _ = jax.lax.scan(substep, d, None, length=physics.n_substeps)
-    return _from_mjx(physics, mjx.forward(m, d), ctrl)
+    d, _ = jax.lax.scan(substep, batched_like(d, state.qpos), None, length=physics.n_substeps)
+    return _from_mjx(physics, mjx_derived(m, d), ctrl)
+
+
+def mjx_derived(m, d):
+    """`d` with what `PhysState` reads filled in for its qpos / qvel: the part of `mjx.forward`
+    they depend on (kinematics, centres of mass, cameras, collision, body velocities and the bias
+    forces), without the mass matrix, the constraint rows, the actuation or the solver, none of
+    which a derived quantity reads. Same values as `mjx.forward` (tests/test_physics.py)."""
+    for stage in (mjx.kinematics, mjx.com_pos, mjx.camlight, mjx.collision, mjx.com_vel, mjx.rne):
+        d = stage(m, d)
+    return d
 
 
 def _from_mjx(physics: Physics, d, ctrl) -> PhysState:
@@ -164,6 +177,19 @@ def _from_mjx(physics: Physics, d, ctrl) -> PhysState:
 
 
 # ------------------------------------------------------------------------------------ MuJoCo C
+
+
+def c_derived(m: mujoco.MjModel, d: mujoco.MjData) -> None:
+    """The C twin of `mjx_derived`: the stages of `mj_forward` whose outputs `PhysState` holds
+    (kinematics, centres of mass, cameras, contacts, body velocities, then `qfrc_bias` by
+    recursive Newton-Euler without the inertial term), in `mj_forward`'s order, so the values are
+    the same bits; the mass matrix, constraint rows, actuation and solver are skipped."""
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_camlight(m, d)
+    mujoco.mj_collision(m, d)
+    mujoco.mj_comVel(m, d)
+    mujoco.mj_rne(m, d, 0, d.qfrc_bias)
 
 
 class _CStepper:
@@ -239,7 +265,7 @@ class _CStepper:
         d.qpos[:] = qpos[i]
         d.qvel[:] = qvel[i]
         d.ctrl[:] = ctrl[i]
-        mujoco.mj_forward(m, d)
+        c_derived(m, d)
         out["xpos"][i] = d.xpos
         out["xquat"][i] = d.xquat
         out["geom_xpos"][i] = d.geom_xpos

@@ -14,6 +14,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.batching import batched_like
+
 PLANE = int(mujoco.mjtGeom.mjGEOM_PLANE)
 SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
 CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
@@ -205,5 +207,6 @@ def scan_group(hit, rays, geoms, carry, ids, znear, unroll: int = 1):
         return nearest_step(hit, rays, carry, o, M, size, gid, znear), None
 
     xs = (origin_local[idx], cam_to_local[idx], geom_size[idx], jnp.asarray(idx, jnp.int32))
+    carry = batched_like(carry, origin_local)  # per world once the geoms are (envs.batching)
     carry, _ = jax.lax.scan(body, carry, xs, unroll=min(unroll, len(ids)))
     return carry

@@ -54,6 +54,8 @@ from brax.envs.base import State
 from jax.experimental import io_callback
 from tqdm import tqdm
 
+from envs.batching import batched_like
+
 
 class Agent(NamedTuple):
     """What acts in a rollout: `init(state) -> carry`, `act(carry, state, key) -> (action, carry, aux)`."""
@@ -168,6 +170,7 @@ def rollout(env, agent: Agent, init_state: State, n_steps: int, *, key: jax.Arra
         return (next_state, agent_carry, done, length, nan, bad_step), out
 
     carry0 = (init_state, agent.init(init_state), jnp.bool_(False), jnp.int32(0), jnp.bool_(False), jnp.int32(-1))
+    carry0 = batched_like(carry0, init_state.pipeline_state)  # one batching pass under vmap (envs.batching)
     (final, agent_carry, done, length, nan, bad_step), recorded = jax.lax.scan(body, carry0, (steps, keys))
     return Trajectory(final, agent_carry, done, length, nan, recorded, bad_step < 0, bad_step)
 

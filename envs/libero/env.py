@@ -33,6 +33,7 @@ from envs.env import (ActionSpec, RobotEnv, flat_state, flat_state_size, observa
                       wrap)
 from envs.errors import ArvlaError
 from envs import physics as phys_lib
+from envs.batching import batched_like
 from envs import render as render_lib
 from envs.libero.controller import ArmIndex, ControllerConfig, action_to_ctrl, noop_action
 from envs.geometry import mat_to_quat, wxyz_to_xyzw
@@ -159,7 +160,7 @@ class LiberoEnv(RobotEnv):
         def settle(p, _):
             return self._physics_step(p, noop_action()), None
 
-        phys, _ = jax.lax.scan(settle, phys, None, length=SETTLE_STEPS)
+        phys, _ = jax.lax.scan(settle, batched_like(phys, qpos), None, length=SETTLE_STEPS)
         params = self.render_params if render_params is None else render_params
         success = self.goal_holds(phys, task_index)
         info = {"success": success, "init_index": jnp.asarray(init_index, jnp.int32), "task_index": task_index,
