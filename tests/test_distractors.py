@@ -33,7 +33,7 @@ def envs_by_scene():
 
 
 def test_stored_states_are_widened_with_parked_spares(envs_by_scene):
-    env = envs_by_scene["libero_spatial"]
+    env = envs_by_scene["libero_goal"]   # its stored states predate the spares (the other suites' were regenerated)
     task = env.tasks[0]
     spec = get_scene(task.scene)
     assert spec.distractors and set(spec.distractors).isdisjoint(spec.objects)

@@ -14,6 +14,7 @@ from arvla_jax.experiments.collect import make_collect_fn, trajectories_to_episo
 from arvla_jax.data import read_demos, write_demos
 from envs.env import INFO_KEYS, LOW_DIM_KEYS, ActionSpec, RobotEnv, camera_key
 from envs.errors import ArvlaError
+from envs.libero import objects as objects_lib
 from envs.libero import predicates
 from envs.libero.pick_place_expert import expert_for_task
 from envs.libero.env import EnvConfig, LiberoEnv, make_env
@@ -149,7 +150,9 @@ def test_make_env_wraps_with_brax():
 def test_expert_config_for_task(env):
     cfg, idx, _, _ = expert_for_task(env)
     assert idx.pick_body == env.body["akita_black_bowl_1"] and idx.place_body == env.body["plate_1"]
-    assert 0.05 < cfg.grasp_radius_m < 0.07
+    # the bowl's walls, pinched at their mid-plane: 4.95 cm from the axis of the 10.7 cm bowl
+    assert cfg.grasp_radius_m == pytest.approx(objects_lib.bowl_wall_centre_radius_m())
+    assert 0.045 < cfg.grasp_radius_m < 0.055
 
 
 # ------------------------------------------------------------------------------- the env protocol

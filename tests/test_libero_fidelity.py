@@ -23,7 +23,7 @@ from envs.libero.tasks.fidelity import differences, project_init
 
 KNOWN = pathlib.Path(__file__).with_name("libero_fidelity_known.txt")
 # tasks whose placements and fixtures come from LIBERO's regions: no difference may remain there
-MATCHED = ("libero_object/", "libero_10/")
+MATCHED = ("libero_spatial/", "libero_object/", "libero_10/")
 
 
 def _known() -> list[str]:
@@ -87,7 +87,8 @@ def test_initial_articulation_reads_as_libero_s_predicates():
     assert ("open", "wooden_cabinet_1_top_region") in project_init(TASKS["libero_spatial/4"])
 
 
-@pytest.mark.parametrize("name", ["libero_object/4", "libero_10/3", "libero_10/4", "libero_10/9"])
+@pytest.mark.parametrize("name", ["libero_spatial/0", "libero_spatial/4", "libero_object/4", "libero_10/3", "libero_10/4",
+                                  "libero_10/9"])
 def test_stored_states_start_inside_libero_s_regions(name):
     """All 50 stored states: each region-placed object's settled origin inside its region (+1.5 cm,
     the generator's settling slack) and its yaw inside the region's range (+-0.05 rad)."""
@@ -95,7 +96,10 @@ def test_stored_states_start_inside_libero_s_regions(name):
     m, info = build_suite_scene(task.suite, task.scene)
     qpos = load_init_states(task, m)
     adr = dict(zip(info.object_names, info.object_qpos_adr))
+    assert any(p.region for p in task.placements)
     for p in task.placements:
+        if not p.region:           # on or in another object or a fixture's region
+            continue
         (x0, x1), (y0, y1) = bddl_facts.region_box(name, p.region)
         q = qpos[:, adr[p.obj]:adr[p.obj] + 7]
         inside = (q[:, 0] > x0 - 0.015) & (q[:, 0] < x1 + 0.015) & (q[:, 1] > y0 - 0.015) & (q[:, 1] < y1 + 0.015)

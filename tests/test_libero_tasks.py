@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from envs.errors import ArvlaError
+from envs.libero import bddl_facts
 from envs.libero import predicates as P
 from envs.physics import PhysState
 from envs.libero.scenes import get_scene, parking_slot
@@ -194,8 +195,10 @@ def test_spatial_relations_hold_in_every_stored_state():
         near = np.linalg.norm(xy(q, BOWL) - xy(q, anchor), axis=1)
         far = np.linalg.norm(xy(q, "akita_black_bowl_2") - xy(q, anchor), axis=1)
         assert np.all(near < 0.23) and np.all(far > near + 0.1), i   # rims at most 6.5 cm apart
-    q = states(2)   # table centre
-    assert np.all(np.linalg.norm(xy(q, BOWL), axis=1) < 0.035)
+    q = states(2)   # table centre: inside LIBERO's main_table_table_center (5 x 2 cm) with the settling slack
+    (x0, x1), (y0, y1) = bddl_facts.region_box("libero_spatial/2", "main_table_table_center")
+    assert (x0, x1, y0, y1) == pytest.approx((-0.1, -0.05, -0.01, 0.01))
+    assert np.all((xy(q, BOWL) > [x0 - 0.015, y0 - 0.015]) & (xy(q, BOWL) < [x1 + 0.015, y1 + 0.015]))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -196,10 +196,12 @@ def add_region_site(spec: mujoco.MjSpec, name: str, bounds_xy_m: Sequence[float]
 # ------------------------------------------------------------------------------------------------
 # movable objects
 
-BOWL_OUTER_RADIUS_M = 0.065      # across-flats outer radius of the octagonal ring (13 cm bowl)
+# LIBERO's akita black bowl (tasks/libero_object_sizes.json): 10.7 cm across, 5.1 cm tall, its
+# foot about 7 cm across
+BOWL_OUTER_RADIUS_M = 0.0535     # across-flats outer radius of the octagonal ring (10.7 cm bowl)
 BOWL_HEIGHT_M = 0.05
 BOWL_WALL_THICKNESS_M = 0.008
-BOWL_BASE_HALF_M = 0.045         # square foot, 9 cm across
+BOWL_BASE_HALF_M = 0.036         # square foot, 7.2 cm across
 BOWL_BASE_THICKNESS_M = 0.008
 BOWL_N_WALLS = 8
 BOWL_MASS_KG = 0.2
@@ -211,7 +213,7 @@ def bowl_wall_centre_radius_m() -> float:
 
 
 def akita_black_bowl(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
-    """Black bowl, 13 cm across, 5 cm tall: a square foot plus 8 vertical wall boxes on an octagon.
+    """Black bowl, 10.7 cm across, 5 cm tall: a square foot plus 8 vertical wall boxes on an octagon.
 
     Wall k (geom `<name>_wall<k>`) sits at azimuth k * 45 deg in the body frame, its mid-plane
     `bowl_wall_centre_radius_m()` from the axis, spanning z = [base top, BOWL_HEIGHT_M]. A parallel
@@ -241,38 +243,41 @@ def akita_black_bowl(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> 
                        BOWL_OUTER_RADIUS_M / math.cos(math.pi / BOWL_N_WALLS), BOWL_HEIGHT_M)
 
 
-PLATE_RADIUS_M = 0.10
+PLATE_RADIUS_M = 0.069           # LIBERO's plate: 13.8 cm across, 1.9 cm tall (its collision boxes)
 PLATE_HEIGHT_M = 0.016
+PLATE_SLAB_HALF_M = 0.048        # the collision slab's corners stay inside the rim
 
 
 def plate(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
-    """White plate, 20 cm across, 1.6 cm tall; collision is a 15 cm square slab under the flat centre."""
+    """White plate, 13.8 cm across, 1.6 cm tall; collision is a 9.6 cm square slab under the flat centre."""
     white = _material(spec, "plate_white", (0.94, 0.94, 0.92, 1.0))
     well = _material(spec, "plate_well", (0.85, 0.85, 0.83, 1.0))
     h = PLATE_HEIGHT_M
     body = _new_body(parent, name, 0.3, (PLATE_RADIUS_M, PLATE_RADIUS_M, h / 2), com_z_m=h / 2, movable=True)
-    base = _geom(spec, body, f"{name}_base", mujoco.mjtGeom.mjGEOM_BOX, (0.075, 0.075, h / 2), (0, 0, h / 2),
+    base = _geom(spec, body, f"{name}_base", mujoco.mjtGeom.mjGEOM_BOX, (PLATE_SLAB_HALF_M, PLATE_SLAB_HALF_M, h / 2),
+                 (0, 0, h / 2),
                  group=GROUP_COLLISION, material=white)
     _geom(spec, body, f"{name}_visual", mujoco.mjtGeom.mjGEOM_CYLINDER, (PLATE_RADIUS_M, h / 2), (0, 0, h / 2),
           material=white)
-    _geom(spec, body, f"{name}_well", mujoco.mjtGeom.mjGEOM_CYLINDER, (0.07, 0.0005), (0, 0, h), material=well)
+    _geom(spec, body, f"{name}_well", mujoco.mjtGeom.mjGEOM_CYLINDER, (0.7 * PLATE_RADIUS_M, 0.0005), (0, 0, h),
+          material=well)
     return ObjectParts(name, base.name, (), True, PLATE_RADIUS_M, h)
 
 
-RAMEKIN_RADIUS_M = 0.045
-RAMEKIN_HEIGHT_M = 0.045
+RAMEKIN_RADIUS_M = 0.0425       # LIBERO's ramekin: 8.9 cm across its glazed rim, 4.2 cm tall
+RAMEKIN_HEIGHT_M = 0.042
 
 
 def glazed_rim_porcelain_ramekin(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
-    """Porcelain ramekin, 9 cm across, 4.5 cm tall, with a darker glazed rim; collision: one box."""
+    """Porcelain ramekin, 8.9 cm across the rim, 4.2 cm tall, with a darker glazed rim; collision: one box."""
     porcelain = _material(spec, "ramekin_porcelain", (0.93, 0.9, 0.82, 1.0))
     glaze = _material(spec, "ramekin_glaze", (0.55, 0.35, 0.2, 1.0))
     inside = _material(spec, "ramekin_inside", (0.8, 0.77, 0.7, 1.0))
     r, h = RAMEKIN_RADIUS_M, RAMEKIN_HEIGHT_M
     body = _new_body(parent, name, 0.15, (r, r, h / 2), com_z_m=0.4 * h, movable=True)
-    # a square of half-side 0.036 puts its corners 5 mm beyond the round body: a fair compromise
+    # a square of half-side 0.034 puts its corners 6 mm beyond the round body: a fair compromise
     # between under- and over-reporting the support area.
-    base = _geom(spec, body, f"{name}_base", mujoco.mjtGeom.mjGEOM_BOX, (0.036, 0.036, h / 2), (0, 0, h / 2),
+    base = _geom(spec, body, f"{name}_base", mujoco.mjtGeom.mjGEOM_BOX, (0.034, 0.034, h / 2), (0, 0, h / 2),
                  group=GROUP_COLLISION, material=porcelain)
     _geom(spec, body, f"{name}_visual", mujoco.mjtGeom.mjGEOM_CYLINDER, (r, h / 2 - 0.003), (0, 0, h / 2 - 0.003),
           material=porcelain)
@@ -283,11 +288,11 @@ def glazed_rim_porcelain_ramekin(spec: mujoco.MjSpec, parent: mujoco.MjsBody, na
     return ObjectParts(name, base.name, (), True, r, h)
 
 
-COOKIES_HALF_M = (0.09, 0.05, 0.025)
+COOKIES_HALF_M = (0.031, 0.0413, 0.0094)   # LIBERO's cookie box: 6.2 x 8.3 x 1.9 cm, long side along y
 
 
 def cookies(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
-    """Box of cookies lying flat, 18 x 10 x 5 cm (long side along body x)."""
+    """Box of cookies lying flat, 6.2 x 8.3 x 1.9 cm (long side along body y, as LIBERO's)."""
     box = _material(spec, "cookies_box", (0.85, 0.45, 0.12, 1.0))
     label = _material(spec, "cookies_label", (0.95, 0.88, 0.6, 1.0))
     hx, hy, hz = COOKIES_HALF_M

@@ -117,12 +117,20 @@ class SuiteSpec:
         return lookup({s.name: s for s in self.scenes}, name, "scene")
 
 
+def _libero_fixtures(task: str, arena: str, names: tuple[str, ...]) -> tuple[Fixture, ...]:
+    """`names` of LIBERO task `task` at the centres of their BDDL init regions and yaw ranges."""
+    centre = scene_lib.ARENAS[arena].table_center_xy
+    return tuple(Fixture(n, *bddl_facts.fixture_pose(task, n, centre), region=bddl_facts.init_region(task, n))
+                 for n in names)
+
+
 SPATIAL = SceneSpec(
     name="libero_spatial", arena="tabletop",
-    # The stove at the centre of LIBERO's stove region; the cabinet at LIBERO's yaw (drawer fronts
-    # toward +y), further right than LIBERO's region to leave room for the rows, and near enough
-    # for the hand to reach down onto its top and into its open top drawer.
-    fixtures=(Fixture("wooden_cabinet_1", -0.08, -0.40, 2.6925), Fixture("flat_stove_1", -0.41, -0.14, 0.0)),
+    # LIBERO's BDDL poses (the same in all ten tasks): the cabinet at the centre of its region and
+    # yaw range (drawer fronts toward +y), the stove at the centre of its region; task 4's open
+    # top drawer reaches over the cookie box's region, so objects keep clear of each part's box
+    fixtures=tuple(dataclasses.replace(f, footprint_by_part=f.name.startswith("wooden_cabinet"))
+                   for f in _libero_fixtures("libero_spatial/0", "tabletop", ("wooden_cabinet_1", "flat_stove_1"))),
     objects=scene_lib.LIBERO_SPATIAL_OBJECTS[:5],
     distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
@@ -144,13 +152,6 @@ GOAL = SceneSpec(
     regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),
     distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
-
-def _libero_fixtures(task: str, arena: str, names: tuple[str, ...]) -> tuple[Fixture, ...]:
-    """`names` of LIBERO task `task` at the centres of their BDDL init regions and yaw ranges."""
-    centre = scene_lib.ARENAS[arena].table_center_xy
-    return tuple(Fixture(n, *bddl_facts.fixture_pose(task, n, centre), region=bddl_facts.init_region(task, n))
-                 for n in names)
-
 
 def _kitchen(scene: str, task: str, fixtures: tuple[str, ...], objects: tuple[str, ...]) -> SceneSpec:
     # the open microwave door swings toward the table's centre: keep clear of the door, not of

@@ -10,7 +10,8 @@ A state is drawn as follows (host loop, once per state):
    drawer open);
 2. placements, in order: table placements are rejection-sampled so footprints stay apart (a
    circle round each movable object, a rectangle round each fixture with its drawers and door
-   as they stand, or one per part where the scene's `Fixture.footprint_by_part` says so); an
+   as they stand, or one per part where the scene's `Fixture.footprint_by_part` says so, and
+   then a part whose underside is above the object's top, an open top drawer, lets it pass); an
    object placed `on` another object or a region starts on its top face (or its floor);
 3. the scene's other movable objects stay parked (envs.libero.scenes);
 4. 0.5 s of physics with the arm holding LIBERO's home posture;
@@ -59,6 +60,15 @@ DEFAULT_ARTICULATION = {
 _STATE_JOINTS = (int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE))
 
 
+def object_height(m: mujoco.MjModel, body: int) -> float:
+    """Height of the body's geoms above its origin (its bottom), m."""
+    top = 0.0
+    for g in range(m.body_geomadr[body], m.body_geomadr[body] + m.body_geomnum[body]):
+        half_z = m.geom_size[g, 2] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX else m.geom_size[g, 1]
+        top = max(top, float(m.geom_pos[g, 2] + half_z))
+    return top
+
+
 def footprint_radius(m: mujoco.MjModel, body: int) -> float:
     """Horizontal radius of the body's geoms around its origin (conservative)."""
     r = 0.0
@@ -76,6 +86,7 @@ class FixtureFootprint:
     yaw: float
     lo: np.ndarray            # [2] rectangle corners in the fixture frame
     hi: np.ndarray
+    z_bottom: float = -np.inf  # world z of the part's lowest geom: an object whose top stays below it may pass under
 
     def distance(self, xy: np.ndarray) -> float:
         c, s = np.cos(self.yaw), np.sin(self.yaw)
@@ -84,25 +95,31 @@ class FixtureFootprint:
         return float(np.linalg.norm(local - np.clip(local, self.lo, self.hi)))
 
 
+def _geom_box_in_frame(m: mujoco.MjModel, d: mujoco.MjData, g: int, origin: np.ndarray,
+                       yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) xy of geom g's bounding box in the frame of (`origin`, `yaw`): a box's half-extents
+    are taken along that frame's axes, so a turned fixture's rectangle is as tight as at yaw 0."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    to_local = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+        half = (np.abs(to_local @ d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g])[:2]
+    else:
+        half = np.full(2, m.geom_size[g, 0])
+    centre = (to_local[:2, :2] @ (d.geom_xpos[g, :2] - origin))
+    return centre - half, centre + half
+
+
 def fixture_footprint(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> FixtureFootprint:
     """Rectangle around every geom of fixture `root` (after mj_forward), in the fixture's frame."""
     origin = d.xpos[root, :2].copy()
     rot = d.xmat[root].reshape(3, 3)
     yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
-    c, s = np.cos(yaw), np.sin(yaw)
     lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
     for g in range(m.ngeom):
         if int(m.body_rootid[m.geom_bodyid[g]]) != root:
             continue
-        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
-        else:
-            half = np.full(3, m.geom_size[g, 0])
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                dx, dy = d.geom_xpos[g, :2] + np.array([sx * half[0], sy * half[1]]) - origin
-                local = np.array([c * dx + s * dy, -s * dx + c * dy])
-                lo, hi = np.minimum(lo, local), np.maximum(hi, local)
+        g_lo, g_hi = _geom_box_in_frame(m, d, g, origin, yaw)
+        lo, hi = np.minimum(lo, g_lo), np.maximum(hi, g_hi)
     return FixtureFootprint(origin, yaw, lo, hi)
 
 
@@ -110,19 +127,16 @@ def fixture_part_footprints(m: mujoco.MjModel, d: mujoco.MjData, root: int) -> l
     """One rectangle per body of fixture `root` (its shell, each drawer, its door), each in the
     fixture's frame: a door swung open blocks its own sweep only, not the union's bounding box."""
     whole = fixture_footprint(m, d, root)
-    c, s = np.cos(whole.yaw), np.sin(whole.yaw)
     out = []
     for body in sorted({int(m.geom_bodyid[g]) for g in range(m.ngeom) if int(m.body_rootid[m.geom_bodyid[g]]) == root}):
-        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        lo, hi, z_bottom = np.full(2, np.inf), np.full(2, -np.inf), np.inf
         for g in np.flatnonzero(m.geom_bodyid == body):
-            half = (np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
-                    else np.full(3, m.geom_size[g, 0]))
-            for sx in (-1, 1):
-                for sy in (-1, 1):
-                    dx, dy = d.geom_xpos[g, :2] + np.array([sx * half[0], sy * half[1]]) - whole.origin
-                    local = np.array([c * dx + s * dy, -s * dx + c * dy])
-                    lo, hi = np.minimum(lo, local), np.maximum(hi, local)
-        out.append(FixtureFootprint(whole.origin, whole.yaw, lo, hi))
+            g_lo, g_hi = _geom_box_in_frame(m, d, int(g), whole.origin, whole.yaw)
+            lo, hi = np.minimum(lo, g_lo), np.maximum(hi, g_hi)
+            half_z = (np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g])[2] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX \
+                else m.geom_size[g, 0]
+            z_bottom = min(z_bottom, float(d.geom_xpos[g, 2] - half_z))
+        out.append(FixtureFootprint(whole.origin, whole.yaw, lo, hi, z_bottom))
     return out
 
 
@@ -268,10 +282,12 @@ def sample_init_states(task: TaskSpec, n: int | None = None, seed: int | None = 
                 mujoco.mj_forward(m, d)
                 centre, surface_z, kind = _support_pose(scene, d, p)
                 r = footprint_radius(m, scene.body[p.obj]) if p.radius is None else p.radius
+                top = surface_z + object_height(m, scene.body[p.obj]) + MIN_GAP_M
                 for _ in range(200):
                     xy = centre + np.array([rng.uniform(*p.x), rng.uniform(*p.y)])
                     if kind != "table" or (all(np.linalg.norm(xy - c) > r + rc + MIN_GAP_M for c, rc in placed)
-                                           and all(f.distance(xy) > r + MIN_GAP_M for f in footprints)):
+                                           and all(f.distance(xy) > r + MIN_GAP_M for f in footprints
+                                                   if f.z_bottom < top)):
                         break
                 else:
                     ok = False
