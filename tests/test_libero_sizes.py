@@ -16,7 +16,8 @@ from envs.libero import object_sizes
 from envs.libero import objects as objects_lib
 
 TOL_M = 0.004   # per axis: LIBERO's scanned meshes are round, the project's primitives square or octagonal
-MATCHED = ("akita_black_bowl", "plate", "cookies", "glazed_rim_porcelain_ramekin")
+MATCHED = ("akita_black_bowl", "plate", "cookies", "glazed_rim_porcelain_ramekin", "cream_cheese",
+           "butter", "bbq_sauce", "black_book")
 
 
 def _extent(type_name: str) -> np.ndarray:
@@ -33,6 +34,8 @@ def _extent(type_name: str) -> np.ndarray:
             half = np.abs(rot) @ size
         elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER:
             half = np.abs(rot) @ np.array([size[0], size[0], size[1]])
+        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_ELLIPSOID:   # bounded by its axes' box
+            half = np.abs(rot) @ size
         else:
             raise AssertionError(f"geom type {m.geom_type[g]} of {type_name}")
         lo, hi = np.minimum(lo, d.geom_xpos[g] - half), np.maximum(hi, d.geom_xpos[g] + half)

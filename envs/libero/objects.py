@@ -312,7 +312,8 @@ def cookies(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectPar
 
 @dataclasses.dataclass(frozen=True)
 class GroceryStyle:
-    """Shape and colours of one grocery item; sizes are those of the real product (HOPE set)."""
+    """Shape and colours of one grocery item; sizes are those of the real product (HOPE set), or
+    LIBERO's where its scanned item differs by a centimetre or more (tasks/libero_object_sizes.json)."""
 
     shape: str                                # "can", "bottle", "box" (lying flat) or "carton"
     half_m: tuple[float, float, float]        # collision box half-extents; height = 2 * half_m[2]
@@ -327,15 +328,15 @@ GROCERIES: dict[str, GroceryStyle] = {
                                   (0.93, 0.9, 0.82, 1), (0.78, 0.1, 0.1, 1), (0.75, 0.75, 0.78, 1)),
     "tomato_sauce": GroceryStyle("can", (0.030, 0.030, 0.037), 0.25,
                                  (0.55, 0.05, 0.06, 1), (0.2, 0.5, 0.15, 1), (0.7, 0.7, 0.72, 1)),
-    "bbq_sauce": GroceryStyle("bottle", (0.0315, 0.0235, 0.0745), 0.45,
+    "bbq_sauce": GroceryStyle("bottle", (0.0235, 0.0146, 0.0535), 0.3,       # LIBERO's: 4.7 x 2.9 x 10.7 cm
                               (0.22, 0.1, 0.05, 1), (0.92, 0.5, 0.1, 1), (0.08, 0.08, 0.08, 1)),
     "ketchup": GroceryStyle("bottle", (0.0315, 0.021, 0.074), 0.4,
                             (0.85, 0.1, 0.05, 1), (0.95, 0.95, 0.9, 1), (0.95, 0.95, 0.95, 1)),
     "salad_dressing": GroceryStyle("bottle", (0.0305, 0.0205, 0.073), 0.4,
                                    (0.55, 0.65, 0.2, 1), (0.92, 0.86, 0.6, 1), (0.15, 0.4, 0.15, 1)),
-    "butter": GroceryStyle("box", (0.0515, 0.0265, 0.013), 0.12,
+    "butter": GroceryStyle("box", (0.0381, 0.0198, 0.0087), 0.1,             # LIBERO's: 7.6 x 4.0 x 1.7 cm
                            (0.96, 0.83, 0.3, 1), (0.85, 0.15, 0.1, 1), (0.96, 0.83, 0.3, 1)),
-    "cream_cheese": GroceryStyle("box", (0.051, 0.030, 0.013), 0.23,
+    "cream_cheese": GroceryStyle("box", (0.0406, 0.0213, 0.0089), 0.15,      # LIBERO's: 8.1 x 4.3 x 1.8 cm
                                  (0.6, 0.72, 0.88, 1), (0.97, 0.97, 0.97, 1), (0.6, 0.72, 0.88, 1)),
     "chocolate_pudding": GroceryStyle("box", (0.0435, 0.025, 0.0145), 0.1,
                                       (0.42, 0.24, 0.12, 1), (0.95, 0.85, 0.55, 1), (0.42, 0.24, 0.12, 1)),
