@@ -2,7 +2,11 @@
 
 Each object listed in MATCHED is built alone and the bounding box of all its geoms (visual and
 collision, yaw 0) is compared per axis with the bounding box of LIBERO's collision geoms, within
-TOL_M. The objects not listed keep the project's own sizes (envs/libero/tasks/EXPERTS.md).
+TOL_M. The objects not listed keep the project's own sizes: the wine bottle (EXPERTS.md says why),
+the flat stove and wine rack (other shapes than LIBERO's), the cabinets and microwave (within 6 mm
+of LIBERO's per axis), the mugs, moka pot, basket, frying pan and caddy, and the remaining grocery
+items (LIBERO's XML frames of the cans, cartons and lying bottles are turned at placement by its
+object classes, which the facts do not hold).
 """
 
 from __future__ import annotations
