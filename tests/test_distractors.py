@@ -15,6 +15,7 @@ from envs import distractors as dis
 from envs import perturb
 from envs.libero.env import EnvConfig, LiberoEnv
 from envs.libero.suites import get_scene, suite_tasks
+from envs.libero.tasks import base
 from envs.libero.tasks.base import init_state_path, load_init_states
 from envs.libero.tasks.init_states import footprint_radius
 
@@ -32,19 +33,24 @@ def envs_by_scene():
     return out
 
 
-def test_stored_states_are_widened_with_parked_spares(envs_by_scene):
-    env = envs_by_scene["libero_goal"]   # its stored states predate the spares (the other suites' were regenerated)
+def test_stored_states_are_widened_with_parked_spares(envs_by_scene, tmp_path, monkeypatch):
+    env = envs_by_scene["libero_goal"]   # every suite's stored states hold the spares: drop them from a copy
     task = env.tasks[0]
     spec = get_scene(task.scene)
     assert spec.distractors and set(spec.distractors).isdisjoint(spec.objects)
-    with np.load(init_state_path(task)) as f:
-        raw = f["qpos"]
     m = env.mj_model
-    full = load_init_states(task, m)
-    assert full.shape == (raw.shape[0], m.nq) and m.nq == raw.shape[1] + 7 * len(spec.distractors)
     spare_cols = [c for name in spec.distractors
                   for c in range(m.jnt_qposadr[m.body(name).jntadr[0]], m.jnt_qposadr[m.body(name).jntadr[0]] + 7)]
     keep = [c for c in range(m.nq) if c not in spare_cols]
+    with np.load(init_state_path(task)) as f:
+        stored = f["qpos"]
+    assert stored.shape[1] == m.nq
+    raw = stored[:, keep]
+    old = tmp_path / "pre_spares.npz"
+    np.savez(old, qpos=raw)
+    monkeypatch.setattr(base, "init_state_path", lambda t: str(old))
+    full = load_init_states(task, m)
+    assert full.shape == (raw.shape[0], m.nq) and m.nq == raw.shape[1] + 7 * len(spec.distractors)
     np.testing.assert_array_equal(full[:, keep], raw)
     np.testing.assert_array_equal(full[:, spare_cols], np.broadcast_to(m.qpos0[spare_cols], (raw.shape[0], len(spare_cols))))
 

@@ -142,10 +142,11 @@ OBJECT = SceneSpec(
 
 GOAL = SceneSpec(
     name="libero_goal", arena="tabletop",
-    # The stove behind LIBERO's stove-front region; the cabinet's drawers face the robot (-x), so
-    # they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
+    # The stove behind LIBERO's stove-front region, its near edge 8 cm beyond it (at x 0.10 its -y
+    # corner stopped the plate pushed from LIBERO's plate region); the cabinet's drawers face the
+    # robot (-x), so they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
     # (envs.libero.objects.wine_rack_axes).
-    fixtures=(Fixture("wooden_cabinet_1", -0.02, -0.32, -math.pi / 2), Fixture("flat_stove_1", 0.10, 0.21, 0.0),
+    fixtures=(Fixture("wooden_cabinet_1", -0.02, -0.32, -math.pi / 2), Fixture("flat_stove_1", 0.16, 0.21, 0.0),
               Fixture("wine_rack_1", -0.08, 0.50, 0.0)),
     objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
     # LIBERO's region (facts C.2), in front of (robot side of) the stove

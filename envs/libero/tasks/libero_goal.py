@@ -6,22 +6,34 @@ wine rack as fixtures, envs.libero.scenes.GOAL); only the instruction and the go
 must read the instruction to know what to do. The stove stands behind LIBERO's stove-front
 region (-0.09..-0.01, 0.17..0.25); the cabinet's drawers face the robot. Every drawer starts
 closed and the stove off (LIBERO's close / turn-off ranges, strictly on the closed side).
-Placement boxes are this project's own; each task draws its 50 states with its own seed.
+The bowl, the cream cheese and the plate start inside their BDDL init regions (yaw 0), keeping
+apart by LIBERO's horizontal radii; the wine bottle keeps the project's own box (its LIBERO
+region lies under the robot's home hand, which the project's 29 cm bottle reaches:
+envs/libero/tasks/EXPERTS.md). Each task draws its 50 states with its own seed.
 """
 
 from __future__ import annotations
 
-from envs.libero.tasks.base import Placement, Step, TaskSpec
+from envs.libero import object_sizes
+from envs.libero.objects import object_type
+from envs.libero.tasks.base import Placement, Step, TaskSpec, region_placement
 
 SUITE = "libero_goal"
 SCENE = "libero_goal"
 MAX_STEPS = 300  # OpenVLA/openpi protocol (longest LIBERO-Goal demo: 270 steps)
 BOWL, CHEESE, BOTTLE, PLATE = "akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"
 OBJECTS = (BOWL, CHEESE, BOTTLE, PLATE)
+
+
+def _in_region(obj: str) -> Placement:
+    # every LIBERO-Goal task has the same init regions (its BDDL files share the scene)
+    return region_placement(f"{SUITE}/0", obj, radius=object_sizes.horizontal_radius(object_type(obj)))
+
+
 PLACEMENTS = (
-    Placement(PLATE, x=(-0.11, -0.07), y=(-0.05, -0.01)),
-    Placement(BOWL, x=(-0.28, -0.24), y=(0.16, 0.20), yaw=(-0.3, 0.3)),
-    Placement(CHEESE, x=(-0.30, -0.26), y=(-0.18, -0.14), yaw=(-0.3, 0.3)),
+    _in_region(PLATE),
+    _in_region(BOWL),
+    _in_region(CHEESE),
     Placement(BOTTLE, x=(-0.30, -0.26), y=(0.34, 0.38)),
 )
 DRAWER_OPEN = -0.15      # pull until the slide is past LIBERO's open threshold (-0.14)
