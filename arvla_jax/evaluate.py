@@ -16,7 +16,11 @@ LIBERO protocol (facts C.6): the env's reset already ran the 10 no-op settle ste
 
 from __future__ import annotations
 
+import inspect
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import jax
@@ -64,9 +68,11 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
     `make_suite_rollout` returns, or an SO-101 policy rollout: `jax.vmap` of `envs.rollout.rollout`
     with an agent) whose result holds `nan_action` [B] bool. The first call lowers and compiles
     `jax.jit(rollout)` for its arguments, timed on its own (`timing["compile_s"]`, on the first
-    call only); every call then runs that one program and blocks on its result
-    (`timing["wall_s"]`, compile excluded). Later calls must keep the arguments' shapes and dtypes,
-    so one compile serves every checkpoint, instruction and perturbation (they are all arguments).
+    call only, with `timing["compile_wait_s"]`: how long that call waited for it, less when
+    `run.prepare(*args)` compiled it ahead, e.g. in another thread); every call then runs that
+    one program and blocks on its result (`timing["wall_s"]`, compile excluded). Later calls must
+    keep the arguments' shapes and dtypes, so one compile serves every checkpoint, instruction and
+    perturbation (they are all arguments).
 
     With `nan_context` (what ran, e.g. "task 'libero_spatial/0'"), a NaN/inf action in any world
     raises an ArvlaError naming the worlds (`check_actions_finite`); without it such worlds come
@@ -78,20 +84,34 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
     """
     jitted = jax.jit(rollout) if mesh is None else jax.jit(sharding.shard_worlds(rollout, mesh, n_shared),
                                                            out_shardings=sharding.replicated(mesh))
-    program = {}
+    program, lock = {}, threading.Lock()
+
+    def prepare(*args) -> float:
+        """Lowers and compiles the program for `args`' shapes and dtypes unless that is done;
+        returns its compile seconds. Thread-safe: another thread may compile ahead of the first
+        call (`evaluate_suite` compiles its later scenes while the first ones run)."""
+        with lock:
+            if "compiled" not in program:
+                t0 = time.perf_counter()
+                program["compiled"] = jitted.lower(*(args if mesh is None else sharding.put_replicated(mesh, args))
+                                                   ).compile()
+                program["compile_s"] = time.perf_counter() - t0
+        return program["compile_s"]
 
     def run(*args) -> tuple[dict, dict]:
         timing = {}
-        args = args if mesh is None else sharding.put_replicated(mesh, args)
-        if "compiled" not in program:
+        if "reported" not in program:
             t0 = time.perf_counter()
-            program["compiled"] = jitted.lower(*args).compile()
-            timing["compile_s"] = time.perf_counter() - t0
+            timing["compile_s"] = prepare(*args)
+            timing["compile_wait_s"] = time.perf_counter() - t0
+            program["reported"] = True
+        args = args if mesh is None else sharding.put_replicated(mesh, args)
         result, timing["wall_s"] = timed(program["compiled"], *args)
         if nan_context is not None:
             check_actions_finite(result["nan_action"], nan_context)
         return result, timing
 
+    run.prepare = prepare
     return run
 
 
@@ -270,28 +290,38 @@ def _scene_worlds(env, n_tasks: int, n: int, conditions: tuple[str, ...], pertur
     return worlds, lang
 
 
-def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None, desc: str
-                ) -> tuple[dict, float, float]:
-    """(result [worlds] on the host, compile_s, wall_s) of `run` (a `compile_rollout` of a suite
-    rollout) over `worlds` in equal calls of `batch_worlds` (the last padded with world 0). A host
-    loop over the calls, with a progress bar (episodes done, ETA) on a terminal."""
-    total = worlds["task_ids"].size
+def _world_args(worlds: dict, sl, params, stats, lang) -> tuple:
+    """The arguments of one call of a suite rollout over the worlds `sl` (indices into `worlds`)."""
+    return (params, stats, lang, jnp.asarray(worlds["task_ids"][sl]), jnp.asarray(worlds["init_idx"][sl]),
+            jax.tree.map(lambda x: x[sl], worlds["looks"]), worlds["qpos"][sl], jnp.asarray(worlds["lang_ids"][sl]))
+
+
+def _call_indices(total: int, batch_worlds: int | None) -> list[np.ndarray]:
+    """The world indices of each call: equal calls of `batch_worlds` (all worlds when None), the
+    last padded with world 0."""
     size = total if batch_worlds is None else min(batch_worlds, total)
     n_calls = -(-total // size)
     take = np.concatenate([np.arange(total), np.zeros(n_calls * size - total, np.int64)])
-    outs, compile_s, wall = [], 0.0, 0.0
+    return [take[k * size:(k + 1) * size] for k in range(n_calls)]
+
+
+def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None, desc: str
+                ) -> tuple[dict, dict]:
+    """(result [worlds] on the host, {"compile_s", "compile_wait_s", "wall_s"}) of `run` (a
+    `compile_rollout` of a suite rollout) over `worlds` in equal calls of `batch_worlds` (the
+    last padded with world 0). A host loop over the calls, with a progress bar (episodes done,
+    ETA) on a terminal."""
+    total = worlds["task_ids"].size
+    outs, times = [], {"compile_s": 0.0, "compile_wait_s": 0.0, "wall_s": 0.0}
     bar = tqdm(total=total, desc=desc, unit="episode", disable=None, mininterval=2.0)
-    for k in range(n_calls):
-        sl = take[k * size:(k + 1) * size]
-        out, timing = run(params, stats, lang, jnp.asarray(worlds["task_ids"][sl]),
-                          jnp.asarray(worlds["init_idx"][sl]), jax.tree.map(lambda x: x[sl], worlds["looks"]),
-                          worlds["qpos"][sl], jnp.asarray(worlds["lang_ids"][sl]))
+    for sl in _call_indices(total, batch_worlds):
+        out, timing = run(*_world_args(worlds, sl, params, stats, lang))
         outs.append(jax.device_get(out))
-        compile_s += timing.get("compile_s", 0.0)
-        wall += timing["wall_s"]
-        bar.update(min(size, total - k * size))
+        for key in times:
+            times[key] += timing.get(key, 0.0)
+        bar.update(min(sl.size, total - bar.n))
     bar.close()
-    return {key: np.concatenate([o[key] for o in outs])[:total] for key in _RESULT_KEYS}, compile_s, wall
+    return {key: np.concatenate([o[key] for o in outs])[:total] for key in _RESULT_KEYS}, times
 
 
 def _scene_rows(result: dict, tasks, n: int, conditions: tuple[str, ...], wall: float, scene_fields: dict, *,
@@ -347,27 +377,29 @@ def _condition_summary(rows: list[dict], suite: str, policy_name: str, condition
             **run_fields}
 
 
-def _eval_scene(req: dict, scene, tasks, env, n: int, worlds: dict, lang) -> tuple[list[dict], dict, float, float]:
-    """(rows, videos, compile_s, wall_s) of one scene: its one compiled program over all worlds."""
-    run = compile_rollout(make_suite_rollout(env, req["policy_cfg"], req["steps"], expert=req["expert"]),
-                          mesh=req["mesh"])
-    result, compile_s, wall = _run_worlds(run, worlds, req["params"], req["stats"], lang, req["batch_worlds"],
-                                          f"{scene.name} ({len(tasks)} tasks)")
+def _eval_scene(req: dict, job: dict) -> tuple[list[dict], dict, dict]:
+    """(rows, videos, times) of one scene's `job` (`_scene_job`): its one compiled program over
+    all its worlds; `times` as `_run_worlds`'."""
+    scene, tasks, env, n, worlds, lang = (job[k] for k in ("scene", "tasks", "env", "n", "worlds", "lang"))
+    result, times = _run_worlds(job["run"], worlds, req["params"], req["stats"], lang, req["batch_worlds"],
+                                f"{scene.name} ({len(tasks)} tasks)")
     scene_fields = {"scene": scene.name, "backend": req["backend"], "device": req["device"],
-                    "scene_compile_s": compile_s, "scene_worlds": int(worlds["task_ids"].size)}
-    rows = _scene_rows(result, tasks, n, req["conditions"], wall, scene_fields, policy_name=req["policy_name"],
-                       perturb_seed=req["perturb_seed"], policy_instructions=not req["expert"])
+                    "scene_compile_s": times["compile_s"], "scene_worlds": int(worlds["task_ids"].size)}
+    rows = _scene_rows(result, tasks, n, req["conditions"], times["wall_s"], scene_fields,
+                       policy_name=req["policy_name"], perturb_seed=req["perturb_seed"],
+                       policy_instructions=not req["expert"])
     n_vid = min(req["video_episodes"], n)
     videos = {}
     if n_vid:
         videos = _scene_videos(env, req["policy_cfg"], req["steps"], req["expert"], tasks, n_vid, req["params"],
                                req["stats"], lang, req["conditions"][0], req["perturb_seed"])
-    return rows, videos, compile_s, wall
+    return rows, videos, times
 
 
-def _suite_scene(req: dict, scene, resume_dir: str | None, on_scene) -> tuple[list[dict], dict, float, float]:
-    """One scene of `evaluate_suite`: evaluated, or read back from its file in `resume_dir`; a
-    newly evaluated scene goes to `on_scene(rows, videos)`, then to its file."""
+def _scene_job(req: dict, scene, resume_dir: str | None) -> dict:
+    """One scene of `evaluate_suite`, ready to run: its tasks, env, worlds, instruction table and
+    (uncompiled) program, with its resume file's path and settings; or, when that file exists,
+    just {"rows": its rows read back}."""
     tasks = suite_tasks(req["suite"], scene.name)
     env = LiberoEnv(EnvConfig(tasks=tuple(t.name for t in tasks), backend=req["backend"],
                               image_size=req["image_size"], render=req["cameras"]))
@@ -386,15 +418,104 @@ def _suite_scene(req: dict, scene, resume_dir: str | None, on_scene) -> tuple[li
                     "policy_sha1": scene_records.fingerprint(req["params"], req["stats"], lang)}
         rows = scene_records.read_scene(path, settings)
         if rows is not None:
-            for r in rows:
-                r["resumed"] = True
-            return rows, {}, 0.0, 0.0
-    rows, videos, compile_s, wall = _eval_scene(req, scene, tasks, env, n, worlds, lang)
-    if on_scene is not None:
-        on_scene(rows, videos)
-    if path is not None:
-        scene_records.write_scene(path, settings, rows)
-    return rows, videos, compile_s, wall
+            return {"rows": [dict(r, resumed=True) for r in rows]}
+    run = compile_rollout(make_suite_rollout(env, req["policy_cfg"], req["steps"], expert=req["expert"]),
+                          mesh=req["mesh"])
+    return {"scene": scene, "tasks": tasks, "env": env, "n": n, "worlds": worlds, "lang": lang, "run": run,
+            "path": path, "settings": settings}
+
+
+def _compile_ahead(jobs: list[tuple[dict, dict]], workers: int) -> ThreadPoolExecutor | None:
+    """A pool of `workers` threads compiling every (request, job)'s program for its first call, in
+    order, while the host loop runs the scenes already compiled (None when `workers` is 0).
+    Tracing holds Python's lock, XLA's compile does not: compiles overlap each other and runs."""
+    todo = [(req, job) for req, job in jobs if "run" in job]
+    if workers < 1 or not todo:
+        return None
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(todo)), thread_name_prefix="compile-scene")
+    for req, job in todo:
+        first = _call_indices(job["worlds"]["task_ids"].size, req["batch_worlds"])[0]
+        pool.submit(job["run"].prepare, *_world_args(job["worlds"], first, req["params"], req["stats"], job["lang"]))
+    return pool
+
+
+def default_compile_workers() -> int:
+    """Threads compiling the scene programs ahead: half the host's cores, at least 1."""
+    return max(1, (os.cpu_count() or 1) // 2)
+
+
+def _run_job(req: dict, job: dict, on_scene, progress) -> tuple[list[dict], dict, dict]:
+    """(rows, videos, times) of one scene: evaluated, or its rows read back from its resume file; a
+    newly evaluated scene goes to `on_scene(rows, videos)`, then to its file; its rows go to
+    `progress(row)`."""
+    if "run" in job:
+        rows, videos, times = _eval_scene(req, job)
+        if on_scene is not None:
+            on_scene(rows, videos)
+        if job["path"] is not None:
+            scene_records.write_scene(job["path"], job["settings"], rows)
+    else:
+        rows, videos, times = job["rows"], {}, {"compile_s": 0.0, "compile_wait_s": 0.0, "wall_s": 0.0}
+    job.clear()   # the scene's env and worlds are not needed any more
+    for row in rows if progress is not None else ():
+        progress(row)
+    return rows, videos, times
+
+
+def _suite_request(suite: str, opts: dict) -> dict:
+    """What every scene of `suite` needs, from `evaluate_suite`'s options, after checking them."""
+    spec = get_suite(suite)
+    expert = opts["expert"]
+    conditions = _check_suite_request(expert, opts["policy_cfg"], opts["encoder"], opts["conditions"],
+                                      opts["batch_worlds"])
+    cameras = (not expert or opts["video_episodes"] > 0) if opts["render"] is None else opts["render"]
+    return {"suite": suite, "spec": spec, "steps": spec.max_steps if opts["max_steps"] is None else opts["max_steps"],
+            "conditions": conditions, "cameras": bool(cameras), "device": str(jax.devices()[0].device_kind),
+            **{k: opts[k] for k in ("n_episodes", "perturb_seed", "batch_worlds", "backend", "image_size", "expert",
+                                     "policy_cfg", "params", "stats", "encoder", "policy_name", "video_episodes",
+                                     "mesh")}}
+
+
+def _suite_result(req: dict, scenes: list[tuple[list[dict], dict, dict]], span_s: float) -> dict:
+    """`evaluate_suite`'s result from its scenes' (rows, videos, times)."""
+    rows = [r for scene_rows, _, _ in scenes for r in scene_rows]
+    videos = {k: v for _, scene_videos, _ in scenes for k, v in scene_videos.items()}
+    conditions = req["conditions"]
+    order = {t.name: i for i, t in enumerate(suite_tasks(req["suite"]))}
+    cond_order = {c: i for i, c in enumerate(conditions)}
+    rows.sort(key=lambda r: (cond_order[r["condition"]], order[r["task"]]))   # LIBERO's order, whatever the scenes
+    # the scenes' wall and compile times cover all conditions together
+    times = {key: float(sum(t[key] for _, _, t in scenes)) for key in ("wall_s", "compile_s", "compile_wait_s")}
+    run_fields = {**times, "span_s": span_s, "conditions_in_program": len(conditions), "render": req["cameras"],
+                  "backend": req["backend"], "image_size": req["image_size"], "device": req["device"],
+                  "compiled_programs": len(req["spec"].scenes), "perturb_seed": req["perturb_seed"],
+                  "resumed_scenes": len({r["scene"] for r in rows if r.get("resumed")})}
+    summaries = {c: _condition_summary([r for r in rows if r["condition"] == c], req["suite"], req["policy_name"], c,
+                                       run_fields) for c in conditions}
+    return {"rows": rows, "suite": summaries[conditions[0]], "conditions": summaries, "videos": videos}
+
+
+def _evaluate_suites(suites: tuple[str, ...], opts: dict) -> dict[str, dict]:
+    """{suite: result} of `evaluate_suite` with options `opts`, over every scene of every suite in
+    order, with one compile-ahead pool (`_compile_ahead`) for all of them."""
+    if not suites or len(set(suites)) != len(suites):
+        raise ArvlaError(f"name each suite to evaluate once, at least one; got {list(suites)}")
+    workers = default_compile_workers() if opts["compile_workers"] is None else opts["compile_workers"]
+    if workers < 0:
+        raise ArvlaError(f"compile_workers must be >= 0 (0: compile each scene when it starts), got {workers}")
+    reqs = [_suite_request(suite, opts) for suite in suites]
+    t0 = time.perf_counter()
+    jobs = [(req, _scene_job(req, scene, opts["resume_dir"])) for req in reqs for scene in req["spec"].scenes]
+    pool = _compile_ahead(jobs, workers)
+    done, spans = {req["suite"]: [] for req in reqs}, {}
+    try:
+        for req, job in jobs:   # host loop: one compiled program per scene
+            done[req["suite"]].append(_run_job(req, job, opts["on_scene"], opts["progress"]))
+            spans[req["suite"]] = time.perf_counter() - t0
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+    return {req["suite"]: _suite_result(req, done[req["suite"]], spans[req["suite"]]) for req in reqs}
 
 
 def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", image_size: int = 128,
@@ -403,7 +524,7 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
                    max_steps: int | None = None, render: bool | None = None,
                    conditions: tuple[str, ...] = ("none",), perturb_seed: int = 0,
                    batch_worlds: int | None = None, resume_dir: str | None = None, on_scene=None,
-                   mesh=None) -> dict:
+                   mesh=None, compile_workers: int | None = None) -> dict:
     """Success of a policy (or, with `expert`, the scripted experts) on every task of `suite`.
 
     Each scene of the suite (envs.libero.suites) is one compiled rollout over all (condition, task,
@@ -412,7 +533,11 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     own looks, initial states or instruction rows per world, all arguments of the same program,
     so evaluating under five perturbations costs one compile per scene. `batch_worlds` splits
     the worlds into equal calls of that many (the last padded) to bound device memory; `mesh`
-    splits each call's worlds over devices (`compile_rollout`).
+    splits each call's worlds over devices (`compile_rollout`). `compile_workers` threads
+    compile the scenes' programs ahead, in order, while the first scenes run (default
+    `default_compile_workers()`; 0: each scene compiles when it starts). The summaries' times:
+    `wall_s` the scenes' runs, `compile_s` their programs' compiles (overlapping when compiled
+    ahead), `compile_wait_s` the time the runs waited for them, `span_s` the whole call.
     With `video_episodes` > 0, a second, recording rollout runs the first episodes of every task
     (first condition) and their frames come back per task. `max_steps` overrides the suite's step
     budget (LIBERO's protocol: leave it None). `render` forces the cameras on or off (default: on
@@ -429,32 +554,14 @@ def evaluate_suite(suite: str, *, n_episodes: int = 50, backend: str = "c", imag
     "conditions": {condition: summary}, "videos": {task name: (agentview [E, T+1, ...], wrist
     [E, T+1, ...], success [E], length [E])} of the scenes evaluated in this call}.
     """
-    spec = get_suite(suite)
-    conditions = _check_suite_request(expert, policy_cfg, encoder, conditions, batch_worlds)
-    cameras = (not expert or video_episodes > 0) if render is None else render
-    req = {"suite": suite, "steps": spec.max_steps if max_steps is None else max_steps, "conditions": conditions,
-           "n_episodes": n_episodes, "perturb_seed": perturb_seed, "batch_worlds": batch_worlds,
-           "backend": backend, "image_size": image_size, "cameras": bool(cameras), "expert": expert,
-           "policy_cfg": policy_cfg, "params": params, "stats": stats, "encoder": encoder,
-           "policy_name": policy_name, "video_episodes": video_episodes, "device": str(jax.devices()[0].device_kind),
-           "mesh": mesh}
-    rows, videos, scene_walls, scene_compiles = [], {}, [], []
-    for scene in spec.scenes:  # host loop: one compiled program per scene
-        scene_rows, scene_videos, compile_s, wall = _suite_scene(req, scene, resume_dir, on_scene)
-        rows += scene_rows
-        videos.update(scene_videos)
-        scene_compiles.append(compile_s)
-        scene_walls.append(wall)
-        for row in scene_rows if progress is not None else ():
-            progress(row)
-    order = {t.name: i for i, t in enumerate(suite_tasks(suite))}
-    cond_order = {c: i for i, c in enumerate(conditions)}
-    rows.sort(key=lambda r: (cond_order[r["condition"]], order[r["task"]]))   # LIBERO's order, whatever the scenes
-    # the scenes' wall and compile times cover all conditions together
-    run_fields = {"wall_s": float(sum(scene_walls)), "compile_s": float(sum(scene_compiles)),
-                  "conditions_in_program": len(conditions), "render": bool(cameras), "backend": backend,
-                  "image_size": image_size, "device": req["device"], "compiled_programs": len(spec.scenes),
-                  "perturb_seed": perturb_seed, "resumed_scenes": len({r["scene"] for r in rows if r.get("resumed")})}
-    summaries = {c: _condition_summary([r for r in rows if r["condition"] == c], suite, policy_name, c, run_fields)
-                 for c in conditions}
-    return {"rows": rows, "suite": summaries[conditions[0]], "conditions": summaries, "videos": videos}
+    opts = {k: v for k, v in locals().items() if k != "suite"}
+    return _evaluate_suites((suite,), opts)[suite]
+
+
+def evaluate_suites(suites, **options) -> dict[str, dict]:
+    """{suite: `evaluate_suite(suite, **options)`} for each of `suites`, in order, with one
+    compile-ahead pool over all their scenes: later suites' programs compile while the first
+    ones run. Each suite's `span_s` runs from this call's start to the end of its last scene."""
+    bound = inspect.signature(evaluate_suite).bind("", **options)   # refuses what evaluate_suite would
+    bound.apply_defaults()
+    return _evaluate_suites(tuple(suites), {k: v for k, v in bound.arguments.items() if k != "suite"})

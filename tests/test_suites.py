@@ -22,7 +22,8 @@ from arvla_jax import cli
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import sharding
-from arvla_jax.evaluate import _condition_summary, evaluate_suite, format_suite_table, make_suite_rollout, summarize
+from arvla_jax.evaluate import (_condition_summary, evaluate_suite, evaluate_suites, format_suite_table,
+                               make_suite_rollout, summarize)
 from arvla_jax.experiments import reports
 from arvla_jax.language import get_encoder
 from envs.errors import ArvlaError
@@ -322,6 +323,29 @@ def test_unhealthy_worlds_are_a_column_of_their_own_not_in_success():
     lines = format_suite_table([ok, bad], [summary]).splitlines()
     assert "unhealthy" in lines[0] and lines[3].split()[:5] == ["libero_spatial/1", "50.0%", "3", "6.0", "1"]
     assert lines[-1].split() == ["arvlat", "50.0", "-", "-", "-", "1"]
+
+
+def test_suites_compiled_ahead_give_the_results_of_one_suite_at_a_time():
+    """Two suites' scene programs compiled by two threads ahead of their runs: the same rows as each
+    suite evaluated alone, compiling each scene when it starts; the runs wait at most as long as
+    the compiles took, and the second suite ends after the first."""
+    kw = dict(n_episodes=1, expert=True, policy_name="expert", max_steps=2)
+    ahead = evaluate_suites(("libero_spatial", "libero_goal"), compile_workers=2, **kw)
+    assert list(ahead) == ["libero_spatial", "libero_goal"]
+    for suite, out in ahead.items():
+        alone = evaluate_suite(suite, compile_workers=0, **kw)
+        assert ([(r["task"], r["successes"], r["mean_length"]) for r in out["rows"]]
+                == [(r["task"], r["successes"], r["mean_length"]) for r in alone["rows"]])
+        s, a = out["suite"], alone["suite"]
+        assert s["compile_s"] > 0 and s["compile_wait_s"] <= s["compile_s"] + 0.05
+        assert a["compile_wait_s"] >= a["compile_s"] and a["span_s"] >= a["compile_s"] + a["wall_s"]
+    assert ahead["libero_goal"]["suite"]["span_s"] > ahead["libero_spatial"]["suite"]["span_s"]
+    with pytest.raises(ArvlaError, match="compile_workers must be >= 0"):
+        evaluate_suite("libero_spatial", compile_workers=-1, **kw)
+    with pytest.raises(ArvlaError, match="each suite to evaluate once"):
+        evaluate_suites(("libero_goal", "libero_goal"), **kw)
+    with pytest.raises(TypeError, match="workers"):
+        evaluate_suites(("libero_goal",), workers=2, **kw)
 
 
 def test_suite_rerun_skips_the_scenes_already_written(tmp_path):

@@ -23,7 +23,8 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax.presets import policy_config
 from arvla_jax.data import WindowedDataset
-from arvla_jax.evaluate import evaluate_suite, make_policy_rollout
+from arvla_jax.evaluate import default_compile_workers, evaluate_suites, make_policy_rollout
+from arvla_jax.experiments.reports import suite_timing
 from arvla_jax.language import get_encoder
 from arvla_jax.regularizers import SpinVLAConfig
 from arvla_jax.train import TrainConfig, make_optimizer, make_train_step
@@ -167,23 +168,32 @@ def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, pol
         stats = norm_lib.ActionStats(p01=-np.ones(7, np.float32), p99=np.ones(7, np.float32),
                                      passthrough=np.zeros(7, bool))
     encoder = encoder or get_encoder("hash")
-    per_suite, compile_s, run_s, episodes = {}, 0.0, 0.0, 0
-    for suite in suites:
-        with compile_phases() as phases:
-            out = evaluate_suite(suite, n_episodes=n_episodes, backend=backend, image_size=image_size,
-                                 policy_cfg=cfg, params=params, stats=stats, encoder=encoder, batch_worlds=batch_worlds)
+    t0 = time.perf_counter()
+
+    def scene_done(rows, videos):
+        r = rows[0]
+        print(f"    scene {r['scene']} ({r['task'].split('/')[0]}): compiled in {r['scene_compile_s']:.1f} s, "
+              f"ran {r['wall_s']:.1f} s, done {time.perf_counter() - t0:.1f} s after the start", flush=True)
+
+    with compile_phases() as phases:
+        outs = evaluate_suites(suites, n_episodes=n_episodes, backend=backend, image_size=image_size, policy_cfg=cfg,
+                               params=params, stats=stats, encoder=encoder, batch_worlds=batch_worlds,
+                               on_scene=scene_done)
+    per_suite = {}
+    for suite, out in outs.items():
         s = out["suite"]
-        per_suite[suite] = {"compile_s": s["compile_s"], "run_s": s["wall_s"], "episodes": s["episodes"],
-                            "compiled_programs": s["compiled_programs"], "phases_s": phases}
-        compile_s += s["compile_s"]
-        run_s += s["wall_s"]
-        episodes += s["episodes"]
-        print(f"  {suite}: compile {s['compile_s']:.1f} s, run {s['wall_s']:.1f} s, {s['episodes']} episodes; "
-              f"compile phases {', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}", flush=True)
+        per_suite[suite] = {k: s[k] for k in ("compile_s", "compile_wait_s", "span_s", "episodes", "compiled_programs")}
+        per_suite[suite]["run_s"] = s["wall_s"]
+        print(f"  {suite}: run {s['wall_s']:.1f} s, {s['episodes']} episodes, {s['compiled_programs']} program(s) "
+              f"compiled in {s['compile_s']:.1f} s (the runs waited {s['compile_wait_s']:.1f} s), done "
+              f"{s['span_s']:.1f} s after the start", flush=True)
+    timing = suite_timing([out["suite"] for out in outs.values()])
+    print(f"  compile phases, all threads: {', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}", flush=True)
     return {"bench": "suite_eval", "backend": backend, "image_size": image_size, "policy": policy,
-            "suites": list(suites), "episodes": episodes, "compile_s": compile_s, "run_s": run_s,
-            "total_s": compile_s + run_s, "episodes_per_min_run": 60 * episodes / max(run_s, 1e-9),
-            "render": True, "batch_worlds": batch_worlds, "per_suite": per_suite}
+            "suites": list(suites), "episodes": timing["episodes"], "compile_s": timing["compile_s"],
+            "compile_wait_s": timing["compile_wait_s"], "run_s": timing["run_s"], "total_s": timing["total_s"],
+            "episodes_per_min_run": timing["episodes_per_min_run"], "render": True, "batch_worlds": batch_worlds,
+            "compile_workers": default_compile_workers(), "compile_phases_s": phases, "per_suite": per_suite}
 
 
 def bench_train(policy: str, batch_size: int, image_size: int, n_steps: int = 10) -> dict:

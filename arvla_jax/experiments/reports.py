@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.evaluate import (compile_rollout, evaluate_suite, format_suite_table, format_table, make_evaluator,
+from arvla_jax.evaluate import (compile_rollout, evaluate_suites, format_suite_table, format_table, make_evaluator,
                                 make_policy_rollout, summarize)
 from arvla_jax import sharding
 from arvla_jax.experiments import joint_variance as jv
@@ -96,13 +96,16 @@ def eval_task(run: TrainedRun, run_dir: str, task: str, *, backend: str, encoder
 
 
 def suite_timing(summaries: list[dict]) -> dict:
-    """Wall time of the evaluated suites, split into compile and run, with the device named."""
+    """Wall time of the suites evaluated together (`evaluate_suites`), with the device named:
+    `total_s` the whole call (measured), `run_s` the scenes' runs, `compile_s` their programs'
+    compiles (overlapping each other and the runs), `compile_wait_s` the time runs waited for them."""
     compile_s = float(sum(s["compile_s"] for s in summaries))
     run_s = float(sum(s["wall_s"] for s in summaries))
     return {"suites": [s["suite"] for s in summaries], "policy": summaries[0]["policy"],
             "episodes": int(sum(s["episodes"] for s in summaries)),
             "compiled_programs": int(sum(s["compiled_programs"] for s in summaries)),
-            "compile_s": compile_s, "run_s": run_s, "total_s": compile_s + run_s,
+            "compile_s": compile_s, "compile_wait_s": float(sum(s["compile_wait_s"] for s in summaries)),
+            "run_s": run_s, "total_s": float(max(s["span_s"] for s in summaries)),
             "episodes_per_min_run": 60.0 * sum(s["episodes"] for s in summaries) / max(run_s, 1e-9),
             "device": summaries[0]["device"], "backend": summaries[0]["backend"],
             "render": all(s["render"] for s in summaries), "image_size": summaries[0]["image_size"]}
@@ -115,17 +118,17 @@ def _print_task_row(r: dict) -> None:
           f"{unhealthy}", flush=True)
 
 
-def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, backend: str, conditions, perturb_seed,
-                        batch_worlds, image_size: int, render: bool, video_episodes: int, max_steps,
-                        policy_name: str = "arvlat", mesh=None) -> dict:
-    """evaluate_suite for the experts (policy None) or a policy (params, stats, policy_cfg, encoder),
+def _evaluate_suites(names: Sequence[str], run_dir: str, *, policy, n_episodes: int, backend: str, conditions,
+                     perturb_seed, batch_worlds, image_size: int, render: bool, video_episodes: int, max_steps,
+                     policy_name: str = "arvlat", mesh=None) -> dict:
+    """evaluate_suites for the experts (policy None) or a policy (params, stats, policy_cfg, encoder),
     with the policy's MP4s written and named in their rows as each scene finishes. Finished scenes
     are kept in RUN_DIR (evaluate_suite's `resume_dir`): a rerun skips them."""
     common = dict(n_episodes=n_episodes, backend=backend, max_steps=max_steps, conditions=tuple(conditions),
                   perturb_seed=perturb_seed, batch_worlds=batch_worlds, resume_dir=run_dir, mesh=mesh)
     if policy is None:
-        return evaluate_suite(name, expert=True, policy_name="expert", render=True if render else None,
-                              image_size=image_size, progress=_print_task_row, **common)
+        return evaluate_suites(names, expert=True, policy_name="expert", render=True if render else None,
+                               image_size=image_size, progress=_print_task_row, **common)
     params, stats, policy_cfg, encoder = policy
 
     def write_videos(rows, videos):
@@ -136,9 +139,9 @@ def _evaluate_one_suite(name: str, run_dir: str, *, policy, n_episodes: int, bac
                                       agent, wrist, succ, length, policy_cfg.image_size)
             next(r for r in rows if r["task"] == task_name)["video"] = path
 
-    return evaluate_suite(name, image_size=policy_cfg.image_size, policy_cfg=policy_cfg, params=params, stats=stats,
-                          encoder=encoder, video_episodes=min(video_episodes, n_episodes), on_scene=write_videos,
-                          policy_name=policy_name, **common)
+    return evaluate_suites(names, image_size=policy_cfg.image_size, policy_cfg=policy_cfg, params=params,
+                           stats=stats, encoder=encoder, video_episodes=min(video_episodes, n_episodes),
+                           on_scene=write_videos, policy_name=policy_name, **common)
 
 
 def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
@@ -147,8 +150,9 @@ def _write_timing(run_dir: str, kind: str, per_suite: list[dict]) -> dict:
     if sharding.is_writer():
         write_json(timing_path, timing)
     print(f"\n{timing['episodes']} episodes on {timing['device']} ({timing['backend']}, rendering "
-          f"{'on' if timing['render'] else 'off'}): compile {timing['compile_s']:.1f} s + run {timing['run_s']:.1f} s "
-          f"= {timing['total_s']:.1f} s -> {timing_path}")
+          f"{'on' if timing['render'] else 'off'}): {timing['total_s']:.1f} s in all, run {timing['run_s']:.1f} s, "
+          f"compile {timing['compile_s']:.1f} s (the runs waited {timing['compile_wait_s']:.1f} s for it) "
+          f"-> {timing_path}")
     return timing
 
 
@@ -167,12 +171,11 @@ def suite_report(run_dir: str, suites: Sequence[str], *, n_episodes: int, backen
     kind = "expert" if policy is None else "eval"
     rows, summaries, per_suite = [], [], []
     os.makedirs(run_dir, exist_ok=True)
-    for name in suites:
-        out = _evaluate_one_suite(name, run_dir, policy=policy, n_episodes=n_episodes, backend=backend,
-                                  conditions=conditions, perturb_seed=perturb_seed, batch_worlds=batch_worlds,
-                                  image_size=image_size, render=render, video_episodes=video_episodes,
-                                  max_steps=max_steps, mesh=mesh,
-                                  **({} if policy is None else {"policy_name": policy_name}))
+    outs = _evaluate_suites(suites, run_dir, policy=policy, n_episodes=n_episodes, backend=backend,
+                            conditions=conditions, perturb_seed=perturb_seed, batch_worlds=batch_worlds,
+                            image_size=image_size, render=render, video_episodes=video_episodes,
+                            max_steps=max_steps, mesh=mesh, **({} if policy is None else {"policy_name": policy_name}))
+    for name, out in outs.items():
         rows += out["rows"]
         conds = out.get("conditions", {"none": out["suite"]})
         summaries += list(conds.values())
