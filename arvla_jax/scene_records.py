@@ -1,6 +1,6 @@
 """A suite evaluation's finished scenes on disk, so that an interrupted evaluation resumes.
 
-`arvla_jax.evaluate.evaluate_suite` writes each scene's rows, with the settings they were
+`arvla_jax.suite_eval.evaluate_suite` writes each scene's rows, with the settings they were
 evaluated under, to one JSON file as soon as the scene finishes; a rerun reads back a scene whose
 file holds the same settings and refuses one written under other settings (naming the file and
 the setting), so that one table never mixes two evaluations. The policy is part of the settings

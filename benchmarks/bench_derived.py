@@ -53,7 +53,8 @@ def trace_cost(suite: str, policy: str, image_size: int) -> dict:
     and its top-level equation count."""
     from arvla_jax import normalize as norm_lib
     from arvla_jax import policy as policy_lib
-    from arvla_jax.evaluate import _scene_worlds, make_suite_rollout
+    from arvla_jax.evaluate import make_suite_rollout
+    from arvla_jax.suite_eval import _scene_worlds
     from arvla_jax.language import get_encoder
     from arvla_jax.presets import policy_config
     from envs.libero.env import EnvConfig, LiberoEnv

@@ -22,8 +22,8 @@ from arvla_jax import cli
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import sharding
-from arvla_jax.evaluate import (_condition_summary, evaluate_suite, evaluate_suites, format_suite_table,
-                               make_suite_rollout, summarize)
+from arvla_jax.evaluate import format_suite_table, make_suite_rollout, summarize
+from arvla_jax.suite_eval import _condition_summary, evaluate_suite, evaluate_suites
 from arvla_jax.experiments import reports
 from arvla_jax.language import get_encoder
 from envs.errors import ArvlaError

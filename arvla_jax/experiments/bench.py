@@ -23,7 +23,8 @@ from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax.presets import policy_config
 from arvla_jax.data import WindowedDataset
-from arvla_jax.evaluate import default_compile_workers, evaluate_suites, make_policy_rollout
+from arvla_jax.evaluate import make_policy_rollout
+from arvla_jax.suite_eval import default_compile_workers, evaluate_suites
 from arvla_jax.experiments.reports import suite_timing
 from arvla_jax.language import get_encoder
 from arvla_jax.regularizers import SpinVLAConfig

@@ -14,11 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax.evaluate import (compile_rollout, evaluate_suites, format_suite_table, format_table, make_evaluator,
+from arvla_jax.evaluate import (compile_rollout, format_suite_table, format_table, make_evaluator,
                                 make_policy_rollout, summarize)
 from arvla_jax import sharding
 from arvla_jax.experiments import joint_variance as jv
 from arvla_jax.experiments.pipeline import libero_env
+from arvla_jax.suite_eval import evaluate_suites
 from arvla_jax.runs import TrainedRun
 from arvla_jax.video import grid, tile_cameras, write_mp4
 from envs.errors import ArvlaError

@@ -2,7 +2,7 @@
 
 One task: one compiled program for the base policy and ONE for the retrieval policy, whose
 params carry lambda and the memory, so every (lambda, condition, seed) call reuses it. Suites:
-`evaluate.evaluate_suite` per (method, seed), one compiled program per scene holding every
+`suite_eval.evaluate_suite` per (method, seed), one compiled program per scene holding every
 `--perturb` condition; each lambda lowers the same program again (same shapes), which XLA's
 persistent cache serves. Seeds are the perturbations' seeds (`perturb_seed`); under "none"
 every seed evaluates the same episodes.
@@ -25,7 +25,8 @@ import numpy as np
 from arvla_jax import keypoints as kp_lib
 from arvla_jax import retrieval
 from arvla_jax import retrieval_memory as mem_lib
-from arvla_jax.evaluate import SUITE_COLUMNS, evaluate_suite, make_evaluator
+from arvla_jax.evaluate import SUITE_COLUMNS, make_evaluator
+from arvla_jax.suite_eval import evaluate_suite
 from envs.errors import ArvlaError
 from envs.fileio import write_json
 from envs.libero.env import EnvConfig, LiberoEnv
