@@ -38,6 +38,7 @@ import os
 import queue
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from typing import Callable
 
 import jax
@@ -88,6 +89,7 @@ class Physics:
     tcp_site: int
     mjx_model: object = None  # mjx.Model when backend == "mjx"
     _c: object = None  # _CStepper when backend == "c"
+    _jitted: dict = dataclasses.field(default_factory=dict, repr=False)  # MJX pieces traced once (`_traced_once`)
 
     @property
     def control_dt(self) -> float:
@@ -117,18 +119,40 @@ def step(physics: Physics, state: PhysState, ctrl: jax.Array) -> PhysState:
     """Advances one control period with `ctrl` [nu] held. Works under jit and vmap."""
     ctrl = jnp.asarray(ctrl, jnp.float32)
     if physics.backend == "mjx":
-        return _mjx_step(physics, state, ctrl)
+        return _traced_once(physics, "step", lambda: partial(_mjx_step, physics))(state, ctrl)
     return _c_call(physics, state.time, state.qpos, state.qvel, ctrl, n_substeps=physics.n_substeps)
 
 
 def _forward(physics: Physics, time, qpos, qvel, ctrl) -> PhysState:
     if physics.backend == "mjx":
-        d = _mjx_data(physics, time, qpos, qvel, ctrl)
-        return _from_mjx(physics, mjx_derived(physics.mjx_model, d), ctrl)
+        return _traced_once(physics, "forward", lambda: partial(_mjx_forward, physics))(time, qpos, qvel, ctrl)
     return _c_call(physics, time, qpos, qvel, ctrl, n_substeps=0)
 
 
 # ----------------------------------------------------------------------------------------- MJX
+
+
+def _traced_once(physics: Physics, name: str, make: Callable[[], Callable]) -> Callable:
+    """`jax.jit(make())`, made once per `physics` and kept on it. Inside a bigger program each is
+    a call that JAX traces once per argument shapes and reuses at every call site (the settle
+    steps and the control loop both step the physics): tracing MJX's Python is most of the time
+    it takes to trace an evaluation program. XLA inlines the calls, so the compiled program is
+    the same computation."""
+    fns = physics._jitted
+    if name not in fns:
+        fns[name] = jax.jit(make())
+    return fns[name]
+
+
+def _mjx_forward(physics: Physics, time, qpos, qvel, ctrl) -> PhysState:
+    d = _mjx_data(physics, time, qpos, qvel, ctrl)
+    return _from_mjx(physics, _mjx_derived_of(physics, d), ctrl)
+
+
+def _mjx_derived_of(physics: Physics, d):
+    """`mjx_derived` of `physics`' model, traced once per data shapes (`_traced_once`)."""
+    m = physics.mjx_model
+    return _traced_once(physics, "derived", lambda: partial(mjx_derived, m))(d)
 
 
 def _mjx_data(physics: Physics, time, qpos, qvel, ctrl):
@@ -144,7 +168,7 @@ def _mjx_step(physics: Physics, state: PhysState, ctrl: jax.Array) -> PhysState:
         return mjx.step(m, d), None
 
     d, _ = jax.lax.scan(substep, batched_like(d, state.qpos), None, length=physics.n_substeps)
-    return _from_mjx(physics, mjx_derived(m, d), ctrl)
+    return _from_mjx(physics, _mjx_derived_of(physics, d), ctrl)
 
 
 def mjx_derived(m, d):
