@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -141,9 +142,19 @@ class RobotEnv(Env):
         with rendering off; `static`: the episode's `render_static` (the same images, less work)."""
         if self.render_spec is None:
             return {}
-        frames = render_lib.render(self.render_spec, phys.geom_xpos, phys.geom_xmat, phys.cam_xpos,
-                                   phys.cam_xmat, render_params, static)
+        frames = self._renderer()(phys.geom_xpos, phys.geom_xmat, phys.cam_xpos, phys.cam_xmat, render_params, static)
         return {camera_key(cam): frames.rgb[i] for i, cam in enumerate(self.cameras)}
+
+    def _renderer(self):
+        """`render_lib.render` of `self.render_spec` as a `jax.jit` made once per spec: inside a
+        program that renders at reset and at every step, JAX traces the renderer once (per
+        argument shapes) and both call sites reuse it; XLA inlines the calls."""
+        spec = self.render_spec
+        made = self.__dict__.get("_render_jit")
+        if made is None or made[0] is not spec:
+            made = (spec, jax.jit(functools.partial(render_lib.render, spec)))
+            self.__dict__["_render_jit"] = made
+        return made[1]
 
     def render_static(self, phys, render_params) -> dict:
         """{"render_static": the fixed cameras' static geoms (`envs.render.render_static`)} for
