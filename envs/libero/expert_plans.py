@@ -250,7 +250,7 @@ def _drawer_row(p: dict, s: int, kind: int, task, step, sc: _Scene) -> None:
     handle_z = d.geom_xpos[p["handle_geom"][s], 2]
     p["from_above"][s] = handle_z + 0.05 > _body_top_z(m, d, cabinet)
     # LIBERO: open if q < -0.14 (range down to -0.16), closed if q > 0
-    p["joint_goal"][s] = -0.15 if kind == OPEN_DRAWER else 0.004
+    p["joint_goal"][s] = (-0.15 if step.slide_to is None else step.slide_to) if kind == OPEN_DRAWER else 0.004
 
 
 def _knob_row(p: dict, s: int, step, sc: _Scene) -> None:

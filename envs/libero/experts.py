@@ -359,7 +359,7 @@ def _push(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
     to_goal = (goal - obj) * jnp.array([1.0, 1.0, 0.0])
     remaining = jnp.linalg.norm(to_goal)
     d = to_goal / jnp.maximum(remaining, 1e-6)
-    behind = obj - d * (row.grasp_radius + 0.02) + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
+    behind = obj - d * (row.grasp_radius + 0.005) + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
     contact = obj - d * row.grasp_radius + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
     # fingers side by side across the push: the hand's long collision box then lies along the
     # push line, not sideways into whatever stands beside the path

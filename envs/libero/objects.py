@@ -827,51 +827,61 @@ def microwave(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectP
 
 WINE_RACK_TOP_REGION_HALF_M = (0.10087, 0.022, 0.00251)     # LIBERO wine_rack top_region
 WINE_RACK_TOP_REGION_QUAT = (0.8549119, -0.5187733, 0.0, 0.0)  # LIBERO's: -62.5 deg about x
-WINE_RACK_BOTTLE_REST_M = (0.0, 0.06, 0.085)   # where a cradled bottle's base centre (its origin) rests
+WINE_RACK_YAW = math.pi        # LIBERO's yaw of the rack wherever it stands (LIBERO-Goal, LIBERO-10 KITCHEN_SCENE4)
+WINE_RACK_BOTTLE_REST_M = (0.0, -0.06, 0.085)  # rack frame: where a cradled bottle's base centre (its origin) rests
 
 
 def wine_rack_axes() -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """(across, along): the rack-frame directions that LIBERO's `On(x, top_region)` tests.
+    """(across, along): the WORLD directions that LIBERO's `On(x, top_region)` tests for a rack
+    standing at WINE_RACK_YAW.
 
     LIBERO computes Delta = R_site (p - p_site) (R, not R^T), so its window is the site box
-    turned by R^T: thin (+-2.2 cm) along R's second row and 10 cm long along R's third row,
-    which for LIBERO's quaternion is a direction rising 27.5 deg toward -y. The cradle here is
-    inclined along that direction, so a bottle lying in it has its base centre in the window.
-    A rack turned by yaw psi turns the window by R_x(62.5 deg) R_z(-psi) rather than with the
-    rack, so the window stays on the cradle only at yaw 0: place the rack unrotated.
+    turned by R^T: thin (+-2.2 cm) along R's second row and 10 cm long along R's third row.
+    For a rack at yaw psi, R = R_z(psi) R_x(-62.5 deg); at psi = pi the rows are those of
+    R_x(-62.5 deg) up to sign, so the window is the one of an unturned site: its long direction
+    rises 27.5 deg toward world -y. The cradle (`wine_rack`) is built in the rack's frame so that
+    at WINE_RACK_YAW it is inclined along that direction and a bottle lying in it has its base
+    centre in the window; at another yaw the window would leave the cradle.
     """
     qw, qx = WINE_RACK_TOP_REGION_QUAT[0], WINE_RACK_TOP_REGION_QUAT[1]
     tilt = 2 * math.atan2(qx, qw)
     return (0.0, math.cos(tilt), -math.sin(tilt)), (0.0, math.sin(tilt), math.cos(tilt))
 
 
-def wine_rack(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
-    """Single-bottle wine rack: the bottle lies in an inclined cradle, neck up toward -y.
+def _rack_frame(v: Sequence[float]) -> list[float]:
+    """World direction `v` in the frame of a rack standing at WINE_RACK_YAW."""
+    c, s = math.cos(WINE_RACK_YAW), math.sin(WINE_RACK_YAW)
+    return [c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]]
 
-    The cradle plank (base) rises 27.5 deg toward -y; a stopper plate (support geom) at its low
-    end holds the bottle's base at WINE_RACK_BOTTLE_REST_M. Site `<name>_top_region` has LIBERO's
+
+def wine_rack(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
+    """Single-bottle wine rack, for LIBERO's yaw pi: the bottle lies in an inclined cradle, neck up
+    toward +y of the rack's frame (world -y once turned by WINE_RACK_YAW).
+
+    The cradle plank (base) rises 27.5 deg; a stopper plate (support geom) at its low end holds
+    the bottle's base at WINE_RACK_BOTTLE_REST_M. Site `<name>_top_region` has LIBERO's
     half-extents and quaternion and is placed so that a cradled bottle sits 3 cm into the 10 cm
     window of LIBERO's test (see `wine_rack_axes`).
     """
     wood = _material(spec, "wine_rack_wood", (0.45, 0.25, 0.13, 1.0))
     plank_mat = _material(spec, "wine_rack_plank", (0.78, 0.62, 0.42, 1.0))
-    across, along = wine_rack_axes()
+    across, along = (_rack_frame(v) for v in wine_rack_axes())
     rest = WINE_RACK_BOTTLE_REST_M
     r_b = WINE_BOTTLE_BODY_HALF_M[0]                   # a cradled bottle's axis is r_b above the plank
 
     def at(point, d_along, d_across):
         return [point[i] + d_along * along[i] + d_across * across[i] for i in range(3)]
 
-    plank_tilt = math.atan2(-along[2], -along[1])      # local y = -along, local z = across
+    plank_tilt = math.atan2(-along[2], -along[1])      # local y = -along, local z = +-across (boxes are symmetric)
     quat = _x_quat(plank_tilt)
     length = 0.22
-    body = _new_body(parent, name, 1.5, (0.07, 0.14, 0.08), com_z_m=0.06, movable=False, com_xy_m=(0.0, -0.04))
+    body = _new_body(parent, name, 1.5, (0.07, 0.14, 0.08), com_z_m=0.06, movable=False, com_xy_m=(0.0, 0.04))
     plank_surface = at(rest, 0.0, -r_b)
     base = _geom(spec, body, f"{name}_cradle", BOX, (0.045, length / 2, 0.005), at(plank_surface, length / 2, -0.005),
                  quat, group=GROUP_BOTH, material=plank_mat)
     stopper = _geom(spec, body, f"{name}_stopper", BOX, (0.045, 0.005, r_b + 0.005), at(rest, -0.005, 0.005),
                     quat, group=GROUP_BOTH, material=wood)
-    _geom(spec, body, f"{name}_foot", BOX, (0.07, 0.14, 0.005), (0, -0.05, 0.005), material=wood)
+    _geom(spec, body, f"{name}_foot", BOX, (0.07, 0.14, 0.005), (0, 0.05, 0.005), material=wood)
     low = at(plank_surface, 0.0, -0.01)
     high = at(plank_surface, length, -0.01)
     for k, top in enumerate((low, high)):

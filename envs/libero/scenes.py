@@ -57,6 +57,10 @@ from envs.libero.objects import GROCERIES
 PARK_BEHIND_CAMERA_M = 2.5     # first parking row: this far behind the agentview camera (+x)
 PARK_SPACING_M = 0.45          # between parking slots (bigger than any object)
 PARK_COLUMNS = 4               # slots per row along y
+# LIBERO's flat stove has its origin at the knob end with its cook region 15 cm along +x
+# (tasks/libero_object_sizes.json); the project's stove has its origin at the glass's centre with
+# the burner at (0.01, 0.02): this offset from LIBERO's origin puts the burner where LIBERO's is
+STOVE_BODY_OFFSET_M = (0.15 - 0.01, 0.0 - 0.02)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +71,16 @@ class Fixture:
     yaw: float      # rad
     region: str = ""  # LIBERO's init region the fixture stands in (envs.libero.bddl_facts), "" if none
     footprint_by_part: bool = False  # initial states keep clear of each part's box (an open door), not their union's
+    # where the project's body origin stands from (x, y), in the fixture's frame, m: (0, 0) unless the
+    # project's model puts its origin elsewhere than LIBERO's (the flat stove: `GOAL`)
+    body_offset: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def body_pose(self) -> tuple[float, float, float]:
+        """(x, y, yaw) world of the project's body origin: (x, y) plus `body_offset` turned by yaw."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        ox, oy = self.body_offset
+        return (self.x + c * ox - s * oy, self.y + s * ox + c * oy, self.yaw)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,8 +160,10 @@ GOAL = SceneSpec(
     # corner stopped the plate pushed from LIBERO's plate region); the cabinet's drawers face the
     # robot (-x), so they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
     # (envs.libero.objects.wine_rack_axes).
-    fixtures=(Fixture("wooden_cabinet_1", -0.02, -0.32, -math.pi / 2), Fixture("flat_stove_1", 0.16, 0.21, 0.0),
-              Fixture("wine_rack_1", -0.08, 0.50, 0.0)),
+    fixtures=(Fixture("wooden_cabinet_1", 0.03, -0.25, math.pi, region="main_table_cabinet_region"),
+              dataclasses.replace(_libero_fixtures("libero_goal/0", "tabletop", ("flat_stove_1",))[0],
+                                  body_offset=STOVE_BODY_OFFSET_M),
+              *_libero_fixtures("libero_goal/0", "tabletop", ("wine_rack_1",))),
     objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
     # LIBERO's region (facts C.2), in front of (robot side of) the stove
     regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),

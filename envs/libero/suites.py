@@ -37,7 +37,7 @@ def suite_tasks(suite: str, scene: str | None = None) -> tuple:
 def scene_layout(scene: SceneSpec) -> dict[str, tuple[float, float, float]]:
     """Compiled (x, y, yaw) of every instance: fixtures at their poses, movable objects parked
     (their qpos0); the objects every task of the scene uses stand on the table instead."""
-    layout = {f.name: (f.x, f.y, f.yaw) for f in scene.fixtures}
+    layout = {f.name: f.body_pose for f in scene.fixtures}
     always = set(scene.objects)
     for task in _tasks_of_scene(scene):
         always &= set(task.objects)

@@ -63,6 +63,7 @@ class Step:
     entry: tuple[float, float, float] = (0.0, 0.0, 0.0)  # pick_place: lower at target + entry, slide in
     clearance: float = 0.03  # pick_place: carried with its bottom this far above the target's top, m
     place_yaw: float | None = None  # pick_place: turn the held object to this world yaw (mod pi) before lowering
+    slide_to: float | None = None  # open_drawer: pull the slide to this position, m (default past LIBERO's -0.14)
 
 
 @dataclasses.dataclass(frozen=True)

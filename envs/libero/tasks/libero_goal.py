@@ -34,13 +34,15 @@ PLACEMENTS = (
     _in_region(PLATE),
     _in_region(BOWL),
     _in_region(CHEESE),
-    Placement(BOTTLE, x=(-0.30, -0.26), y=(0.34, 0.38)),
+    Placement(BOTTLE, x=(-0.30, -0.26), y=(-0.12, -0.09)),
 )
 DRAWER_OPEN = -0.15      # pull until the slide is past LIBERO's open threshold (-0.14)
 # target-point offsets: origins released 2 cm above where they rest
 ON_REGION_TOP = 0.0025 + 0.02             # stove cook region: its centre is 2.5 mm under the glass
 ON_CABINET_TOP = 0.00147 + 0.02           # cabinet top_side: its centre is 1.5 mm under the top
 IN_DRAWER = -0.02993 + 0.002 + 0.02       # drawer region: its centre is 3 cm above the floor
+TOP_DRAWER_OPEN = -0.10
+IN_DRAWER_Y = 0.035
 
 TASKS_DATA = (
     ("open the middle drawer of the cabinet", (("open", "wooden_cabinet_1_middle_region"),),
@@ -51,20 +53,21 @@ TASKS_DATA = (
      (Step("pick_place", BOTTLE, "wooden_cabinet_1_top_side", (-0.06, 0.0, ON_CABINET_TOP)),)),
     # LIBERO checks only the bowl being inside, not the drawer being open
     ("open the top drawer and put the bowl inside", (("in", BOWL, "wooden_cabinet_1_top_region"),),
-     (Step("open_drawer", "wooden_cabinet_1_top_region"),
-      Step("pick_place", BOWL, "wooden_cabinet_1_top_region", (0.0, 0.0, IN_DRAWER)))),
+     (Step("open_drawer", "wooden_cabinet_1_top_region", slide_to=TOP_DRAWER_OPEN),
+      Step("pick_place", BOWL, "wooden_cabinet_1_top_region", (0.0, IN_DRAWER_Y, IN_DRAWER), grasp_yaw=0.0))),
     ("put the bowl on top of the cabinet", (("on", BOWL, "wooden_cabinet_1_top_side"),),
      (Step("pick_place", BOWL, "wooden_cabinet_1_top_side", (-0.03, 0.0, ON_CABINET_TOP)),)),
     ("push the plate to the front of the stove", (("on", PLATE, "main_table_stove_front_region"),),
      # LIBERO's region ends 2 cm short of the stove: aim 3.2 cm short of its centre, so that the
      # plate's rim stays clear of the stove
-     (Step("push", PLATE, "main_table_stove_front_region", (-0.032, 0.0, 0.0)),)),
+     (Step("push", PLATE, "main_table_stove_front_region", (0.10, -0.13, 0.0)),
+      Step("push", PLATE, "main_table_stove_front_region", (-0.032, 0.0, 0.0)))),
     ("put the cream cheese in the bowl", (("on", CHEESE, BOWL),),
      (Step("pick_place", CHEESE, BOWL, (0.0, 0.0, 0.025)),)),
     ("turn on the stove", (("turnon", "flat_stove_1"),), (Step("turn_on", "flat_stove_1"),)),
     ("put the bowl on the plate", (("on", BOWL, PLATE),), (Step("pick_place", BOWL, PLATE, (0.0, 0.0, 0.02)),)),
     ("put the wine bottle on the rack", (("on", BOTTLE, "wine_rack_1_top_region"),),
-     (Step("pick_place", BOTTLE, "wine_rack_1_top_region", (0.0, 0.0, 0.02)),)),
+     (Step("pick_place", BOTTLE, "wine_rack_1_top_region", (0.0, -0.06, 0.03)),)),
 )
 
 TASKS = tuple(
