@@ -280,6 +280,7 @@ def _push_row(p: dict, s: int, step, sc: _Scene) -> None:
     p["grasp_radius"][s] = float(max(m.geom_size[base][:2])) + 0.012
     p["grasp_height"][s] = 0.010
     p["offset"][s] = step.offset
+    p["grasp_axis"][s] = step.grasp_yaw
     if step.target in sc.body:
         p["target_body"][s] = sc.body[step.target]
     else:

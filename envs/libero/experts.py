@@ -359,12 +359,12 @@ def _push(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
     to_goal = (goal - obj) * jnp.array([1.0, 1.0, 0.0])
     remaining = jnp.linalg.norm(to_goal)
     d = to_goal / jnp.maximum(remaining, 1e-6)
-    behind = obj - d * (row.grasp_radius + 0.005) + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
+    behind = obj - d * (row.grasp_radius + 0.02) + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
     contact = obj - d * row.grasp_radius + jnp.array([0.0, 0.0, 1.0]) * row.grasp_height
-    # fingers side by side across the push: the hand's long collision box then lies along the
-    # push line, not sideways into whatever stands beside the path
-    across = jnp.stack([-d[1], d[0], 0.0])
-    rot_action, rot_err = _rot_action(cfg, _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], across)), tcp_rot)
+    # closed fingers side by side along the plan's world axis: the hand's long collision box
+    # lies along it, so it can be kept clear of what stands beside the path (drawer handles)
+    axis = jnp.stack([jnp.cos(row.grasp_axis), jnp.sin(row.grasp_axis), 0.0])
+    rot_action, rot_err = _rot_action(cfg, _down_frame(_closing_axis(cfg, phys, tcp_rot[:, 1], axis)), tcp_rot)
     targets = jnp.stack([
         behind + jnp.array([0.0, 0.0, 0.06]),
         behind,

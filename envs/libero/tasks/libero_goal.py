@@ -60,8 +60,7 @@ TASKS_DATA = (
     ("push the plate to the front of the stove", (("on", PLATE, "main_table_stove_front_region"),),
      # LIBERO's region ends 2 cm short of the stove: aim 3.2 cm short of its centre, so that the
      # plate's rim stays clear of the stove
-     (Step("push", PLATE, "main_table_stove_front_region", (0.10, -0.13, 0.0)),
-      Step("push", PLATE, "main_table_stove_front_region", (-0.032, 0.0, 0.0)))),
+     (Step("push", PLATE, "main_table_stove_front_region", (-0.032, 0.0, 0.0), grasp_yaw=0.0),)),
     ("put the cream cheese in the bowl", (("on", CHEESE, BOWL),),
      (Step("pick_place", CHEESE, BOWL, (0.0, 0.0, 0.025)),)),
     ("turn on the stove", (("turnon", "flat_stove_1"),), (Step("turn_on", "flat_stove_1"),)),
