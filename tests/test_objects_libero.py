@@ -242,7 +242,8 @@ def test_add_region_site():
 
 LAYOUT = {   # spread over and beyond the table; only MJX acceptance and resting are tested
     "wooden_cabinet_1": (0.30, -0.45, 0.0), "white_cabinet_1": (0.30, 0.45, 0.0), "flat_stove_1": (-0.35, -0.35, 0.0),
-    "microwave_1": (0.75, 0.0, 0.0), "wine_rack_1": (0.0, -0.9, 0.0), "desk_caddy_1": (0.0, 0.9, 0.0),
+    "microwave_1": (0.75, 0.0, 0.0), "wine_rack_1": (0.0, -0.9, objects_lib.WINE_RACK_YAW),
+    "desk_caddy_1": (0.0, 0.9, 0.0),
     "akita_black_bowl_1": (-0.15, 0.1, 0.0), "basket_1": (0.0, 0.0, 0.0), "alphabet_soup_1": (-0.2, 0.3, 0.0),
     "porcelain_mug_1": (0.1, 0.2, 0.0), "moka_pot_1": (-0.3, 0.0, 0.0), "chefmate_8_frypan_1": (0.1, -0.2, 0.0),
     "wine_bottle_1": (-0.1, -0.1, 0.0), "black_book_1": (-0.3, 0.2, 0.0),
@@ -327,7 +328,8 @@ def test_objects_come_to_rest_where_the_goals_hold(big_scene):
     # the bottle lies in the rack's cradle, axis along the cradle, 1 cm up-slope of its stop
     across, along = objects_lib.wine_rack_axes()
     rack = data.xpos[model.body("wine_rack_1").id]
-    rest = (rack + np.asarray(objects_lib.WINE_RACK_BOTTLE_REST_M) + 0.01 * np.asarray(along)
+    rack_rot = data.xmat[model.body("wine_rack_1").id].reshape(3, 3)
+    rest = (rack + rack_rot @ np.asarray(objects_lib.WINE_RACK_BOTTLE_REST_M) + 0.01 * np.asarray(along)
             + 0.002 * np.asarray(across))
     tilt = math.atan2(-along[1], along[2])            # turns the bottle's +z onto `along`
     _put(model, data, "wine_bottle_1", rest, (math.cos(tilt / 2), math.sin(tilt / 2), 0.0, 0.0))
