@@ -11,10 +11,11 @@ fixed one both fail it, and the message names each line.
 import dataclasses
 import pathlib
 
+import mujoco
 import numpy as np
 import pytest
 
-from envs.libero import bddl_facts
+from envs.libero import bddl_facts, object_sizes
 from envs.libero.scenes import get_scene
 from envs.libero.suites import build_suite_scene
 from envs.libero.tasks import TASKS
@@ -87,8 +88,25 @@ def test_initial_articulation_reads_as_libero_s_predicates():
     assert ("open", "wooden_cabinet_1_top_region") in project_init(TASKS["libero_spatial/4"])
 
 
-@pytest.mark.parametrize("name", ["libero_spatial/0", "libero_spatial/4", "libero_object/4", "libero_10/3", "libero_10/4",
-                                  "libero_10/9"])
+def test_libero_goal_fixtures_stand_in_their_regions_with_the_burner_where_libero_s_is():
+    """The cabinet, stove and rack name their BDDL regions (the fidelity test checks the poses);
+    the project's stove body stands off LIBERO's origin so that its cook region's centre is
+    LIBERO's, 15 cm along +x of the origin (tasks/libero_object_sizes.json)."""
+    fixtures = {f.name: f for f in get_scene("libero_goal").fixtures}
+    assert {n: f.region for n, f in fixtures.items()} == {
+        "wooden_cabinet_1": "main_table_cabinet_region", "flat_stove_1": "main_table_stove_region",
+        "wine_rack_1": "main_table_wine_rack_region"}
+    m, _ = build_suite_scene("libero_goal", "libero_goal")
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    stove = fixtures["flat_stove_1"]
+    cook = object_sizes.all_sizes()["flat_stove"]["sites"]["cook_region"]["centre_m"]
+    np.testing.assert_allclose(d.site_xpos[m.site("flat_stove_1_cook_region").id][:2],
+                               (stove.x + cook[0], stove.y + cook[1]), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["libero_spatial/0", "libero_spatial/4", "libero_object/4", "libero_goal/0",
+                                  "libero_10/3", "libero_10/4", "libero_10/9"])
 def test_stored_states_start_inside_libero_s_regions(name):
     """All 50 stored states: each region-placed object's settled origin inside its region (+1.5 cm,
     the generator's settling slack) and its yaw inside the region's range (+-0.05 rad)."""

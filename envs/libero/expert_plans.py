@@ -69,7 +69,7 @@ class ExpertPlan(NamedTuple):
     grasp_height: jax.Array   # float32 [S] TCP above the object origin when grasping, m
     grasp_dirs: jax.Array     # int32 [S] candidate grasp directions around the object
     grasp_yaw0: jax.Array     # float32 [S] first direction, in the object's frame, rad
-    grasp_axis: jax.Array     # float32 [S] preferred world yaw of the closing axis, rad
+    grasp_axis: jax.Array     # float32 [S] preferred world yaw of the closing axis (push: the fingers' axis), rad
     approach_dz: jax.Array    # float32 [S] TCP above the object's origin before descending (clears its top)
     transit_z: jax.Array      # float32 [S] TCP height while still far from the approach point (0: none)
     carry_z: jax.Array        # float32 [S] object origin height while carrying, world m

@@ -350,7 +350,8 @@ def _push(cfg: ExpertConfig, row: ExpertPlan, phys: PhysState, phase, timer):
     """Slide an object on the table: closed fingers low behind it, pushing toward the target.
 
     row.grasp_radius: TCP distance from the object's origin when the pads touch its edge;
-    row.grasp_height: TCP height above the origin while pushing.
+    row.grasp_height: TCP height above the origin while pushing; row.grasp_axis: world yaw of the
+    line the closed fingers (and the hand's collision box) lie along.
     """
     tcp = phys.site_xpos[cfg.tcp_site]
     tcp_rot = phys.site_xmat[cfg.tcp_site]

@@ -51,16 +51,17 @@ import dataclasses
 import math
 
 from envs.errors import ArvlaError, lookup
-from envs.libero import bddl_facts, scene as scene_lib
-from envs.libero.objects import GROCERIES
+from envs.libero import bddl_facts, object_sizes, scene as scene_lib
+from envs.libero.objects import GROCERIES, STOVE_BURNER_XY_M
 
 PARK_BEHIND_CAMERA_M = 2.5     # first parking row: this far behind the agentview camera (+x)
 PARK_SPACING_M = 0.45          # between parking slots (bigger than any object)
 PARK_COLUMNS = 4               # slots per row along y
 # LIBERO's flat stove has its origin at the knob end with its cook region 15 cm along +x
 # (tasks/libero_object_sizes.json); the project's stove has its origin at the glass's centre with
-# the burner at (0.01, 0.02): this offset from LIBERO's origin puts the burner where LIBERO's is
-STOVE_BODY_OFFSET_M = (0.15 - 0.01, 0.0 - 0.02)
+# the burner at STOVE_BURNER_XY_M: this offset from LIBERO's origin puts the burner where LIBERO's is
+_LIBERO_COOK_XY = object_sizes.all_sizes()["flat_stove"]["sites"]["cook_region"]["centre_m"][:2]
+STOVE_BODY_OFFSET_M = (_LIBERO_COOK_XY[0] - STOVE_BURNER_XY_M[0], _LIBERO_COOK_XY[1] - STOVE_BURNER_XY_M[1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,10 +157,11 @@ OBJECT = SceneSpec(
 
 GOAL = SceneSpec(
     name="libero_goal", arena="tabletop",
-    # The stove behind LIBERO's stove-front region, its near edge 8 cm beyond it (at x 0.10 its -y
-    # corner stopped the plate pushed from LIBERO's plate region); the cabinet's drawers face the
-    # robot (-x), so they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
-    # (envs.libero.objects.wine_rack_axes).
+    # LIBERO's BDDL poses (the same in all ten tasks): the cabinet in its region at its yaw pi
+    # (drawers toward +y), at the region's -y edge so that the pushed plate's hand passes its
+    # handles; the stove's LIBERO origin at its region's centre, the project's body at
+    # STOVE_BODY_OFFSET_M from it; the rack at the centre of its region and yaw pi
+    # (envs.libero.objects.wine_rack_axes)
     fixtures=(Fixture("wooden_cabinet_1", 0.03, -0.25, math.pi, region="main_table_cabinet_region"),
               dataclasses.replace(_libero_fixtures("libero_goal/0", "tabletop", ("flat_stove_1",))[0],
                                   body_offset=STOVE_BODY_OFFSET_M),

@@ -59,7 +59,7 @@ class Step:
     obj: str
     target: str = ""
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world, m; z: release height of the origin
-    grasp_yaw: float = math.pi / 2  # preferred world yaw of the fingers' closing axis (home: along y)
+    grasp_yaw: float = math.pi / 2  # preferred world yaw of the fingers' closing axis (home: along y); push: their axis
     entry: tuple[float, float, float] = (0.0, 0.0, 0.0)  # pick_place: lower at target + entry, slide in
     clearance: float = 0.03  # pick_place: carried with its bottom this far above the target's top, m
     place_yaw: float | None = None  # pick_place: turn the held object to this world yaw (mod pi) before lowering

@@ -3,13 +3,15 @@
 As in LIBERO, all ten tasks share the scene and the initial-state distribution (a bowl, the
 cream cheese, a wine bottle and a plate on the table; the wooden cabinet, the flat stove and the
 wine rack as fixtures, envs.libero.scenes.GOAL); only the instruction and the goal differ, so a policy
-must read the instruction to know what to do. The stove stands behind LIBERO's stove-front
-region (-0.09..-0.01, 0.17..0.25); the cabinet's drawers face the robot. Every drawer starts
-closed and the stove off (LIBERO's close / turn-off ranges, strictly on the closed side).
+must read the instruction to know what to do. The fixtures stand in their BDDL regions at
+LIBERO's yaws: the cabinet at (0.03, -0.25), turned by pi (drawers toward +y), the stove's LIBERO
+origin at its region's centre (the project's stove body 14 cm along +x of it, so that its burner
+is where LIBERO's cook region is) and the rack at (-0.26, -0.26), turned by pi. Every drawer
+starts closed and the stove off (LIBERO's close / turn-off ranges, strictly on the closed side).
 The bowl, the cream cheese and the plate start inside their BDDL init regions (yaw 0), keeping
-apart by LIBERO's horizontal radii; the wine bottle keeps the project's own box (its LIBERO
-region lies under the robot's home hand, which the project's 29 cm bottle reaches:
-envs/libero/tasks/EXPERTS.md). Each task draws its 50 states with its own seed.
+apart by LIBERO's horizontal radii; the wine bottle keeps the project's own box, beside the rack's
++y end (its LIBERO region lies under the robot's home hand, which the project's 29 cm bottle
+reaches: envs/libero/tasks/EXPERTS.md). Each task draws its 50 states with its own seed.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ PLACEMENTS = (
     _in_region(PLATE),
     _in_region(BOWL),
     _in_region(CHEESE),
+    # the project's box: 10-13 cm from the home hand, clear of the rack's +y end (y -0.17)
     Placement(BOTTLE, x=(-0.30, -0.26), y=(-0.12, -0.09)),
 )
 DRAWER_OPEN = -0.15      # pull until the slide is past LIBERO's open threshold (-0.14)
@@ -41,8 +44,13 @@ DRAWER_OPEN = -0.15      # pull until the slide is past LIBERO's open threshold 
 ON_REGION_TOP = 0.0025 + 0.02             # stove cook region: its centre is 2.5 mm under the glass
 ON_CABINET_TOP = 0.00147 + 0.02           # cabinet top_side: its centre is 1.5 mm under the top
 IN_DRAWER = -0.02993 + 0.002 + 0.02       # drawer region: its centre is 3 cm above the floor
+# goal/3: the top drawer opens toward +y over the bowl's region; pulled only to -0.10 its front
+# stays 1.3 cm or more beyond the hand's collision box while the bowl is taken by its -x wall
+# (closing axis along x), and the bowl goes in 3.5 cm toward the opening from the region's centre
 TOP_DRAWER_OPEN = -0.10
 IN_DRAWER_Y = 0.035
+# goal/9: the bottle's origin released 6 cm toward -y of the top region's centre (up the cradle)
+ON_RACK = (0.0, -0.06, 0.03)
 
 TASKS_DATA = (
     ("open the middle drawer of the cabinet", (("open", "wooden_cabinet_1_middle_region"),),
@@ -58,15 +66,15 @@ TASKS_DATA = (
     ("put the bowl on top of the cabinet", (("on", BOWL, "wooden_cabinet_1_top_side"),),
      (Step("pick_place", BOWL, "wooden_cabinet_1_top_side", (-0.03, 0.0, ON_CABINET_TOP)),)),
     ("push the plate to the front of the stove", (("on", PLATE, "main_table_stove_front_region"),),
-     # LIBERO's region ends 2 cm short of the stove: aim 3.2 cm short of its centre, so that the
-     # plate's rim stays clear of the stove
+     # aimed 3.2 cm toward the robot from the region's centre; fingers side by side along x, so
+     # the hand's collision box stays clear of the cabinet's drawer handles behind the plate
      (Step("push", PLATE, "main_table_stove_front_region", (-0.032, 0.0, 0.0), grasp_yaw=0.0),)),
     ("put the cream cheese in the bowl", (("on", CHEESE, BOWL),),
      (Step("pick_place", CHEESE, BOWL, (0.0, 0.0, 0.025)),)),
     ("turn on the stove", (("turnon", "flat_stove_1"),), (Step("turn_on", "flat_stove_1"),)),
     ("put the bowl on the plate", (("on", BOWL, PLATE),), (Step("pick_place", BOWL, PLATE, (0.0, 0.0, 0.02)),)),
     ("put the wine bottle on the rack", (("on", BOTTLE, "wine_rack_1_top_region"),),
-     (Step("pick_place", BOTTLE, "wine_rack_1_top_region", (0.0, -0.06, 0.03)),)),
+     (Step("pick_place", BOTTLE, "wine_rack_1_top_region", ON_RACK),)),
 )
 
 TASKS = tuple(
