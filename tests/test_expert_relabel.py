@@ -158,9 +158,7 @@ def test_libero_rebuild_converges_on_the_grasp_from_beside_its_line(libero):
     phase, label, geometry = map(np.asarray, jax.jit(jax.vmap(rebuilt))(jnp.asarray(qpos)))
     beside = ((geometry[:, 0] > cfg.pos_tol_m) & (geometry[:, 0] < 0.03) & (geometry[:, 1] >= -0.01)
               & (geometry[:, 2] >= -cfg.pos_tol_m))
-    # on goal/8's state 0 (the bowl in LIBERO's table-centre region) a shift toward -y makes the
-    # expert take another wall of the bowl, 8.6-9 cm from the hand: those 8 frames are not beside it
-    assert beside.sum() >= 8, geometry
+    assert beside.sum() >= 12, geometry
     np.testing.assert_array_equal(phase[beside], libero_ex.DESCEND)
     assert np.all(label[beside, 2] <= 0.05), label[beside, 2]     # holds its height or comes down
     assert np.all(label[beside, 6] == -1.0)                       # fingers open

@@ -72,7 +72,10 @@ TASKS_DATA = (
     ("put the cream cheese in the bowl", (("on", CHEESE, BOWL),),
      (Step("pick_place", CHEESE, BOWL, (0.0, 0.0, 0.025)),)),
     ("turn on the stove", (("turnon", "flat_stove_1"),), (Step("turn_on", "flat_stove_1"),)),
-    ("put the bowl on the plate", (("on", BOWL, PLATE),), (Step("pick_place", BOWL, PLATE, (0.0, 0.0, 0.02)),)),
+    # pinched across x: with the fingers along y the hand's collision box, lowering the bowl onto
+    # LIBERO's plate region, sat on the cabinet's top drawer handle
+    ("put the bowl on the plate", (("on", BOWL, PLATE),),
+     (Step("pick_place", BOWL, PLATE, (0.0, 0.0, 0.02), grasp_yaw=0.0),)),
     ("put the wine bottle on the rack", (("on", BOTTLE, "wine_rack_1_top_region"),),
      (Step("pick_place", BOTTLE, "wine_rack_1_top_region", ON_RACK),)),
 )
