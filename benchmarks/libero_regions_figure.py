@@ -6,8 +6,10 @@ writes benchmarks/results/libero_init_regions.png: one panel per suite (LIBERO-S
 -Object, -Goal, -10), world x (away from the robot) up and y (the robot's left) to the left, as
 the agentview camera sees the table. Rectangles: every table / floor region that a task's BDDL
 :init puts a movable object or fixture on (outlined, labelled by task index); dots: each movable
-object's settled origin in the task's 50 states (envs/libero/tasks/init_states). Tasks whose
-placements come from the project's own boxes show their dots outside the rectangles.
+object's settled origin in the task's 50 states (envs/libero/tasks/init_states); black crosses:
+the fixtures' (x, y) (for the flat stove in LIBERO-Goal, LIBERO's origin, which the project's stove
+body stands off by envs.libero.scenes.STOVE_BODY_OFFSET_M). Tasks whose placements come from the
+project's own boxes show their dots outside the rectangles.
 """
 
 from __future__ import annotations
@@ -49,11 +51,13 @@ def _panel(ax, suite: str, title: str) -> None:
             a = adr[obj]
             ax.scatter(-qpos[:, a + 1], qpos[:, a], s=2, color=colour, alpha=0.6,
                        label=f"{task.index}" if obj == task.objects[0] else None)
+    fixtures = {(f.name, f.x, f.y): f for task in suite_tasks(suite) for f in get_scene(task.scene).fixtures}.values()
+    ax.scatter([-f.y for f in fixtures], [f.x for f in fixtures], marker="x", s=25, color="black", lw=1.0)
     ax.set_title(title)
     ax.set_aspect("equal")
     ax.set_xlabel("-y (m, robot's right)")
     ax.set_ylabel("x (m, away from the robot)")
-    ax.legend(title="task", fontsize=6, title_fontsize=7, markerscale=3, loc="lower left", ncol=2)
+    ax.legend(title="task", fontsize=6, title_fontsize=7, markerscale=3, loc="best", ncol=2)
 
 
 def main() -> None:
