@@ -158,16 +158,16 @@ OBJECT = SceneSpec(
 GOAL = SceneSpec(
     name="libero_goal", arena="tabletop",
     # LIBERO's BDDL poses (the same in all ten tasks): the cabinet in its region at its yaw pi
-    # (drawers toward +y), at the region's -y edge so that the pushed plate's hand passes its
-    # handles; the stove's LIBERO origin at its region's centre, the project's body at
-    # STOVE_BODY_OFFSET_M from it; the rack at the centre of its region and yaw pi
-    # (envs.libero.objects.wine_rack_axes)
+    # (drawers toward +y), at the region's -y edge, 1 cm further from the plate than its centre
+    # (at the centre goal/5's push, whose hand passes the drawer handles, made 7/10 against 10/10);
+    # the stove's LIBERO origin at its region's centre, the project's body at STOVE_BODY_OFFSET_M
+    # from it; the rack at the centre of its region and yaw pi (envs.libero.objects.wine_rack_axes)
     fixtures=(Fixture("wooden_cabinet_1", 0.03, -0.25, math.pi, region="main_table_cabinet_region"),
               dataclasses.replace(_libero_fixtures("libero_goal/0", "tabletop", ("flat_stove_1",))[0],
                                   body_offset=STOVE_BODY_OFFSET_M),
               *_libero_fixtures("libero_goal/0", "tabletop", ("wine_rack_1",))),
     objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
-    # LIBERO's region (facts C.2), in front of (robot side of) the stove
+    # LIBERO's region (facts C.2), beyond the stove's +x end (away from the robot)
     regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),
     distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
