@@ -69,7 +69,7 @@ class ExpertPlan(NamedTuple):
     grasp_height: jax.Array   # float32 [S] TCP above the object origin when grasping, m
     grasp_dirs: jax.Array     # int32 [S] candidate grasp directions around the object
     grasp_yaw0: jax.Array     # float32 [S] first direction, in the object's frame, rad
-    grasp_axis: jax.Array     # float32 [S] preferred world yaw of the closing axis, rad
+    grasp_axis: jax.Array     # float32 [S] preferred world yaw of the closing axis (push: the fingers' axis), rad
     approach_dz: jax.Array    # float32 [S] TCP above the object's origin before descending (clears its top)
     transit_z: jax.Array      # float32 [S] TCP height while still far from the approach point (0: none)
     carry_z: jax.Array        # float32 [S] object origin height while carrying, world m
@@ -250,7 +250,7 @@ def _drawer_row(p: dict, s: int, kind: int, task, step, sc: _Scene) -> None:
     handle_z = d.geom_xpos[p["handle_geom"][s], 2]
     p["from_above"][s] = handle_z + 0.05 > _body_top_z(m, d, cabinet)
     # LIBERO: open if q < -0.14 (range down to -0.16), closed if q > 0
-    p["joint_goal"][s] = -0.15 if kind == OPEN_DRAWER else 0.004
+    p["joint_goal"][s] = (-0.15 if step.slide_to is None else step.slide_to) if kind == OPEN_DRAWER else 0.004
 
 
 def _knob_row(p: dict, s: int, step, sc: _Scene) -> None:
@@ -280,6 +280,7 @@ def _push_row(p: dict, s: int, step, sc: _Scene) -> None:
     p["grasp_radius"][s] = float(max(m.geom_size[base][:2])) + 0.012
     p["grasp_height"][s] = 0.010
     p["offset"][s] = step.offset
+    p["grasp_axis"][s] = step.grasp_yaw
     if step.target in sc.body:
         p["target_body"][s] = sc.body[step.target]
     else:

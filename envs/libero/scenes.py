@@ -51,12 +51,17 @@ import dataclasses
 import math
 
 from envs.errors import ArvlaError, lookup
-from envs.libero import bddl_facts, scene as scene_lib
-from envs.libero.objects import GROCERIES
+from envs.libero import bddl_facts, object_sizes, scene as scene_lib
+from envs.libero.objects import GROCERIES, STOVE_BURNER_XY_M
 
 PARK_BEHIND_CAMERA_M = 2.5     # first parking row: this far behind the agentview camera (+x)
 PARK_SPACING_M = 0.45          # between parking slots (bigger than any object)
 PARK_COLUMNS = 4               # slots per row along y
+# LIBERO's flat stove has its origin at the knob end with its cook region 15 cm along +x
+# (tasks/libero_object_sizes.json); the project's stove has its origin at the glass's centre with
+# the burner at STOVE_BURNER_XY_M: this offset from LIBERO's origin puts the burner where LIBERO's is
+_LIBERO_COOK_XY = object_sizes.all_sizes()["flat_stove"]["sites"]["cook_region"]["centre_m"][:2]
+STOVE_BODY_OFFSET_M = (_LIBERO_COOK_XY[0] - STOVE_BURNER_XY_M[0], _LIBERO_COOK_XY[1] - STOVE_BURNER_XY_M[1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +72,16 @@ class Fixture:
     yaw: float      # rad
     region: str = ""  # LIBERO's init region the fixture stands in (envs.libero.bddl_facts), "" if none
     footprint_by_part: bool = False  # initial states keep clear of each part's box (an open door), not their union's
+    # where the project's body origin stands from (x, y), in the fixture's frame, m: (0, 0) unless the
+    # project's model puts its origin elsewhere than LIBERO's (the flat stove: `GOAL`)
+    body_offset: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def body_pose(self) -> tuple[float, float, float]:
+        """(x, y, yaw) world of the project's body origin: (x, y) plus `body_offset` turned by yaw."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        ox, oy = self.body_offset
+        return (self.x + c * ox - s * oy, self.y + s * ox + c * oy, self.yaw)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,14 +157,17 @@ OBJECT = SceneSpec(
 
 GOAL = SceneSpec(
     name="libero_goal", arena="tabletop",
-    # The stove behind LIBERO's stove-front region, its near edge 8 cm beyond it (at x 0.10 its -y
-    # corner stopped the plate pushed from LIBERO's plate region); the cabinet's drawers face the
-    # robot (-x), so they are pulled straight back; the rack must stand unrotated for LIBERO's tilted top_region
-    # (envs.libero.objects.wine_rack_axes).
-    fixtures=(Fixture("wooden_cabinet_1", -0.02, -0.32, -math.pi / 2), Fixture("flat_stove_1", 0.16, 0.21, 0.0),
-              Fixture("wine_rack_1", -0.08, 0.50, 0.0)),
+    # LIBERO's BDDL poses (the same in all ten tasks): the cabinet in its region at its yaw pi
+    # (drawers toward +y), at the region's -y edge, 1 cm further from the plate than its centre
+    # (at the centre goal/5's push, whose hand passes the drawer handles, made 7/10 against 10/10);
+    # the stove's LIBERO origin at its region's centre, the project's body at STOVE_BODY_OFFSET_M
+    # from it; the rack at the centre of its region and yaw pi (envs.libero.objects.wine_rack_axes)
+    fixtures=(Fixture("wooden_cabinet_1", 0.03, -0.25, math.pi, region="main_table_cabinet_region"),
+              dataclasses.replace(_libero_fixtures("libero_goal/0", "tabletop", ("flat_stove_1",))[0],
+                                  body_offset=STOVE_BODY_OFFSET_M),
+              *_libero_fixtures("libero_goal/0", "tabletop", ("wine_rack_1",))),
     objects=("akita_black_bowl_1", "cream_cheese_1", "wine_bottle_1", "plate_1"),
-    # LIBERO's region (facts C.2), in front of (robot side of) the stove
+    # LIBERO's region (facts C.2), beyond the stove's +x end (away from the robot)
     regions=(Region("main_table_stove_front_region", (-0.09, 0.17, -0.01, 0.25)),),
     distractors=("ketchup_1", "alphabet_soup_1", "red_coffee_mug_1"),
 )
