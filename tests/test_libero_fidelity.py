@@ -24,7 +24,7 @@ from envs.libero.tasks.fidelity import differences, project_init
 
 KNOWN = pathlib.Path(__file__).with_name("libero_fidelity_known.txt")
 # tasks whose placements and fixtures come from LIBERO's regions: no difference may remain there
-MATCHED = ("libero_spatial/", "libero_object/", "libero_10/")
+MATCHED = ("libero_spatial/", "libero_object/", "libero_goal/", "libero_10/")
 
 
 def _known() -> list[str]:

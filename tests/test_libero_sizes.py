@@ -2,11 +2,11 @@
 
 Each object listed in MATCHED is built alone and the bounding box of all its geoms (visual and
 collision, yaw 0) is compared per axis with the bounding box of LIBERO's collision geoms, within
-TOL_M. The objects not listed keep the project's own sizes: the wine bottle (EXPERTS.md says why),
-the flat stove and wine rack (other shapes than LIBERO's), the cabinets and microwave (within 6 mm
-of LIBERO's per axis), the mugs, moka pot, basket, frying pan and caddy, and the remaining grocery
-items (LIBERO's XML frames of the cans, cartons and lying bottles are turned at placement by its
-object classes, which the facts do not hold).
+TOL_M. The objects not listed keep the project's own sizes: the flat stove and wine rack (other
+shapes than LIBERO's), the cabinets and microwave (within 6 mm of LIBERO's per axis), the mugs,
+moka pot, basket, frying pan and caddy, and the remaining grocery items (LIBERO's XML frames of
+the cans, cartons and lying bottles are turned at placement by its object classes, which the
+facts do not hold).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from envs.libero import objects as objects_lib
 
 TOL_M = 0.004   # per axis: LIBERO's scanned meshes are round, the project's primitives square or octagonal
 MATCHED = ("akita_black_bowl", "plate", "cookies", "glazed_rim_porcelain_ramekin", "cream_cheese",
-           "butter", "bbq_sauce", "black_book")
+           "butter", "bbq_sauce", "black_book", "wine_bottle")
 
 
 def _extent(type_name: str) -> np.ndarray:

@@ -550,31 +550,32 @@ def chefmate_8_frypan(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) ->
     return ObjectParts(name, base.name, walls + (handle.name,), True, handle_x + hhx, d)
 
 
-WINE_BOTTLE_RADIUS_M = 0.037
-WINE_BOTTLE_BODY_HALF_M = (0.03, 0.03, 0.10)     # collision box of the body (base), z 0 .. 20 cm
-WINE_BOTTLE_NECK_HALF_M = (0.013, 0.013, 0.045)  # collision box of the neck (grasp), z 20 .. 29 cm
-WINE_BOTTLE_HEIGHT_M = 0.29
+WINE_BOTTLE_RADIUS_M = 0.0212                     # LIBERO's bottle: 4.3 x 4.3 cm across (visual)
+WINE_BOTTLE_BODY_HALF_M = (0.018, 0.018, 0.0545)  # collision box of the body (base), z 0 .. 10.9 cm
+WINE_BOTTLE_NECK_HALF_M = (0.009, 0.009, 0.0245)  # collision box of the neck (grasp), z 10.9 .. 15.8 cm
+WINE_BOTTLE_HEIGHT_M = 0.158                      # LIBERO's: 15.7 cm (collision), 15.9 cm (visual)
 
 
 def wine_bottle(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str) -> ObjectParts:
-    """Red-wine bottle, 7.4 cm across, 29 cm tall; collision: a body box and a neck box."""
+    """Red-wine bottle of LIBERO's size, 4.3 cm across, 15.8 cm tall; collision: a body box and a
+    neck box."""
     glass = _material(spec, "wine_bottle_glass", (0.08, 0.22, 0.1, 1.0))
     label = _material(spec, "wine_bottle_label", (0.93, 0.88, 0.75, 1.0))
     foil = _material(spec, "wine_bottle_foil", (0.5, 0.05, 0.1, 1.0))
     r = WINE_BOTTLE_RADIUS_M
     bz = WINE_BOTTLE_BODY_HALF_M[2]
     nz = WINE_BOTTLE_NECK_HALF_M[2]
-    body = _new_body(parent, name, 0.8, (r, r, WINE_BOTTLE_HEIGHT_M / 2), com_z_m=0.1, movable=True)
+    body = _new_body(parent, name, 0.3, (r, r, WINE_BOTTLE_HEIGHT_M / 2), com_z_m=0.05, movable=True)
     base = _geom(spec, body, f"{name}_base", BOX, WINE_BOTTLE_BODY_HALF_M, (0, 0, bz), group=GROUP_COLLISION,
                  material=glass)
     neck = _geom(spec, body, f"{name}_neck", BOX, WINE_BOTTLE_NECK_HALF_M, (0, 0, 2 * bz + nz),
                  group=GROUP_COLLISION, material=glass)
-    _geom(spec, body, f"{name}_visual", CYLINDER, (r, 0.09), (0, 0, 0.09), material=glass)
-    _geom(spec, body, f"{name}_shoulder", mujoco.mjtGeom.mjGEOM_ELLIPSOID, (r, r, 0.035), (0, 0, 0.18),
+    _geom(spec, body, f"{name}_visual", CYLINDER, (r, 0.049), (0, 0, 0.049), material=glass)
+    _geom(spec, body, f"{name}_shoulder", mujoco.mjtGeom.mjGEOM_ELLIPSOID, (r, r, 0.019), (0, 0, 0.098),
           material=glass)
-    _geom(spec, body, f"{name}_neck_visual", CYLINDER, (0.014, nz), (0, 0, 2 * bz + nz), material=glass)
-    _geom(spec, body, f"{name}_label", CYLINDER, (r + 0.0005, 0.035), (0, 0, 0.08), material=label)
-    _geom(spec, body, f"{name}_foil", CYLINDER, (0.0148, 0.015), (0, 0, WINE_BOTTLE_HEIGHT_M - 0.015), material=foil)
+    _geom(spec, body, f"{name}_neck_visual", CYLINDER, (0.0095, nz), (0, 0, 2 * bz + nz), material=glass)
+    _geom(spec, body, f"{name}_label", CYLINDER, (r + 0.0005, 0.019), (0, 0, 0.044), material=label)
+    _geom(spec, body, f"{name}_foil", CYLINDER, (0.0102, 0.008), (0, 0, WINE_BOTTLE_HEIGHT_M - 0.008), material=foil)
     return ObjectParts(name, base.name, (neck.name,), True, r, WINE_BOTTLE_HEIGHT_M)
 
 

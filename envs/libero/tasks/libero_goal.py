@@ -8,10 +8,10 @@ LIBERO's yaws: the cabinet at (0.03, -0.25), turned by pi (drawers toward +y), t
 origin at its region's centre (the project's stove body 14 cm along +x of it, so that its burner
 is where LIBERO's cook region is) and the rack at (-0.26, -0.26), turned by pi. Every drawer
 starts closed and the stove off (LIBERO's close / turn-off ranges, strictly on the closed side).
-The bowl, the cream cheese and the plate start inside their BDDL init regions (yaw 0), keeping
-apart by LIBERO's horizontal radii; the wine bottle keeps the project's own box, beside the rack's
-+y end (its LIBERO region lies under the robot's home hand, which the project's 29 cm bottle
-reaches: envs/libero/tasks/EXPERTS.md). Each task draws its 50 states with its own seed.
+The bowl, the cream cheese, the wine bottle and the plate start inside their BDDL init regions
+(yaw 0), keeping apart by LIBERO's horizontal radii; the bottle's region lies under the robot's
+home hand, which the bottle at LIBERO's 15.8 cm height stays clear of. Each task draws its 50
+states with its own seed.
 """
 
 from __future__ import annotations
@@ -36,8 +36,7 @@ PLACEMENTS = (
     _in_region(PLATE),
     _in_region(BOWL),
     _in_region(CHEESE),
-    # the project's box: 10-13 cm from the home hand, clear of the rack's +y end (y -0.17)
-    Placement(BOTTLE, x=(-0.30, -0.26), y=(-0.12, -0.09)),
+    _in_region(BOTTLE),
 )
 DRAWER_OPEN = -0.15      # pull until the slide is past LIBERO's open threshold (-0.14)
 # target-point offsets: origins released 2 cm above where they rest
