@@ -8,8 +8,8 @@ the agentview camera sees the table. Rectangles: every table / floor region that
 :init puts a movable object or fixture on (outlined, labelled by task index); dots: each movable
 object's settled origin in the task's 50 states (envs/libero/tasks/init_states); black crosses:
 the fixtures' (x, y) (for the flat stove in LIBERO-Goal, LIBERO's origin, which the project's stove
-body stands off by envs.libero.scenes.STOVE_BODY_OFFSET_M). Tasks whose placements come from the
-project's own boxes show their dots outside the rectangles.
+body stands off by envs.libero.scenes.STOVE_BODY_OFFSET_M). A placement from a box of the
+project's own (none is left) would show its dots outside the rectangles.
 """
 
 from __future__ import annotations
