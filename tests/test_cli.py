@@ -55,6 +55,7 @@ COUNT_FLAGS = [
     ("so101-collect", "--batch", 1),
     ("pretrain-scale", "--pretrain-steps", 1), ("pretrain-scale", "--finetune-steps", 1),
     ("pretrain-scale", "--batch-size", 1), ("pretrain-scale", "--episodes", 1),
+    ("pretrain-scale", "--finetune-demos", 1),
     ("bench", "--episodes", 1), ("bench", "--batch-worlds", 1), ("bench", "--image-size", 1),
 ]
 

@@ -256,6 +256,8 @@ def add_pretrain_scale(sub) -> None:
     sp.add_argument("--pretrain-steps", type=flags.POSITIVE, default=None,
                     help="steps at 100 %% (scaled by the fraction)")
     sp.add_argument("--finetune-steps", type=flags.POSITIVE, default=None)
+    sp.add_argument("--finetune-demos", type=flags.POSITIVE, default=None,
+                    help="demos of each downstream task used for fine-tuning (the first N of its file)")
     flags.batch_size(sp)
     flags.episodes(sp, help="evaluation episodes per task")
     flags.seed(sp, default=None)

@@ -96,7 +96,7 @@ def cmd_pretrain_scale(args) -> dict:
     base = lookup(PRETRAIN_SCALE_PRESETS, args.preset, "preset")()
     over = {"fractions": floats(args.fractions) if args.fractions else None,
             "pretrain_steps": args.pretrain_steps, "finetune_steps": args.finetune_steps,
-            "eval_episodes": args.episodes, "batch_size": args.batch_size, "seed": args.seed,
+            "n_finetune_demos": args.finetune_demos, "eval_episodes": args.episodes, "batch_size": args.batch_size, "seed": args.seed,
             "backend": args.backend,
             "downstream_tasks": tuple(args.downstream.split(",")) if args.downstream else None}
     cfg = dataclasses.replace(base, **{k: v for k, v in over.items() if v is not None})
