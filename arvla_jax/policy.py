@@ -303,8 +303,10 @@ def apply(
     train: bool = False,
     key: jax.Array | None = None,
     return_features: bool = False,
+    chunk: bool = False,
 ) -> jax.Array:
-    """Normalised actions in [-1, 1]: float32 `[B, 7]` = (pos 3, axis-angle rot 3, gripper 1).
+    """Normalised actions in [-1, 1]: float32 `[B, 7]` = (pos 3, axis-angle rot 3, gripper 1);
+    with `chunk=True` the whole chunk `[B, H, 7]` (no early exit; beside features for training losses).
 
     images: uint8 `[B, K, C, H, W, 3]` (cameras in CAMERA_ORDER); proprio: float32 `[B, K, P]`;
     lang_emb: float32 `[B, Dl]`. `n_rec` (static) overrides `cfg.n_rec`. With `train=False` and
@@ -318,11 +320,11 @@ def apply(
     """
     check_inputs(cfg, images, proprio, lang_emb)
     n_rec = _resolve_n_rec(cfg, n_rec)
-    if not train and cfg.early_exit_tau is not None and not return_features:
+    if not train and cfg.early_exit_tau is not None and not (return_features or chunk):
         return apply_with_depth(params, cfg, images, proprio, lang_emb, n_rec=n_rec, key=key)[0]
     key, head_key = _split_head_key(cfg, key)
     h = _last_step_feature(params, cfg, images, proprio, lang_emb, n_rec, train, key)  # [B, d]
-    actions = _act(params, cfg, h, head_key)  # [B, 7]
+    actions = _act(params, cfg, h, head_key, chunk=chunk)  # [B, 7] or [B, H, 7]
     return (actions, h) if return_features else actions
 
 

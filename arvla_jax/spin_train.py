@@ -174,14 +174,15 @@ def make_spin_train_step(policy_cfg, cfg: SpinTrainConfig, optimizer: optim.Grad
     """
     sharding.check_batch(batch_size, mesh)
     rcfg = cfg.reg
+    chunked = policy_cfg.action_horizon > 1  # targets [B, H, 7]; the regularizers still read first actions
 
     def step(params, opt_state, ds, text_emb, reg: RegInputs, key):
         k_batch, k_view_a, k_view_b, k_lang_a, k_lang_b, k_noise, k_traj, k_traj_lang = jax.random.split(key, 8)
-        batch = sharding.constrain_batch(sample_batch(ds, k_batch, batch_size), mesh)
+        batch = sharding.constrain_batch(sample_batch(ds, k_batch, batch_size, policy_cfg.action_horizon), mesh)
         task = batch["task_id"]
         lang_a = text_emb[augment.paraphrase(k_lang_a, task, reg.text_table, reg.text_counts)]  # [B, Dl]
         view_a = _augment_view(k_view_a, batch["images"], cfg)
-        targets = augment.action_noise(k_noise, batch["actions"], cfg.label_noise)  # [B, 7]
+        targets = augment.action_noise(k_noise, batch["actions"], cfg.label_noise)  # [B, 7] or chunks [B, H, 7]
         if rcfg.use_infonce:
             lang_b = text_emb[augment.paraphrase(k_lang_b, task, reg.text_table, reg.text_counts)]
             view_b = _augment_view(k_view_b, batch["images"], cfg)
@@ -198,7 +199,7 @@ def make_spin_train_step(policy_cfg, cfg: SpinTrainConfig, optimizer: optim.Grad
         def loss(p):
             pol = p["policy"]
             pred_a, h_a = policy_lib.apply(pol, policy_cfg, view_a, batch["proprio"], lang_a, train=True,
-                                           return_features=True)
+                                           return_features=True, chunk=chunked)  # BC over the whole chunk
             bc, metrics = policy_lib.bc_loss(policy_cfg, pred_a, targets)
             terms = {}
             if rcfg.use_infonce:

@@ -102,6 +102,22 @@ def test_static_switch_removes_a_term(setup):
     assert spin_train.weights_of(cfg.reg).tolist() == pytest.approx([0.0, 0.1, 0.0])
 
 
+def test_action_chunks_train_every_step_of_the_chunk(setup):
+    """With action_horizon H > 1 the BC term covers the whole chunk (as `arvla train`'s), so the
+    heads' outputs for later steps of the chunk learn too; the regularizers still read first actions."""
+    s = setup
+    cfg = dataclasses.replace(CFG, action_horizon=4, chunk_exec="ensemble")
+    params = spin_train.init_params(jax.random.PRNGKey(0), cfg, SPIN)
+    step = jax.jit(spin_train.make_spin_train_step(cfg, SPIN, s["opt"], batch_size=8))
+    w = jnp.asarray([0.2, 0.1, 0.07])
+    new, _, m = step(params, s["opt"].init(params), s["ds"], s["text_emb"], s["reg"]._replace(weights=w),
+                     jax.random.PRNGKey(6))
+    assert all(np.isfinite(float(v)) for v in m.values()), m
+    assert m["consist_loss"] > 0 and m["temporal_loss"] > 0
+    moved = np.abs(np.asarray(new["policy"]["head_grip"]["b"]) - np.asarray(params["policy"]["head_grip"]["b"]))
+    assert moved.shape == (4,) and np.all(moved[1:] > 1e-7), moved  # one gripper output per chunk step
+
+
 def test_trajectory_frames_span_each_demo(setup):
     reg = setup["reg"]
     frames = np.asarray(spin_train.trajectory_frames(reg, jax.random.PRNGKey(0), 16, SPIN.traj_len))

@@ -197,6 +197,7 @@ def add_ablation(sub) -> None:
     flags.batch_size(sp)
     flags.episodes(sp, help="evaluation episodes per run and condition")
     flags.seeds(sp)
+    flags.chunks(sp)
     sp.add_argument("--conditions", default="none,color,light",
                     type=checks.list_of(known.PERTURBATIONS, "perturbation"),
                     help="perturbations to evaluate under")

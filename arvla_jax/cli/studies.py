@@ -30,6 +30,12 @@ def _task_demos(args, preset: Preset, path: str, n_demos: int, perturbation: str
                             perturbation_seed=seed)
 
 
+def _chunk_fields(args) -> dict:
+    """The ARVLATConfig fields `flags.chunks` sets (the ones given)."""
+    fields = {"action_horizon": args.action_horizon, "chunk_exec": args.chunk_exec, "chunk_steps": args.chunk_steps}
+    return {k: v for k, v in fields.items() if v is not None}
+
+
 def cmd_ablation(args) -> dict:
     """SpinVLA's Table 2: each regularizer switched off in turn, 3 seeds, in distribution and shifted."""
     if args.report:
@@ -44,7 +50,7 @@ def cmd_ablation(args) -> dict:
     image_size = demos.episodes[0].agentview_rgb.shape[1]
     env = libero_env(args.task, resolve_backend(args.backend), image_size)
     out = ablation.run_ablation(
-        args.run_dir, env, demos.episodes, policy_cfg=policy_config(preset.policy, image_size),
+        args.run_dir, env, demos.episodes, policy_cfg=policy_config(preset.policy, image_size, **_chunk_fields(args)),
         train_cfg=train_config(preset, steps=args.steps, batch_size=args.batch_size), spin=spin_config(preset),
         seeds=ints(args.seeds), conditions=conditions, n_episodes=given(args.episodes, preset.eval_episodes),
         encoder=get_encoder(given(args.encoder, DEFAULT_ENCODER)), rows=names(args.rows) if args.rows else None,
