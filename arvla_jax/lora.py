@@ -331,6 +331,31 @@ def action_subspace(
     return u[:, :rank].astype(np.float32)
 
 
+def chunk_action_basis(action_basis, horizon: int, head_widths: Sequence[int] = (3, 3, 1)) -> np.ndarray:
+    """Host-side: the per-step basis `U_act [d, k_d]` as a basis `[d*H, k_d*H]` of the joint head's
+    outputs for a policy predicting `horizon` = H actions per chunk.
+
+    The joint head (`ACTION_HEAD`) concatenates its heads' outputs, each laid out step-major: head
+    `j` of width `w_j` puts step t's dimension i at row `H * sum(w[:j]) + t * w_j + i`. Column
+    `t * k_d + c` is `U_act[:, c]` placed on step t's rows, so the projector `U U^T` applies
+    `U_act U_act^T` to every step's action and never mixes steps; with H = 1 it is `U_act`.
+    """
+    basis = np.asarray(action_basis, np.float32)
+    widths = tuple(int(w) for w in head_widths)
+    if basis.ndim != 2 or basis.shape[0] != sum(widths):
+        raise ArvlaError(f"action_basis must be [d={sum(widths)}, k_d] for heads {widths}; got {basis.shape}")
+    if not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ArvlaError(f"horizon must be an int >= 1, got {horizon!r}")
+    d, k = basis.shape
+    out = np.zeros((d * horizon, k * horizon), np.float32)
+    starts = np.cumsum((0,) + widths[:-1])  # each head's first dimension in the per-step action
+    for t in range(horizon):
+        for start, width in zip(starts, widths):
+            rows = horizon * start + t * width + np.arange(width)
+            out[rows, t * k:(t + 1) * k] = basis[start:start + width]
+    return out
+
+
 def spectral_projector(action_basis, keys: Sequence[str] = (ACTION_HEAD,)) -> Callable[[dict], dict]:
     """`projector_fn(tree) -> tree` for LoRA-shaped trees (gradients, updates or params).
 

@@ -81,6 +81,29 @@ def test_spectral_lora_keeps_the_head_update_in_the_action_subspace():
     assert np.abs(d_plain @ outside).max() > 100 * np.abs(d_spec @ outside).max()
 
 
+def test_spectral_lora_on_a_chunked_policy_keeps_every_step_in_the_subspace():
+    eps = _episodes()
+    cfg = dataclasses.replace(CFG, action_horizon=2, chunk_exec="ensemble")
+    base = policy_lib.init(jax.random.PRNGKey(0), cfg)
+    stats = norm_lib.fit_action_stats(np.concatenate([e.actions for e in eps]))
+    lora_cfg = dataclasses.replace(lora_lib.LoRAConfig.tiny(), action_head=True)
+    basis = np.linalg.qr(np.random.default_rng(1).normal(size=(7, 2)))[0].astype(np.float32)
+    spectral, losses = ablation.fine_tune_lora(
+        base, stats, eps, jnp.zeros(cfg.lang_dim), policy_cfg=cfg, lora_cfg=lora_cfg,
+        adapt_cfg=ablation.AdaptConfig(steps=6, batch_size=8, traj_len=8),
+        projector_fn=lora_lib.spectral_projector(ablation.chunk_basis(basis, cfg)))
+    assert losses and all(np.isfinite(losses))
+    merged = lora_lib.merge(base, spectral, lora_cfg)
+    delta = {h: np.asarray(merged[h]["w"]) - np.asarray(base[h]["w"]) for h in ("head_pos", "head_rot", "head_grip")}
+    per_step = np.concatenate([delta["head_pos"].reshape(-1, 2, 3), delta["head_rot"].reshape(-1, 2, 3),
+                               delta["head_grip"].reshape(-1, 2, 1)], axis=2)  # [d_model, H, 7]
+    assert np.abs(per_step).max() > 1e-6
+    outside = per_step @ (np.eye(7) - basis @ basis.T)
+    np.testing.assert_allclose(outside, 0.0, atol=1e-6 * max(1.0, np.abs(per_step).max()))
+    with pytest.raises(ArvlaError, match="action_dim=6"):
+        ablation.chunk_basis(basis, dataclasses.replace(CFG, action_dim=6))
+
+
 def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
     for row, seed, cond, rate in [("full", 0, "none", 0.5), ("full", 1, "none", 0.7), ("no_reg", 0, "none", 0.3),
                                   ("full", 0, "color", 0.1)]:

@@ -236,6 +236,27 @@ def test_action_subspace_recovers_the_per_step_directions():
         lora.action_subspace(generic[:-1], HORIZON, 7)
 
 
+def test_chunk_action_basis_projects_every_step_of_a_chunk_alone():
+    rng = np.random.default_rng(4)
+    u = _orthonormal(rng, 7, 2).astype(np.float32)
+    H = 3
+    c = lora.chunk_action_basis(u, H)
+    assert c.shape == (7 * H, 2 * H)
+    np.testing.assert_allclose(c.T @ c, np.eye(2 * H), atol=1e-6)
+    np.testing.assert_array_equal(lora.chunk_action_basis(u, 1), u)
+
+    def joint_head(chunk):  # [H, 7] -> the joint head's rows: pos, rot, grip, each step-major
+        return np.concatenate([chunk[:, :3].reshape(-1), chunk[:, 3:6].reshape(-1), chunk[:, 6]])
+
+    chunk = rng.standard_normal((H, 7))
+    want = joint_head(chunk @ (u @ u.T).astype(np.float64))  # U U^T on each step's action
+    np.testing.assert_allclose((c @ c.T) @ joint_head(chunk), want, atol=1e-6)
+    with pytest.raises(ArvlaError, match=r"action_basis must be \[d=7, k_d\]"):
+        lora.chunk_action_basis(u[:6], H)
+    with pytest.raises(ArvlaError, match="horizon must be an int >= 1, got 0"):
+        lora.chunk_action_basis(u, 0)
+
+
 def _train(lora_cfg, params, batch, tx, steps=12):
     lp = lora.lora_init(jax.random.key(8), params, lora_cfg)
     state = tx.init(lp)

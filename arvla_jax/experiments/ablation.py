@@ -237,7 +237,7 @@ def _lora_step(ds, base_params, lang_emb, *, policy_cfg, lora_cfg, optimizer, ba
     @jax.jit
     def step(lora_params, opt_state, key):
         k_batch, k_drop = jax.random.split(key)
-        batch = sample_batch(ds, k_batch, batch_size)
+        batch = sample_batch(ds, k_batch, batch_size, policy_cfg.action_horizon)
         lang = jnp.broadcast_to(lang_emb, (batch_size, lang_emb.shape[-1]))
 
         def loss(lp):
@@ -249,6 +249,14 @@ def _lora_step(ds, base_params, lang_emb, *, policy_cfg, lora_cfg, optimizer, ba
         return optim.apply_updates(lora_params, updates), opt_state, {"loss": value}
 
     return step
+
+
+def chunk_basis(action_basis, policy_cfg) -> np.ndarray:
+    """`lora.chunk_action_basis` for the policy's head layout (position, rotation, gripper)."""
+    if policy_cfg.action_dim != 7 or policy_cfg.action_space != "axis_angle":
+        raise ArvlaError("spectral LoRA's action subspace is for the 7-D axis-angle action; the policy has "
+                         f"action_dim={policy_cfg.action_dim}, action_space={policy_cfg.action_space!r}")
+    return lora_lib.chunk_action_basis(action_basis, policy_cfg.action_horizon, (3, 3, 1))
 
 
 def fine_tune_lora(base_params, stats, episodes, lang_emb, *, policy_cfg, lora_cfg, adapt_cfg: AdaptConfig,
@@ -278,7 +286,8 @@ def run_adaptation(run_dir: str, env, base_run: str, base_episodes, target_episo
     bank = spectral.build_bank(base_actions, T=adapt_cfg.traj_len, radius=adapt_cfg.dtw_radius,
                                key=jax.random.PRNGKey(0), cache_dir=run_dir)
     action_basis = lora_lib.action_subspace(bank.basis, adapt_cfg.traj_len, 7)
-    projector = lora_lib.spectral_projector(action_basis)
+    # a chunked head predicts H actions: every step's 7 outputs are held to the same subspace
+    projector = lora_lib.spectral_projector(chunk_basis(action_basis, policy_cfg))
     lang = jnp.asarray(encoder.encode([env.task.instruction])[0], jnp.float32)
     evaluate = make_evaluator(env, policy_cfg, encoder, n_episodes)
     conditions = (condition, "none")
