@@ -118,6 +118,25 @@ def test_report_tabulates_runs_copied_from_several_machines(tmp_path):
         ablation.report(str(tmp_path / "empty"), "t")
 
 
+def test_report_of_one_directory_per_task_is_table_1(tmp_path):
+    cells = [("libero_goal/0", "full", 0, "none", 0.5), ("libero_goal/0", "full", 1, "none", 0.7),
+             ("libero_spatial/0", "no_reg", 0, "none", 0.28), ("libero_spatial/0", "no_reg", 0, "distractor", 0.08),
+             ("libero_10/0", "full", 0, "none", 0.0)]
+    for task, row, seed, cond, rate in cells:
+        d = tmp_path / task.replace("/", "_") / row / f"seed{seed}"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / f"eval_{cond}.json").write_text(json.dumps(
+            {"task": task, "condition": cond, "success_rate": rate, "episodes": 50, "device": "cpu"}))
+    lines = ablation.report(str(tmp_path), "ignored").splitlines()
+    assert lines[0] == "**in distribution**"
+    assert lines[2] == "| Configuration | libero_spatial/0 | libero_goal/0 | libero_10/0 |"  # LIBERO's suite order
+    assert lines[4] == "| SpinVLA (full) | – | 60.0 ± 14.1 | 0.0 ± 0.0 |"
+    assert lines[5] == "| w/o any regularization | 28.0 ± 0.0 | – | – |"
+    assert lines[7] == "**distractors**"
+    assert "| w/o any regularization | 8.0 ± 0.0 | – | – |" in lines
+    assert lines[-1] == "Success rate (%) over 50 episodes per seed; mean ± sample std over seeds [0, 1]. Device: cpu."
+
+
 def test_ablation_and_adapt_commands_end_to_end(tmp_path, capsys):
     """The two commands as a user runs them, CPU-sized: demos, 2 rows x 1 seed, 2 conditions, LoRA
     (32x32 images and batches of 4, which cost less to run than the preset's sizes; compiling

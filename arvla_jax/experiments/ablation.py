@@ -51,7 +51,7 @@ ABLATION_ROWS = (
     ("no_reg", "w/o any regularization", ("lambda_infonce", "lambda_consist", "lambda_temporal")),
 )
 CONDITION_LABELS = {"none": "in distribution", "color": "colour shift", "light": "lighting shift",
-                    "camera": "camera shift", "paraphrase": "paraphrased"}
+                    "camera": "camera shift", "distractor": "distractors", "paraphrase": "paraphrased"}
 
 
 def row_config(spin, zeroed) -> object:
@@ -181,6 +181,37 @@ def mean_std(values) -> str:
     v = 100 * np.asarray(values, np.float64)
     std = v.std(ddof=1) if v.size > 1 else 0.0
     return f"{v.mean():.1f} ± {std:.1f}"
+
+
+def suites_table(results) -> str:
+    """Markdown, Table 1's layout: configurations x tasks (LIBERO's suites in their order), one
+    table per condition, success % as mean ± std over seeds."""
+    suite_order = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
+
+    def order(task):
+        suite = task.split("/")[0]
+        return (suite_order.index(suite) if suite in suite_order else len(suite_order), task)
+
+    tasks = sorted({r["task"] for r in results}, key=order)
+    rows = [k for k, _, _ in ABLATION_ROWS if any(r["row"] == k for r in results)]
+    labels = {k: label for k, label, _ in ABLATION_ROWS}
+    lines = []
+    for c in [c for c in CONDITION_LABELS if any(r["condition"] == c for r in results)]:
+        lines += [f"**{CONDITION_LABELS[c]}**", "", "| Configuration | " + " | ".join(tasks) + " |",
+                  "|" + "---|" * (len(tasks) + 1)]
+        for key in rows:
+            cells = [labels[key]]
+            for t in tasks:
+                vals = [r["success_rate"] for r in results if (r["row"], r["condition"], r["task"]) == (key, c, t)]
+                cells.append(mean_std(vals) if vals else "–")
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    seeds = sorted({r["seed"] for r in results})
+    episodes = sorted({r["episodes"] for r in results})
+    devices = sorted({r["device"] for r in results})
+    lines.append(f"Success rate (%) over {'/'.join(map(str, episodes))} episodes per seed; mean ± sample std over "
+                 f"seeds {seeds}. Device: {', '.join(devices)}.")
+    return "\n".join(lines)
 
 
 def ablation_table(results, row_keys, conditions, task: str) -> str:
@@ -359,17 +390,24 @@ def results_in(run_dir: str) -> list[dict]:
                 if name.startswith("eval_") and name.endswith(".json"):
                     with open(os.path.join(row_dir, seed_dir, name)) as f:
                         row = json.load(f)
-                    out.append({"row": key, "label": labels[key], "seed": int(seed_dir[4:]),
+                    out.append({"row": key, "label": labels[key], "seed": int(seed_dir[4:]), "task": row.get("task"),
                                 "condition": row["condition"], "success_rate": row["success_rate"],
                                 "episodes": row["episodes"], "device": row["device"]})
     return out
 
 
 def report(run_dir: str, task: str) -> str:
-    """Table 2 from whatever evaluations `run_dir` holds."""
+    """Table 2 from whatever evaluations `run_dir` holds; Table 1's layout (configurations x tasks,
+    one table per condition) when they are in one subdirectory per task instead."""
     results = results_in(run_dir)
     if not results:
-        raise ArvlaError(f"no ablation evaluations under {run_dir} (expected <row>/seed<k>/eval_<condition>.json)")
+        subdirs = sorted(d for d in os.listdir(run_dir) if os.path.isdir(os.path.join(run_dir, d))) \
+            if os.path.isdir(run_dir) else []
+        per_task = [r for d in subdirs for r in results_in(os.path.join(run_dir, d))]
+        if per_task:
+            return suites_table(per_task)
+        raise ArvlaError(f"no ablation evaluations under {run_dir} (expected <row>/seed<k>/eval_<condition>.json, "
+                         "or one such directory per task)")
     rows = [k for k, _, _ in ABLATION_ROWS if any(r["row"] == k for r in results)]
     conditions = [c for c in CONDITION_LABELS if any(r["condition"] == c for r in results)]
     devices = sorted({r["device"] for r in results})
