@@ -301,9 +301,9 @@ def fine_tune_lora(base_params, stats, episodes, lang_emb, *, policy_cfg, lora_c
     step = _lora_step(ds, base_params, lang_emb, policy_cfg=policy_cfg, lora_cfg=lora_cfg, optimizer=tx,
                       batch_size=adapt_cfg.batch_size)
     losses = []
-    log = LogSpec(50, bar=None, on_log=lambda _, m: losses.append(m["loss"]), name="LoRA fine-tuning")
+    log = LogSpec(50, bar="LoRA", on_log=lambda _, m: losses.append(m["loss"]), name="LoRA fine-tuning")
     out = train_loop(step, TrainState(0, lora_params, tx.init(lora_params)), (), steps=adapt_cfg.steps,
-                     key_for=lambda i: jax.random.fold_in(key, i), log=log, progress=False)
+                     key_for=lambda i: jax.random.fold_in(key, i), log=log)
     return out.state.params, losses
 
 
