@@ -284,8 +284,8 @@ def main(args) -> list[dict]:
     rows = []
     dev = device_name()
 
-    def emit(row):
-        row = {"device": dev, "jax": jax.__version__, **row}
+    def emit(row, task=None):  # task: the scene's task, for the per-task benches
+        row = {"device": dev, "jax": jax.__version__, **({"task": task} if task else {}), **row}
         print(json.dumps(row), flush=True)
         rows.append(row)
         if args.out:
@@ -296,11 +296,11 @@ def main(args) -> list[dict]:
     for n in worlds:
         for b in backends:
             if "physics" in what:
-                emit(bench_physics(args.task, b, n))
+                emit(bench_physics(args.task, b, n), args.task)
             if "rollout" in what:
-                emit(bench_rollout(args.task, b, n, args.image_size, getattr(args, "policy", "tiny")))
+                emit(bench_rollout(args.task, b, n, args.image_size, getattr(args, "policy", "tiny")), args.task)
         if "render" in what:
-            emit(bench_render(args.task, n, args.image_size))
+            emit(bench_render(args.task, n, args.image_size), args.task)
     if "suite_eval" in what:
         suites = tuple(x for x in getattr(args, "suites", "libero_spatial,libero_object,libero_goal,libero_10"
                                           ).split(",") if x)
