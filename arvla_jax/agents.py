@@ -3,7 +3,9 @@
 `frame(obs) -> (images [C, H, W, 3], proprio [P])` picks what the policy sees from the env's
 observation (`libero_frame` for the LIBERO env; the SO-101 studies square their 4:3 cameras).
 The window starts as K copies of the first frame; every step the current frame is pushed in,
-then the policy acts on the window, so the window at step t holds frames t-K+1 .. t.
+then the policy acts on the window, so the window at step t holds frames t-K+1 .. t. It holds
+each frame's vision features (`policy.encode_images`, computed as the frame enters), not its
+images: the policy's actions are the same, and each step encodes one frame instead of K.
 
 A policy with `action_horizon` H > 1 predicts a chunk of H actions and executes it as its
 config says (`policy.CHUNK_EXEC`): "receding" executes the first `chunk_steps` (0: all H) of a
@@ -22,6 +24,7 @@ import jax.numpy as jnp
 from arvla_jax import normalize as norm_lib
 from arvla_jax import policy as policy_lib
 from arvla_jax import rotations
+from arvla_jax.policy_inputs import EncodedFrames
 from envs.rollout import Agent
 
 LIBERO_CAMERA_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
@@ -34,11 +37,13 @@ def libero_frame(obs: dict) -> tuple[jax.Array, jax.Array]:
 
 def policy_chunk(params, policy_cfg, stats, images: jax.Array, proprio: jax.Array, lang_emb: jax.Array) -> jax.Array:
     """The policy's actions on one window, physical units `[H, A]` (H = `action_horizon`; a
-    single-step policy's `apply`, H = 1). images uint8 [K, C, S, S, 3], proprio [K, P], lang_emb [Dl]."""
+    single-step policy's `apply`, H = 1). images uint8 [K, C, S, S, 3] (or `EncodedFrames` of
+    features [K, C*Dv]), proprio [K, P], lang_emb [Dl]."""
+    images = jax.tree.map(lambda x: x[None], images)
     if policy_cfg.action_horizon == 1:
-        action_n = policy_lib.apply(params, policy_cfg, images[None], proprio[None], lang_emb[None])  # [1, A]
+        action_n = policy_lib.apply(params, policy_cfg, images, proprio[None], lang_emb[None])  # [1, A]
     else:
-        action_n = policy_lib.apply_chunk(params, policy_cfg, images[None], proprio[None], lang_emb[None])[0]
+        action_n = policy_lib.apply_chunk(params, policy_cfg, images, proprio[None], lang_emb[None])[0]
     return norm_lib.denormalize(stats, action_n)
 
 
@@ -56,24 +61,28 @@ def policy_agent(params, policy_cfg, stats, lang_emb: jax.Array,
         return policy_cfg.make_agent(params, stats, lang_emb, frame)
     n_frames = policy_cfg.n_frames
 
-    def init(state):
+    def encoded_frame(state):  # each frame is encoded once, as it enters the window
         images, proprio = frame(state.obs)
-        return jnp.repeat(images[None], n_frames, 0), jnp.repeat(proprio[None], n_frames, 0)
+        return policy_lib.encode_images(params, policy_cfg, images[None, None])[0, 0], proprio  # [C*Dv], [P]
+
+    def init(state):
+        features, proprio = encoded_frame(state)
+        return jnp.repeat(features[None], n_frames, 0), jnp.repeat(proprio[None], n_frames, 0)
 
     def push(window, state):
-        images, proprio = frame(state.obs)
-        return (jnp.concatenate([window[0][1:], images[None]], 0),
+        features, proprio = encoded_frame(state)
+        return (jnp.concatenate([window[0][1:], features[None]], 0),
                 jnp.concatenate([window[1][1:], proprio[None]], 0))
 
     if policy_cfg.action_horizon == 1:
         def act(window, state, key):
             window = push(window, state)
-            return policy_chunk(params, policy_cfg, stats, window[0], window[1], lang_emb)[0], window, {}
+            return policy_chunk(params, policy_cfg, stats, EncodedFrames(window[0]), window[1], lang_emb)[0], window, {}
 
         return env_actions(policy_cfg, Agent(init, act))
 
     def chunk(window):  # [H, A], physical units
-        return policy_chunk(params, policy_cfg, stats, window[0], window[1], lang_emb)
+        return policy_chunk(params, policy_cfg, stats, EncodedFrames(window[0]), window[1], lang_emb)
 
     executor = _ensemble if policy_cfg.chunk_exec == "ensemble" else _receding
     return env_actions(policy_cfg, executor(policy_cfg, init, push, chunk))

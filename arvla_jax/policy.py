@@ -6,7 +6,7 @@ image tower is `vision_backbone="clip_vit"`, weights from a local file: `VISION_
 rotation is LIBERO's 3-D axis-angle delta unless `action_space="rot6d"` (the paper's 6-D
 rotation, 10-D actions: `arvla_jax/rotations.py`).
 
-    images [B, K, C, H, W, 3] --encode_images--> E_v [B, K, C*Dv]
+    images [B, K, C, H, W, 3] --encode_images--> E_v [B, K, C*Dv]   (or E_v given: EncodedFrames)
     lang_emb [B, Dl] --repeat over K--> E_l [B, K, Dl]
     F_vl = ReLU(LN(W_vl [E_v; E_l]))                     [B, K, d]
     E_p  = ReLU(LN(W_p p + b))                           [B, K, Dp]
@@ -33,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from arvla_jax import flow, fusion, nn
+from arvla_jax.policy_inputs import EncodedFrames, check_inputs
+from arvla_jax.policy_inputs import check_targets as _check_targets
 from arvla_jax.rotations import ACTION_SPACES, action_slices, check_action_space, libero_layout
 from arvla_jax.vision import POOLS, VISION_BACKBONES, check_backbone
 from envs.errors import ArvlaError, lookup
@@ -193,48 +195,10 @@ def param_count(params) -> int:
     return int(sum(np.prod(np.shape(leaf), dtype=np.int64) for leaf in jax.tree.leaves(params)))
 
 
-def _shape_str(x) -> str:
-    return f"shape {tuple(np.shape(x))} dtype {getattr(x, 'dtype', type(x).__name__)}"
-
-
-def check_inputs(cfg: ARVLATConfig, images, proprio, lang_emb, target_actions=None) -> int:
-    """Raise ArvlaError unless the inputs have the shapes `cfg` expects; returns the batch size."""
-    k, c, s = cfg.n_frames, cfg.n_cameras, cfg.image_size
-    img_shape = np.shape(images)
-    if len(img_shape) != 6 or tuple(img_shape[1:]) != (k, c, s, s, 3):
-        raise ArvlaError(f"images must be uint8 [B, K={k}, C={c}, H={s}, W={s}, 3]; got {_shape_str(images)}")
-    if getattr(images, "dtype", None) != jnp.uint8:
-        raise ArvlaError(f"images must be uint8 (0..255) [B, {k}, {c}, {s}, {s}, 3]; got {_shape_str(images)}")
-    batch = img_shape[0]
-    if tuple(np.shape(proprio)) != (batch, k, cfg.proprio_dim):
-        raise ArvlaError(
-            f"proprio must be float32 [B={batch}, K={k}, P={cfg.proprio_dim}]; got {_shape_str(proprio)}"
-        )
-    if tuple(np.shape(lang_emb)) != (batch, cfg.lang_dim):
-        raise ArvlaError(f"lang_emb must be float32 [B={batch}, Dl={cfg.lang_dim}]; got {_shape_str(lang_emb)}")
-    if target_actions is not None:
-        _check_targets(cfg, batch, target_actions)
-    return batch
-
-
-def _check_targets(cfg: ARVLATConfig, batch: int, target_actions) -> None:
-    horizon, shape = cfg.action_horizon, tuple(np.shape(target_actions))
-    dim = cfg.action_dim
-    if shape == (batch, horizon, dim) or (horizon == 1 and shape == (batch, dim)):
-        return
-    if horizon == 1:
-        expected = f"[B={batch}, {dim}] or [B={batch}, 1, {dim}]"
-    else:
-        expected = f"[B={batch}, H={horizon}, {dim}]"
-    raise ArvlaError(
-        f"target_actions must be float32 {expected} (head={cfg.head!r}, action_horizon={horizon}); "
-        f"got {_shape_str(target_actions)}"
-    )
-
-
 def fuse(params: dict, cfg: ARVLATConfig, images, proprio, lang_emb) -> jax.Array:
-    """Fusion (`cfg.fusion`) plus position code, the encoder's input F': float32 `[B, K, d_model]`."""
-    vision = encode_images(params, cfg, images)  # [B, K, C*Dv]
+    """Fusion (`cfg.fusion`) plus position code, the encoder's input F': float32 `[B, K, d_model]`.
+    `images` may be `EncodedFrames`, the frames' vision features computed ahead."""
+    vision = images.features if isinstance(images, EncodedFrames) else encode_images(params, cfg, images)  # [B, K, C*Dv]
     lang = jnp.broadcast_to(lang_emb[:, None, :], vision.shape[:2] + lang_emb.shape[-1:])  # [B, K, Dl]
     vis_lang = jnp.concatenate([vision, lang.astype(jnp.float32)], axis=-1)  # [B, K, C*Dv + Dl]
     f_vl = jax.nn.relu(nn.layer_norm(params["vision_lang_norm"], nn.linear(params["vision_lang"], vis_lang)))

@@ -12,7 +12,8 @@ worlds, and timed on the same batch of states (the task's stored initial states 
   controller       `action_to_ctrl` (damped-least-squares IK on the TCP Jacobian)
   observation      proprio and the goal predicate
   render           both cameras, `envs.render` (pure JAX ray casting)
-  policy           the tiny ARVLAT on the K-frame window of both cameras
+  policy           the tiny ARVLAT as the agent runs it: the new frame of both cameras encoded,
+                   then the K-frame window of encoded frames through the rest of the network
 
 and, outside JAX, the C backend's host work called directly with NumPy arrays:
 
@@ -46,7 +47,8 @@ sys.path.insert(0, str(HERE))
 
 import ours_loop  # noqa: E402  (benchmarks/ is not a package)
 from arvla_jax import policy as policy_lib  # noqa: E402
-from arvla_jax.agents import policy_chunk  # noqa: E402
+from arvla_jax.agents import libero_frame, policy_chunk  # noqa: E402
+from arvla_jax.policy_inputs import EncodedFrames  # noqa: E402
 from arvla_jax.presets import policy_config  # noqa: E402
 from envs import physics as phys_lib  # noqa: E402
 from envs.libero.controller import action_to_ctrl  # noqa: E402
@@ -146,6 +148,11 @@ def stage_functions(env: LiberoEnv, cfg) -> dict:
     def observation(s):
         return env.proprio_parts(s.pipeline_state)["proprio"], env.goal_holds(s.pipeline_state, 0)
 
+    def policy(params, s, w):  # the agent's step (arvla_jax/agents.py): encode the new frame, act on the window
+        new = policy_lib.encode_images(params, cfg, libero_frame(s.obs)[0][None, None])[0, 0]  # [C*Dv]
+        features = jnp.concatenate([w[0][1:], new[None]], 0)
+        return policy_chunk(params, cfg, stats, EncodedFrames(features), w[1], lang)
+
     per_world = {
         "physics": lambda params, s, c, a, w: phys_lib.step(physics, s.pipeline_state, c).qpos,
         "derived": lambda params, s, c, a, w: derived(s.pipeline_state, c),
@@ -154,7 +161,7 @@ def stage_functions(env: LiberoEnv, cfg) -> dict:
         "observation": lambda params, s, c, a, w: observation(s),
         "render": lambda params, s, c, a, w: env.camera_images(
             s.pipeline_state, s.info["render_params"], s.info.get("render_static")),
-        "policy": lambda params, s, c, a, w: policy_chunk(params, cfg, stats, w[0], w[1], lang),
+        "policy": lambda params, s, c, a, w: policy(params, s, w),
     }
     return {name: jax.vmap(fn, in_axes=(None, 0, 0, 0, 0)) for name, fn in per_world.items()}
 
@@ -178,8 +185,9 @@ def profile_one(task: str, image_size: int, n_worlds: int, repeats: int, loop_st
     action = jnp.tile(jnp.asarray([0.3, 0.0, -0.2, 0.0, 0.0, 0.1, -1.0], jnp.float32), (n_worlds, 1))
     ctrl = jax.jit(jax.vmap(lambda s, a: action_to_ctrl(env.controller, env.arm, s.pipeline_state, a)))(states, action)
     frames = jnp.stack([states.obs["agentview_rgb"], states.obs["eye_in_hand_rgb"]], 1)  # [B, 2, S, S, 3]
-    window = (jnp.repeat(frames[:, None], cfg.n_frames, 1),
-              jnp.repeat(states.obs["proprio"][:, None], cfg.n_frames, 1))  # [B, K, 2, S, S, 3], [B, K, 8]
+    features = policy_lib.encode_images(params, cfg, frames[:, None])  # [B, 1, 2 Dv]
+    window = (jnp.repeat(features, cfg.n_frames, 1),
+              jnp.repeat(states.obs["proprio"][:, None], cfg.n_frames, 1))  # [B, K, 2 Dv], [B, K, 8]
     row = {"image_size": image_size, "n_worlds": n_worlds, "substeps": env.physics.n_substeps,
            "n_threads": env.physics._c.n_threads, "stages": {}}
     for name, fn in stage_functions(env, cfg).items():

@@ -3,6 +3,7 @@ the loss over the chunk, and the two ways a chunk is executed (receding horizon,
 temporal ensembling), each against a NumPy statement of what it must do."""
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -86,6 +87,7 @@ def _fake_policy(monkeypatch, cfg):
         return (100.0 * t + jnp.arange(c.action_horizon, dtype=jnp.float32))[None, :, None] * jnp.ones(7)
 
     monkeypatch.setattr(policy, "apply_chunk", apply_chunk)
+    monkeypatch.setattr(policy, "encode_images", lambda params, c, images: jnp.zeros(images.shape[:2] + (16,)))
     ident = norm_lib.ActionStats(-jnp.ones(7), jnp.ones(7), jnp.zeros(7, bool))
     frame = lambda obs: (jnp.zeros((2, 16, 16, 3), jnp.uint8), jnp.full(8, obs["t"], jnp.float32))  # noqa: E731
     return agents.policy_agent(None, cfg, ident, jnp.zeros(8), frame)
@@ -139,3 +141,43 @@ def test_dagger_buffer_chunks_stop_at_each_episodes_last_counted_step():
                                 valid=jnp.asarray([1, 1, 0, 0, 1, 1, 1, 0], bool))
     buf = dagger.append_round(dagger.empty_buffer(2, 8, (2, 2, 2, 3), 2), jnp.int32(1), frames, 4)
     np.testing.assert_array_equal(np.asarray(buf.episode_last[8:]), [9, 9, 9, 9, 14, 14, 14, 14])
+
+
+class _ObsState(NamedTuple):  # a pytree, so `act` can be jitted
+    obs: dict
+
+
+def _frames(t):  # a different pair of camera images and proprio at every step
+    rng = np.random.default_rng(t)
+    return {"images": jnp.asarray(rng.integers(0, 255, (2, 16, 16, 3)), jnp.uint8),
+            "proprio": jnp.asarray(rng.normal(size=8), jnp.float32)}
+
+
+@pytest.mark.parametrize("horizon, exec_", [(1, "receding"), (3, "receding"), (3, "ensemble")])
+def test_the_agent_keeps_encoded_frames_and_acts_as_on_the_image_window(horizon, exec_):
+    """The agent's window holds each frame's features, encoded once as it enters; its actions equal
+    the policy's chunks on the window of the last K frames' images (the first frame repeated before
+    the episode), executed as `chunk_exec` says."""
+    k, m = 3, 0.5
+    cfg = dataclasses.replace(CFG, action_horizon=horizon, chunk_exec=exec_, n_frames=k, ensemble_m=m)
+    params = policy.init(jax.random.PRNGKey(3), cfg)
+    stats = norm_lib.ActionStats(-2 * jnp.ones(7), 3 * jnp.ones(7), jnp.zeros(7, bool))
+    lang = jnp.linspace(-1, 1, 8)
+    agent = agents.policy_agent(params, cfg, stats, lang, lambda obs: (obs["images"], obs["proprio"]))
+    state = lambda t: _ObsState(_frames(t))  # noqa: E731
+    carry, act = agent.init(state(0)), jax.jit(agent.act)
+    window = carry if horizon == 1 else carry[0]
+    assert window[0].shape == (k, 2 * cfg.vision_dim) and window[0].dtype == jnp.float32  # features, not images
+    chunks = []  # the chunk the policy makes at step t on the images of frames t-K+1 .. t
+    for t in range(6):
+        action, carry, _ = act(carry, state(t), None)
+        frames = [_frames(max(0, s)) for s in range(t - k + 1, t + 1)]
+        chunks.append(np.asarray(agents.policy_chunk(params, cfg, stats, jnp.stack([f["images"] for f in frames]),
+                                                     jnp.stack([f["proprio"] for f in frames]), lang)))
+        if exec_ == "receding":
+            want = chunks[t - t % horizon][t % horizon]
+        else:
+            made = range(max(0, t - horizon + 1), t + 1)  # oldest first, weight exp(-m i)
+            w = np.exp(-m * np.arange(len(made)))
+            want = sum(wi * chunks[s][t - s] for wi, s in zip(w, made)) / np.sum(w)
+        np.testing.assert_allclose(action, want, rtol=1e-5, atol=1e-5)

@@ -215,3 +215,16 @@ def test_other_action_sizes_use_one_head_and_plain_squared_error():
         policy.loss_fn(params, cfg, images, proprio, lang, jnp.zeros((3, 7)))
     with pytest.raises(ArvlaError, match="action_dim"):
         dataclasses.replace(cfg, action_dim=0)
+
+
+def test_encoded_frames_stand_in_for_the_images(params, batch):
+    """The frames' features computed ahead (`EncodedFrames`) give the same actions, chunks and
+    early-exit depths as the images; a wrong feature shape names the one expected."""
+    images, proprio, lang, _ = batch
+    encoded = policy.EncodedFrames(policy.encode_images(params, CFG, images))
+    for fn, kw in ((policy.apply, {}), (policy.apply_chunk, {}), (policy.apply_with_depth, {"tau": 0.5, "n_rec": 4})):
+        got, want = fn(params, CFG, encoded, proprio, lang, **kw), fn(params, CFG, images, proprio, lang, **kw)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ArvlaError, match=r"\[B, K=4, C\*vision_dim=128\]"):
+        policy.apply(params, CFG, policy.EncodedFrames(encoded.features[:, :3]), proprio, lang)
