@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from arvla_jax import sharding
+from arvla_jax import program_store, sharding
 from arvla_jax.eval_tables import SUITE_COLUMNS, format_suite_table, format_table  # noqa: F401 (re-exported)
 from arvla_jax.agents import LIBERO_CAMERA_KEYS, libero_frame, policy_agent
 from envs import perturb
@@ -61,7 +61,7 @@ _TRACE_LOCK = threading.Lock()
 
 
 def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = None, mesh=None,
-                    n_shared: int | tuple[int, ...] = 3) -> Callable[..., tuple[dict, dict]]:
+                    n_shared: int | tuple[int, ...] = 3, store_as: str | None = None) -> Callable[..., tuple[dict, dict]]:
     """The one evaluator core: `run(*args) -> (result, timing)` for any batched closed-loop rollout.
 
     `rollout(*args) -> dict` is an un-jitted, batched rollout over worlds (e.g. the function
@@ -81,6 +81,10 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
     (`sharding.shard_worlds`: the first `n_shared` arguments go whole to every device, the others
     are per world, padded to a multiple of the device count, the padding cut off) and `result`
     comes back replicated, so every process of a multi-host run holds all of it.
+
+    With `store_as` (a name saying everything the program closes over) and no mesh, the program
+    goes through `program_store`: a rerun loads it serialized instead of tracing it again
+    (`timing["stored"]` True on the first call). Only for rollouts without host callbacks (MJX).
     """
     jitted = jax.jit(rollout) if mesh is None else jax.jit(sharding.shard_worlds(rollout, mesh, n_shared),
                                                            out_shardings=sharding.replicated(mesh))
@@ -93,9 +97,14 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
         with lock:
             if "compiled" not in program:
                 t0 = time.perf_counter()
-                with _TRACE_LOCK:   # one trace at a time, so the first program's is done first
-                    lowered = jitted.lower(*(args if mesh is None else sharding.put_replicated(mesh, args)))
-                program["compiled"] = lowered.compile()
+                store = program_store.store_dir() if store_as is not None and mesh is None else None
+                if store is not None:  # the trace (or load) under the lock, XLA's compile after it
+                    program["compiled"], program["stored"] = program_store.compile_stored(
+                        rollout, args, store_as, store, lock=_TRACE_LOCK)
+                else:
+                    with _TRACE_LOCK:   # one trace at a time, so the first program's is done first
+                        lowered = jitted.lower(*(args if mesh is None else sharding.put_replicated(mesh, args)))
+                    program["compiled"] = lowered.compile()
                 program["compile_s"] = time.perf_counter() - t0
         return program["compile_s"]
 
@@ -105,6 +114,8 @@ def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = N
             t0 = time.perf_counter()
             timing["compile_s"] = prepare(*args)
             timing["compile_wait_s"] = time.perf_counter() - t0
+            if "stored" in program:
+                timing["stored"] = program["stored"]
             program["reported"] = True
         args = args if mesh is None else sharding.put_replicated(mesh, args)
         result, timing["wall_s"] = timed(program["compiled"], *args)

@@ -19,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from arvla_jax import scene_records
+from arvla_jax.policy import ARVLATConfig
 from arvla_jax.evaluate import _RESULT_KEYS, compile_rollout, make_suite_rollout, summarize
 from envs import perturb
 from envs.errors import ArvlaError
@@ -77,7 +78,7 @@ def _call_indices(total: int, batch_worlds: int | None) -> list[np.ndarray]:
 
 def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None, desc: str
                 ) -> tuple[dict, dict]:
-    """(result [worlds] on the host, {"compile_s", "compile_wait_s", "wall_s"}) of `run` (a
+    """(result [worlds] on the host, {"compile_s", "compile_wait_s", "wall_s"[, "program_loaded"]}) of `run` (a
     `compile_rollout` of a suite rollout) over `worlds` in equal calls of `batch_worlds` (the
     last padded with world 0). A host loop over the calls, with a progress bar (episodes done,
     ETA) on a terminal."""
@@ -87,8 +88,10 @@ def _run_worlds(run, worlds: dict, params, stats, lang, batch_worlds: int | None
     for sl in _call_indices(total, batch_worlds):
         out, timing = run(*_world_args(worlds, sl, params, stats, lang))
         outs.append(jax.device_get(out))
-        for key in times:
+        for key in ("compile_s", "compile_wait_s", "wall_s"):
             times[key] += timing.get(key, 0.0)
+        if "stored" in timing:  # the program came from program_store (True) or was traced into it
+            times["program_loaded"] = timing["stored"]
         bar.update(min(sl.size, total - bar.n))
     bar.close()
     return {key: np.concatenate([o[key] for o in outs])[:total] for key in _RESULT_KEYS}, times
@@ -155,6 +158,8 @@ def _eval_scene(req: dict, job: dict) -> tuple[list[dict], dict, dict]:
                                 f"{scene.name} ({len(tasks)} tasks)")
     scene_fields = {"scene": scene.name, "backend": req["backend"], "device": req["device"],
                     "scene_compile_s": times["compile_s"], "scene_worlds": int(worlds["task_ids"].size)}
+    if "program_loaded" in times:
+        scene_fields["scene_program_loaded"] = times["program_loaded"]
     rows = _scene_rows(result, tasks, n, req["conditions"], times["wall_s"], scene_fields,
                        policy_name=req["policy_name"], perturb_seed=req["perturb_seed"],
                        policy_instructions=not req["expert"])
@@ -190,9 +195,19 @@ def _scene_job(req: dict, scene, resume_dir: str | None) -> dict:
         if rows is not None:
             return {"rows": [dict(r, resumed=True) for r in rows]}
     run = compile_rollout(make_suite_rollout(env, req["policy_cfg"], req["steps"], expert=req["expert"]),
-                          mesh=req["mesh"])
+                          mesh=req["mesh"], store_as=_store_name(req, scene, env))
     return {"scene": scene, "tasks": tasks, "env": env, "n": n, "worlds": worlds, "lang": lang, "run": run,
             "path": path, "settings": settings}
+
+
+def _store_name(req: dict, scene, env) -> str | None:
+    """The scene program's name in `program_store` (everything it closes over), or None when it
+    cannot be stored: the C backend calls back into Python, and a policy other than a plain
+    `ARVLATConfig` (a retrieval or remote policy) closes over more than its config says."""
+    if req["backend"] != "mjx" or not (req["expert"] or type(req["policy_cfg"]) is ARVLATConfig):
+        return None
+    return repr(("suite_rollout", scene.name, env.cfg, None if req["expert"] else req["policy_cfg"],
+                 req["steps"], req["expert"]))
 
 
 def _compile_ahead(jobs: list[tuple[dict, dict]], workers: int) -> ThreadPoolExecutor | None:
