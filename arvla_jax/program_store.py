@@ -24,6 +24,7 @@ import contextlib
 import functools
 import hashlib
 import importlib.metadata
+import importlib.util
 import os
 import pathlib
 import warnings
@@ -40,9 +41,10 @@ SUFFIX = ".jaxexport"
 
 def store_dir() -> str | None:
     """Where programs are kept: `exported/` in JAX's compilation cache directory; None (no store)
-    when no cache directory is set or `ARVLA_JAX_EXPORT=0`."""
+    when no cache directory is set, `ARVLA_JAX_EXPORT=0`, or `flatbuffers` (which jax.export
+    serializes with) is missing."""
     cache = _compilation_cache_dir()
-    if not cache or os.environ.get("ARVLA_JAX_EXPORT", "1") == "0":
+    if not cache or os.environ.get("ARVLA_JAX_EXPORT", "1") == "0" or importlib.util.find_spec("flatbuffers") is None:
         return None
     return os.path.join(cache, "exported")
 
