@@ -173,7 +173,8 @@ def bench_suite_eval(suites: tuple[str, ...], backend: str, image_size: int, pol
 
     def scene_done(rows, videos):
         r = rows[0]
-        print(f"    scene {r['scene']} ({r['task'].split('/')[0]}): compiled in {r['scene_compile_s']:.1f} s, "
+        how = {True: " (stored program loaded)", False: " (traced and stored)"}.get(r.get("scene_program_loaded"), "")
+        print(f"    scene {r['scene']} ({r['task'].split('/')[0]}): compiled in {r['scene_compile_s']:.1f} s{how}, "
               f"ran {r['wall_s']:.1f} s, done {time.perf_counter() - t0:.1f} s after the start", flush=True)
 
     with compile_phases() as phases:
