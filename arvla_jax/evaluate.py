@@ -61,7 +61,8 @@ _TRACE_LOCK = threading.Lock()
 
 
 def compile_rollout(rollout: Callable[..., dict], *, nan_context: str | None = None, mesh=None,
-                    n_shared: int | tuple[int, ...] = 3, store_as: str | None = None) -> Callable[..., tuple[dict, dict]]:
+                    n_shared: int | tuple[int, ...] = 3,
+                    store_as: str | None = None) -> Callable[..., tuple[dict, dict]]:
     """The one evaluator core: `run(*args) -> (result, timing)` for any batched closed-loop rollout.
 
     `rollout(*args) -> dict` is an un-jitted, batched rollout over worlds (e.g. the function

@@ -198,7 +198,8 @@ def param_count(params) -> int:
 def fuse(params: dict, cfg: ARVLATConfig, images, proprio, lang_emb) -> jax.Array:
     """Fusion (`cfg.fusion`) plus position code, the encoder's input F': float32 `[B, K, d_model]`.
     `images` may be `EncodedFrames`, the frames' vision features computed ahead."""
-    vision = images.features if isinstance(images, EncodedFrames) else encode_images(params, cfg, images)  # [B, K, C*Dv]
+    encoded = isinstance(images, EncodedFrames)
+    vision = images.features if encoded else encode_images(params, cfg, images)  # [B, K, C*Dv]
     lang = jnp.broadcast_to(lang_emb[:, None, :], vision.shape[:2] + lang_emb.shape[-1:])  # [B, K, Dl]
     vis_lang = jnp.concatenate([vision, lang.astype(jnp.float32)], axis=-1)  # [B, K, C*Dv + Dl]
     f_vl = jax.nn.relu(nn.layer_norm(params["vision_lang_norm"], nn.linear(params["vision_lang"], vis_lang)))

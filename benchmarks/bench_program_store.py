@@ -74,7 +74,8 @@ def prepare_once(args) -> dict:
     from arvla_jax.presets import policy_config  # noqa: PLC0415
 
     cfg = policy_config(args.policy, args.image_size)
-    defaults = {k: p.default for k, p in inspect.signature(suite_eval.evaluate_suite).parameters.items() if k != "suite"}
+    signature = inspect.signature(suite_eval.evaluate_suite)
+    defaults = {k: p.default for k, p in signature.parameters.items() if k != "suite"}
     opts = {**defaults, "n_episodes": args.episodes, "backend": "mjx", "image_size": args.image_size,
             "policy_cfg": cfg, "params": policy_lib.init(jax.random.PRNGKey(0), cfg), "encoder": get_encoder("hash"),
             "stats": norm_lib.ActionStats(-jnp.ones(7), jnp.ones(7), jnp.zeros(7, bool))}
