@@ -1,4 +1,5 @@
-"""Scan carries that are batched from the start under `jax.vmap`.
+"""Batching helpers: scan carries that are batched from the start under `jax.vmap`, and a row
+gather that stays a plain gather under it (`take_rows`).
 
 A `lax.scan` inside a vmapped function whose initial carry holds constants (a zero clock, a
 `False` flag, a fresh `mjx.make_data`) has those leaves unbatched on entry; once the body makes
@@ -30,3 +31,29 @@ def batched_like(tree, ref):
         return jax.lax.select(jnp.broadcast_to(flag, x.shape), x, x)
 
     return jax.tree.map(tie, tree)
+
+
+@jax.custom_batching.custom_vmap
+def take_rows(table, idx):
+    """`table[idx]`: rows of `table` [G, ...] at the int indices `idx` (any shape), in bounds.
+
+    Under `jax.vmap` with a per-world table, JAX's gather would carry the world index with every
+    element (an XLA gather with batching dims, which XLA:CPU runs as a generic indexed loop: about
+    17 ms for the shading gathers of 16 worlds x 2 cameras x 128x128). This rule folds the worlds
+    into the table's rows instead ([B, G, ...] -> [B * G, ...], indices offset by b * G), so XLA
+    sees one plain row gather; the values are the same, since a gather only copies them."""
+    return table[idx]
+
+
+@take_rows.def_vmap
+def _take_rows_vmap(axis_size, in_batched, table, idx):
+    table_batched, idx_batched = in_batched
+    if not table_batched:   # one table for every world: the plain gather batches well
+        idx = idx if idx_batched else jnp.broadcast_to(idx, (axis_size, *idx.shape))
+        return take_rows(table, idx), True
+    n_rows = table.shape[1]
+    flat = table.reshape(axis_size * n_rows, *table.shape[2:])
+    if not idx_batched:
+        idx = jnp.broadcast_to(idx, (axis_size, *idx.shape))
+    offset = (jnp.arange(axis_size, dtype=idx.dtype) * n_rows).reshape((axis_size,) + (1,) * (idx.ndim - 1))
+    return take_rows(flat, idx + offset), True

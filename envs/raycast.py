@@ -4,7 +4,8 @@ A ray is o + t d with o a tuple of three arrays broadcastable to the ray grid (o
 camera and geom) and d a tuple of three arrays of the ray grid. d is NOT normalised: its
 camera-frame z is -1, so t is the z-depth directly. Each `_HIT` function returns t of the entry
 point, +inf on a miss. `bounding_radius` gives a sphere about the geom's origin that holds every
-point these functions can report, which is what envs.render_cull culls with.
+point these functions can report, and `half_extents` a box about it that does; envs.render_cull
+culls with both.
 """
 
 from __future__ import annotations
@@ -165,6 +166,23 @@ def bounding_radius(gtype: int, size) -> float:
     raise AssertionError(gtype)
 
 
+def half_extents(gtype: int, size) -> tuple[float, float, float]:
+    """Half-extents of the box about the geom's origin, along its local axes, that holds the whole
+    geom, metres; inf along an axis on which a plane is infinite."""
+    s = [float(x) for x in size]
+    if gtype == PLANE:
+        return (s[0] if s[0] > 0.0 else float("inf"), s[1] if s[1] > 0.0 else float("inf"), 0.0)
+    if gtype == SPHERE:
+        return (s[0], s[0], s[0])
+    if gtype == CAPSULE:
+        return (s[0], s[0], s[0] + s[1])
+    if gtype == CYLINDER:
+        return (s[0], s[0], s[1])
+    if gtype in (ELLIPSOID, BOX):
+        return (s[0], s[1], s[2])
+    raise AssertionError(gtype)
+
+
 def pixel_grid(fovy_deg, height: int, width: int, n_rows: int, n_cols: int):
     """Camera-frame ray directions (u, v, -1) as u [C, 1, n_cols], v [C, n_rows, 1] (NumPy float32)
     for cameras of vertical field of view `fovy_deg` [C] and an image of height x width pixels;
@@ -191,6 +209,7 @@ def nearest_step(hit, rays, carry, o, M, size, gid, znear):
     t = hit(tuple(o[i] for i in range(3)), d, tuple(size[i] for i in range(3)), dd, inv_dd)
     t_best, id_best = carry
     better = (t > znear) & (t < t_best)
+    t, better = jax.lax.optimization_barrier((t, better))
     return jnp.where(better, t, t_best), jnp.where(better, gid, id_best)
 
 

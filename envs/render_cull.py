@@ -1,13 +1,17 @@
 """Culling for envs.render: each ray meets only the geoms that can cover its pixel.
 
-Every drawn geom gets a bounding sphere (`raycast.bounding_radius`, inflated by `_RADIUS_REL` and
-`_RADIUS_ABS` so that float32 rounding in the intersection code can never report a hit outside
-it). Per camera, the sphere's centre in the camera frame gives its depth range and the exact
-bounds of its perspective projection on the image plane (u = x / depth, v = y / depth; the two
-tangent planes of the sphere through each image axis). The image is cut into tiles; a geom is a
-candidate of a tile when its depth range meets (znear, zfar) and its projected bounds meet the
-tile's pixel centres (with a margin of `_UV_MARGIN`). A sphere that reaches behind the camera's
-plane covers the whole image; an infinite plane is a candidate everywhere.
+Every drawn geom gets a bounding sphere (`raycast.bounding_radius`) and a bounding box in its own
+frame (`raycast.half_extents`), both inflated by `_RADIUS_REL` and `_RADIUS_ABS` so that float32
+rounding in the intersection code can never report a hit outside them. Per camera, the sphere's
+centre in the camera frame gives its depth range and the exact bounds of its perspective
+projection on the image plane (u = x / depth, v = y / depth; the two tangent planes of the sphere
+through each image axis); the box gives the projected bounds of its part in front of depth
+znear / 2 (its corners there and its edges' crossings of that plane: no hit nearer than znear
+counts), which is far tighter for long thin geoms and for geoms that reach behind the camera (a
+sphere that does covers the whole image). A geom's bounds are the intersection of the two. The
+image is cut into tiles; a geom is a candidate of a tile when its depth range meets (znear, zfar)
+and its bounds meet the tile's pixel centres (with a margin of `_UV_MARGIN`). An infinite plane is
+a candidate everywhere.
 
 Modes (`spec.cull`): "frustum" has one tile, the image (culling to the view frustum); "strips" cuts
 it into strips of `spec.cull_tile` full-width rows, all stepped together; "strips_seq" runs the
@@ -84,18 +88,15 @@ def untile(x, spec):
     return img[: spec.height, : spec.width]
 
 
-def candidates(spec, ids, geom_pos, cam_pos, cam_mat, bounds):
-    """bool [T, len(ids)]: which of the geoms `ids` may cover each tile of one camera.
+# The 12 edges of a box as pairs of its 8 corners (corner k has signs (-1)^(bits of k) per axis).
+_CORNERS = np.array([[1.0 if k & (1 << i) else -1.0 for i in range(3)] for k in range(8)], np.float32)
+_EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1])
 
-    geom_pos [G, 3] world; cam_pos [3], cam_mat [3, 3] camera-to-world; bounds [T, 4] as tile_rays.
-    """
-    radius = np.array([rc.bounding_radius(spec.geom_type[g], spec.geom_size[g]) for g in ids])
-    everywhere = jnp.asarray(~np.isfinite(radius))
-    r = jnp.asarray(np.where(np.isfinite(radius), radius * (1.0 + _RADIUS_REL) + _RADIUS_ABS, 0.0),
-                    jnp.float32)                                                    # [n]
-    centre = jnp.einsum("ji,gj->gi", cam_mat, geom_pos[np.asarray(ids)] - cam_pos)  # [n, 3]
+
+def _sphere_bounds(spec, r, centre):
+    """Each sphere's exact projected bounds (u_lo, u_hi, v_lo, v_hi), each [n]; +-inf for a sphere
+    that reaches behind the camera's plane. centre [n, 3] camera frame, r [n] inflated radii."""
     x, y, depth = centre[:, 0], centre[:, 1], -centre[:, 2]
-    in_depth = (depth + r > spec.znear) & (depth - r < spec.zfar)
     in_front = depth > r   # the sphere lies wholly in front of the camera's plane
     den = jnp.where(in_front, depth * depth - r * r, 1.0)
 
@@ -104,23 +105,74 @@ def candidates(spec, ids, geom_pos, cam_pos, cam_mat, bounds):
         lo, hi = (a * depth - half) / den, (a * depth + half) / den
         return jnp.where(in_front, lo, -jnp.inf), jnp.where(in_front, hi, jnp.inf)
 
-    (u_lo, u_hi), (v_lo, v_hi) = extent(x), extent(y)
+    return (*extent(x), *extent(y))
+
+
+def _box_bounds(spec, half, centre, cam_to_local):
+    """Projected bounds of each geom's bounding box, clipped to the space in front of depth
+    znear / 2 (no hit nearer than znear counts): the box's corners in front of that plane and
+    its edges' crossings of it, projected; (u_lo, u_hi, v_lo, v_hi, any_in_front), each [n].
+
+    half [n, 3] inflated half-extents in the geom's frame; centre [n, 3] camera frame;
+    cam_to_local [n, 3, 3] (local = M @ camera), so a local offset x lies at x @ M in the camera frame.
+    """
+    zc = 0.5 * spec.znear
+    corner = centre[:, None, :] + jnp.einsum("nkj,nji->nki", half[:, None, :] * _CORNERS, cam_to_local)  # [n, 8, 3]
+    depth = -corner[..., 2]
+    front = depth >= zc                                                               # [n, 8]
+    pa, pb = corner[:, _EDGES[:, 0]], corner[:, _EDGES[:, 1]]                         # [n, 12, 3]
+    da, db = depth[:, _EDGES[:, 0]], depth[:, _EDGES[:, 1]]
+    crosses = (da - zc) * (db - zc) < 0.0
+    a = jnp.where(crosses, (da - zc) / jnp.where(crosses, da - db, 1.0), 0.0)
+    cross = pa + a[..., None] * (pb - pa)                                             # on the plane depth = zc
+    pts = jnp.concatenate([corner, cross], axis=1)                                    # [n, 20, 3]
+    ok = jnp.concatenate([front, crosses], axis=1)
+    d = jnp.maximum(-pts[..., 2], zc)
+    u, v = pts[..., 0] / d, pts[..., 1] / d
+
+    def lo_hi(w):
+        return jnp.where(ok, w, jnp.inf).min(axis=1), jnp.where(ok, w, -jnp.inf).max(axis=1)
+
+    return (*lo_hi(u), *lo_hi(v), ok.any(axis=1))
+
+
+def candidates(spec, ids, geom_pos, cam_to_local, cam_pos, cam_mat, bounds):
+    """bool [T, len(ids)]: which of the geoms `ids` may cover each tile of one camera.
+
+    A geom's bounds on the image plane are the tighter of its bounding sphere's exact projection
+    and its bounding box's projection clipped to the space in front of the camera (both hold the
+    whole geom, so their intersection does too). geom_pos [G, 3] world; cam_to_local [G, 3, 3] as
+    envs.render builds it; cam_pos [3], cam_mat [3, 3] camera-to-world; bounds [T, 4] as tile_rays.
+    """
+    idx = np.asarray(ids)
+    radius = np.array([rc.bounding_radius(spec.geom_type[g], spec.geom_size[g]) for g in ids])
+    everywhere = jnp.asarray(~np.isfinite(radius))
+    r = jnp.asarray(np.where(np.isfinite(radius), radius * (1.0 + _RADIUS_REL) + _RADIUS_ABS, 0.0),
+                    jnp.float32)                                                    # [n]
+    half = np.array([rc.half_extents(spec.geom_type[g], spec.geom_size[g]) for g in ids], np.float32)
+    half = jnp.asarray(np.where(np.isfinite(half), half * (1.0 + _RADIUS_REL) + _RADIUS_ABS, 0.0), jnp.float32)
+    centre = jnp.einsum("ji,gj->gi", cam_mat, geom_pos[idx] - cam_pos)             # [n, 3]
+    depth = -centre[:, 2]
+    in_depth = (depth + r > spec.znear) & (depth - r < spec.zfar)
+    s_ulo, s_uhi, s_vlo, s_vhi = _sphere_bounds(spec, r, centre)
+    b_ulo, b_uhi, b_vlo, b_vhi, in_front = _box_bounds(spec, half, centre, cam_to_local[idx])
+    u_lo, u_hi = jnp.maximum(s_ulo, b_ulo), jnp.minimum(s_uhi, b_uhi)
+    v_lo, v_hi = jnp.maximum(s_vlo, b_vlo), jnp.minimum(s_vhi, b_vhi)
     b = jnp.asarray(bounds, jnp.float32)[:, :, None]                                # [T, 4, 1]
     overlap = ((u_lo <= b[:, 1] + _UV_MARGIN) & (u_hi >= b[:, 0] - _UV_MARGIN)
                & (v_lo <= b[:, 3] + _UV_MARGIN) & (v_hi >= b[:, 2] - _UV_MARGIN))   # [T, n]
-    return everywhere | (in_depth & overlap)
+    return everywhere | (in_depth & in_front & overlap)
 
 
-def _group_hits(spec, gtype, ids, geoms, rays, cand, carry):
-    """Nearest hits over the candidates among geoms `ids` (all of type gtype) in one tile.
+def _group_hits(spec, gtype, geoms, rays, gids, count, carry):
+    """Nearest hits over the first `count` geoms of `gids` (all of type gtype) in one tile.
 
-    rays = (u [1, tw], v [th, 1], dd, inv_dd [th, tw]); cand bool [n]; carry (t_best, id_best)
-    [th, tw]. Each step is raycast.nearest_step on one candidate, the step the uncull scan takes.
+    rays = (u [1, tw], v [th, 1], dd, inv_dd [th, tw]); gids int32 [n] the tile's candidates first
+    (ascending geom id, as the uncull loop visits them); carry (t_best, id_best) [th, tw]. Each step
+    is raycast.nearest_step on one candidate, the step the uncull scan takes.
     """
     origin_local, cam_to_local, geom_size = geoms
     hit = rc.HIT[gtype]
-    gids = jnp.asarray(np.asarray(ids, np.int32))[jnp.argsort(~cand, stable=True)]  # candidates first
-    count = cand.sum()
 
     def body(state):
         k, carry = state
@@ -149,13 +201,15 @@ def nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles, image_
         if len(ids) == 1:
             carry = rc.scan_group(rc.HIT[gtype], image_rays, geoms, carry, ids, spec.znear)
             continue
-        cand = candidates(spec, ids, geom_pos, cam_pos, cam_mat, bounds)          # [T, n]
+        cand = candidates(spec, ids, geom_pos, geoms[1], cam_pos, cam_mat, bounds)  # [T, n]
+        # Per tile, its candidates first (one sort for all tiles, ahead of the tile loop).
+        gids = jnp.asarray(np.asarray(ids, np.int32))[jnp.argsort(~cand, axis=1, stable=True)]  # [T, n]
 
-        def one_tile(xs, gtype=gtype, ids=ids):
-            *rays, c, t_best, id_best = xs
-            return _group_hits(spec, gtype, ids, geoms, tuple(rays), c, (t_best, id_best))
+        def one_tile(xs, gtype=gtype):
+            *rays, tile_gids, count, t_best, id_best = xs
+            return _group_hits(spec, gtype, geoms, tuple(rays), tile_gids, count, (t_best, id_best))
 
-        xs = (*tile_rays_, cand, retile(carry[0], spec), retile(carry[1], spec))
+        xs = (*tile_rays_, gids, cand.sum(axis=1), retile(carry[0], spec), retile(carry[1], spec))
         if spec.cull == "strips_seq":
             t_best, id_best = jax.lax.map(one_tile, xs)
         else:   # all tiles step together, as many steps as the busiest tile needs
