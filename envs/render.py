@@ -53,7 +53,7 @@ from envs import render_cull
 from envs.batching import take_rows
 from envs.errors import ArvlaError
 from envs.raycast import (BOX, CAPSULE, CYLINDER, ELLIPSOID, HIT, PLANE, SPHERE,  # noqa: F401
-                          SUPPORTED_TYPES, normal_local, pixel_grid, scan_group)
+                          SUPPORTED_TYPES, materialise_on_cpu, normal_local, pixel_grid, scan_group)
 
 # MuJoCo's default geom colour; a geom left at it takes its material's colour instead.
 _MJ_DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)
@@ -349,8 +349,8 @@ def _shade(spec, depth, seg, geoms, geom_mat, u, v, params):
 
     The winning geom's numbers reach each pixel as one scalar gather per component
     (`batching.take_rows` of a [G] column: plain gathers under vmap, and [H, W] arrays that the
-    elementwise math reads contiguously), and the shade is materialised before the three colour
-    channels are drawn from it (else XLA recomputes it per channel): on libero_spatial/0 (16 worlds
+    elementwise math reads contiguously), and on the CPU the shade is materialised before the three
+    colour channels are drawn from it (else XLA recomputes it per channel): on libero_spatial/0 (16 worlds
     x 2 cameras, 128x128) that took this function from 23-29 ms to 7 ms on the 2-core CPU, with the
     same float operations per pixel and so the same images."""
     H, W = spec.height, spec.width
@@ -381,7 +381,7 @@ def _shade(spec, depth, seg, geoms, geom_mat, u, v, params):
     cos_light = -facing * (n[0] * light_local[0] + n[1] * light_local[1] + n[2] * light_local[2]) / n_len
     shade = (params.ambient + params.light_intensity * jnp.maximum(cos_light, 0.0)
              + spec.headlight * jnp.abs(cos_view))
-    shade = jax.lax.optimization_barrier(jnp.clip(shade, 0.0, 1.0))
+    shade = materialise_on_cpu(jnp.clip(shade, 0.0, 1.0))
     colour = take_rows(params.geom_rgba[:, :3], gid) * shade[..., None]   # [H, W, 3]
     colour = jnp.where((seg >= 0)[..., None], colour, params.background.astype(jnp.float32))
     rgb = jnp.round(jnp.clip(colour, 0.0, 1.0) * 255.0).astype(jnp.uint8)

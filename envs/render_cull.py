@@ -120,8 +120,11 @@ def _box_bounds(spec, half, centre, cam_to_local):
     corner = centre[:, None, :] + jnp.einsum("nkj,nji->nki", half[:, None, :] * _CORNERS, cam_to_local)  # [n, 8, 3]
     depth = -corner[..., 2]
     front = depth >= zc                                                               # [n, 8]
-    pa, pb = corner[:, _EDGES[:, 0]], corner[:, _EDGES[:, 1]]                         # [n, 12, 3]
-    da, db = depth[:, _EDGES[:, 0]], depth[:, _EDGES[:, 1]]
+    def ends(x, e):   # x's values at end e of each edge, [n, 12, ...] (static slices, no gather)
+        return jnp.stack([x[:, k] for k in _EDGES[:, e]], axis=1)
+
+    pa, pb = ends(corner, 0), ends(corner, 1)                                           # [n, 12, 3]
+    da, db = ends(depth, 0), ends(depth, 1)
     crosses = (da - zc) * (db - zc) < 0.0
     a = jnp.where(crosses, (da - zc) / jnp.where(crosses, da - db, 1.0), 0.0)
     cross = pa + a[..., None] * (pb - pa)                                             # on the plane depth = zc
@@ -164,24 +167,27 @@ def candidates(spec, ids, geom_pos, cam_to_local, cam_pos, cam_mat, bounds):
     return everywhere | (in_depth & in_front & overlap)
 
 
-def _group_hits(spec, gtype, geoms, rays, gids, count, carry):
-    """Nearest hits over the first `count` geoms of `gids` (all of type gtype) in one tile.
+def _group_hits(spec, gtype, ids, geoms, rays, cand, carry):
+    """Nearest hits over the candidates among geoms `ids` (all of type gtype) in one tile.
 
-    rays = (u [1, tw], v [th, 1], dd, inv_dd [th, tw]); gids int32 [n] the tile's candidates first
-    (ascending geom id, as the uncull loop visits them); carry (t_best, id_best) [th, tw]. Each step
-    is raycast.nearest_step on one candidate, the step the uncull scan takes.
+    rays = (u [1, tw], v [th, 1], dd, inv_dd [th, tw]); cand bool [n]; carry (t_best, id_best)
+    [th, tw]. Step k draws the k-th candidate in ascending geom id, as the uncull loop visits them
+    (found by its rank among the candidates: no sort), with raycast.nearest_step, the step the
+    uncull scan takes.
     """
     origin_local, cam_to_local, geom_size = geoms
     hit = rc.HIT[gtype]
+    ids = jnp.asarray(np.asarray(ids, np.int32))
+    rank = jnp.where(cand, jnp.cumsum(cand.astype(jnp.int32)) - 1, -1)   # [n] 0, 1, ... over the candidates
 
     def body(state):
         k, carry = state
-        gid = gids[k]
+        gid = ids[jnp.argmax(rank == k)]
         carry = rc.nearest_step(hit, rays, carry, origin_local[gid], cam_to_local[gid],
                                 geom_size[gid], gid, spec.znear)
         return k + 1, carry
 
-    return jax.lax.while_loop(lambda s: s[0] < count, body, (jnp.int32(0), carry))[1]
+    return jax.lax.while_loop(lambda s: s[0] < cand.sum(), body, (jnp.int32(0), carry))[1]
 
 
 def nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles, image_rays, carry):
@@ -202,14 +208,12 @@ def nearest_hits(spec, by_type, geoms, geom_pos, cam_pos, cam_mat, tiles, image_
             carry = rc.scan_group(rc.HIT[gtype], image_rays, geoms, carry, ids, spec.znear)
             continue
         cand = candidates(spec, ids, geom_pos, geoms[1], cam_pos, cam_mat, bounds)  # [T, n]
-        # Per tile, its candidates first (one sort for all tiles, ahead of the tile loop).
-        gids = jnp.asarray(np.asarray(ids, np.int32))[jnp.argsort(~cand, axis=1, stable=True)]  # [T, n]
 
-        def one_tile(xs, gtype=gtype):
-            *rays, tile_gids, count, t_best, id_best = xs
-            return _group_hits(spec, gtype, geoms, tuple(rays), tile_gids, count, (t_best, id_best))
+        def one_tile(xs, gtype=gtype, ids=ids):
+            *rays, c, t_best, id_best = xs
+            return _group_hits(spec, gtype, ids, geoms, tuple(rays), c, (t_best, id_best))
 
-        xs = (*tile_rays_, gids, cand.sum(axis=1), retile(carry[0], spec), retile(carry[1], spec))
+        xs = (*tile_rays_, cand, retile(carry[0], spec), retile(carry[1], spec))
         if spec.cull == "strips_seq":
             t_best, id_best = jax.lax.map(one_tile, xs)
         else:   # all tiles step together, as many steps as the busiest tile needs
