@@ -200,10 +200,11 @@ def pixel_grid(fovy_deg, height: int, width: int, n_rows: int, n_cols: int):
 def materialise_on_cpu(tree):
     """`tree` as it is, computed once into memory when the default backend is the CPU.
 
-    XLA:CPU otherwise fuses a value into each of its consumers and recomputes it there (the hit
-    into both carry updates, which then also need a copy of the old carry; the shade into each
-    colour channel). The barrier changes no float operation, so the images stay the same. Other
-    backends keep their fusion, which was measured (GPU) without it."""
+    XLA:CPU otherwise may fuse a value into each of its consumers and recompute it there (the
+    renderer's shade into each colour channel: 5.2 instead of 5.6-5.8 ms of shading on
+    libero_spatial/0, 16 worlds x 2 cameras, 128x128). The barrier changes no float operation, so
+    the images stay the same. Other backends keep their fusion, which was measured (GPU) without it.
+    (Inside a while loop's body XLA:CPU drops such barriers before fusion: no use there.)"""
     return jax.lax.optimization_barrier(tree) if jax.default_backend() == "cpu" else tree
 
 
@@ -219,7 +220,6 @@ def nearest_step(hit, rays, carry, o, M, size, gid, znear):
     t = hit(tuple(o[i] for i in range(3)), d, tuple(size[i] for i in range(3)), dd, inv_dd)
     t_best, id_best = carry
     better = (t > znear) & (t < t_best)
-    t, better = materialise_on_cpu((t, better))
     return jnp.where(better, t, t_best), jnp.where(better, gid, id_best)
 
 
