@@ -3,7 +3,7 @@
 #   bash benchmarks/gpu_session.sh pipeline   # default preset: expert, 50 demos, >=10k steps, eval
 #   bash benchmarks/gpu_session.sh bench      # throughput figures, JSON lines
 #   bash benchmarks/gpu_session.sh scale      # MJX physics at 4,096 and 16,384 worlds, closed loop at 4,096
-#   bash benchmarks/gpu_session.sh scenes     # MJX beside MuJoCo C on the first scene of each LIBERO suite
+#   bash benchmarks/gpu_session.sh scenes     # MJX beside MuJoCo C on two LIBERO scenes (SCENE_TASKS: others)
 # The machine has jax+CUDA but no mujoco/mjx/brax: the wheels come along in .whl/ (see DEVICE.md).
 set -uo pipefail
 source benchmarks/gpu_env.sh
@@ -32,9 +32,11 @@ scale() {  # issue 16's sizes above 1,024 worlds, each size in its own time box 
     timeout ${SCALE_S:-170} $b --what rollout --backends mjx --worlds 4096
 }
 scenes() {  # issue 16: MJX at SCENE_WORLDS beside MuJoCo C on the host's cores, per suite scene
+    # 2026-12-25 on an H100 no MJX row ended inside a 120 s box (compile + timing): two scenes a call,
+    # 200 s each (SCENE_TASKS names others).
     b="python3 -m arvla_jax.cli bench --out $OUT/bench_scenes.jsonl --what physics"
-    for task in ${SCENE_TASKS:-libero_spatial/0 libero_object/0 libero_goal/0 libero_10/0}; do
-        timeout ${SCENE_S:-120} $b --task "$task" --backends mjx --worlds ${SCENE_WORLDS:-4096}
+    for task in ${SCENE_TASKS:-libero_spatial/0 libero_goal/0}; do
+        timeout ${SCENE_S:-200} $b --task "$task" --backends mjx --worlds ${SCENE_WORLDS:-4096}
         timeout ${SCENE_C_S:-60} $b --task "$task" --backends c --worlds 1024
     done
 }
