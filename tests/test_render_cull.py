@@ -70,49 +70,43 @@ def test_candidates_cover_every_hit_and_cull_some(model):
     assert n_culled > 0
 
 
-@pytest.mark.parametrize("gtype,size", [(rc.SPHERE, (0.04, 0, 0)), (rc.CAPSULE, (0.02, 0.05, 0)),
-                                        (rc.CYLINDER, (0.03, 0.04, 0)), (rc.BOX, (0.04, 0.03, 0.02)),
-                                        (rc.ELLIPSOID, (0.05, 0.03, 0.02)), (rc.PLANE, (0.12, 0.08, 0.01))])
-def test_bounding_radius_holds_the_surface(gtype, size):
-    """Rays from outside towards the geom: every hit point (float64 from the float32 t) lies within
-    the bounding radius, and the farthest comes within 10 % of it (the bound is not loose)."""
-    rng = np.random.default_rng(0)
-    radius = rc.bounding_radius(gtype, size)
-    origin = rng.normal(size=(3, 4096))
-    origin = 3.0 * radius * origin / np.linalg.norm(origin, axis=0)
-    target = rng.uniform(-1.0, 1.0, size=(3, 4096)) * np.asarray(size)[:, None]
+_SHAPES = [(rc.SPHERE, (0.04, 0, 0)), (rc.CAPSULE, (0.02, 0.05, 0)), (rc.CYLINDER, (0.03, 0.04, 0)),
+           (rc.BOX, (0.04, 0.03, 0.02)), (rc.ELLIPSOID, (0.05, 0.03, 0.02)), (rc.PLANE, (0.12, 0.08, 0.01))]
+
+
+def _hit_points(gtype, size, distance, spread, n, seed):
+    """Local hit points [3, hits] (float64 from the float32 t) of n rays from random points at
+    `distance` from the origin towards uniform targets in the box of half-sides `spread`."""
+    rng = np.random.default_rng(seed)
+    origin = rng.normal(size=(3, n))
+    origin = distance * origin / np.linalg.norm(origin, axis=0)
+    target = rng.uniform(-1.0, 1.0, size=(3, n)) * np.asarray(spread, np.float64)[:, None]
     d = (target - origin).astype(np.float32)
     dd = (d * d).sum(0)
     t = np.asarray(rc.HIT[gtype](tuple(jnp.asarray(o, jnp.float32) for o in origin),
                                  tuple(jnp.asarray(x) for x in d), size, jnp.asarray(dd), jnp.asarray(1.0 / dd)))
     hit = np.isfinite(t) & (t > 0)
     assert hit.mean() > 0.3
-    points = origin[:, hit] + t[hit] * d[:, hit].astype(np.float64)
-    dist = np.linalg.norm(points, axis=0)
+    return origin[:, hit] + t[hit] * d[:, hit].astype(np.float64)
+
+
+@pytest.mark.parametrize("gtype,size", _SHAPES)
+def test_bounding_radius_holds_the_surface(gtype, size):
+    """Rays from outside towards the geom: every hit point lies within the bounding radius, and the
+    farthest comes within 10 % of it (the bound is not loose)."""
+    radius = rc.bounding_radius(gtype, size)
+    dist = np.linalg.norm(_hit_points(gtype, size, 3.0 * radius, size, 4096, seed=0), axis=0)
     assert dist.max() <= radius * (1 + 1e-5), (dist.max(), radius)
     assert dist.max() >= 0.9 * radius if gtype != rc.PLANE else dist.max() >= 0.8 * radius
     assert np.isinf(rc.bounding_radius(rc.PLANE, (0.0, 0.0, 0.05)))
 
 
-@pytest.mark.parametrize("gtype,size", [(rc.SPHERE, (0.04, 0, 0)), (rc.CAPSULE, (0.02, 0.05, 0)),
-                                        (rc.CYLINDER, (0.03, 0.04, 0)), (rc.BOX, (0.04, 0.03, 0.02)),
-                                        (rc.ELLIPSOID, (0.05, 0.03, 0.02)), (rc.PLANE, (0.12, 0.08, 0.01))])
+@pytest.mark.parametrize("gtype,size", _SHAPES)
 def test_half_extents_hold_the_surface(gtype, size):
-    """Rays from outside: every hit point (float64 from the float32 t) lies in the box of
-    half_extents (inflated as the culling inflates it), and along each axis the farthest comes within
-    5 % of it (the box is tight)."""
-    rng = np.random.default_rng(1)
+    """Rays from outside: every hit point lies in the box of half_extents (inflated as the culling
+    inflates it), and along each axis the farthest comes within 5 % of it (the box is tight)."""
     half = np.asarray(rc.half_extents(gtype, size))
-    origin = rng.normal(size=(3, 8192))
-    origin = 3.0 * np.linalg.norm(half) * origin / np.linalg.norm(origin, axis=0)
-    target = rng.uniform(-1.0, 1.0, size=(3, 8192)) * half[:, None]
-    d = (target - origin).astype(np.float32)
-    dd = (d * d).sum(0)
-    t = np.asarray(rc.HIT[gtype](tuple(jnp.asarray(o, jnp.float32) for o in origin),
-                                 tuple(jnp.asarray(x) for x in d), size, jnp.asarray(dd), jnp.asarray(1.0 / dd)))
-    hit = np.isfinite(t) & (t > 0)
-    assert hit.mean() > 0.3
-    points = np.abs(origin[:, hit] + t[hit] * d[:, hit].astype(np.float64))   # [3, n]
+    points = np.abs(_hit_points(gtype, size, 3.0 * np.linalg.norm(half), half, 8192, seed=1))   # [3, n]
     inflated = half * (1.0 + render_cull._RADIUS_REL) + render_cull._RADIUS_ABS
     assert (points <= inflated[:, None]).all(), (points.max(axis=1), inflated)
     assert (points.max(axis=1) >= 0.95 * half).all(), (points.max(axis=1), half)
