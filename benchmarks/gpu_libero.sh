@@ -44,6 +44,10 @@ expert_norender() {
       | tee "$OUT/expert_mjx_norender.log"
 }
 policy_time() {
+    # The program store keys its programs on the package's sources: two calls meant to share stored
+    # programs must print the same fingerprint here (2026-12-25 they did not: a commit landed between).
+    $PY -c "from arvla_jax.program_store import source_fingerprint as f; print('source fingerprint', f()[:16])" \
+      | tee "$OUT/sources.txt"
     $PY -m arvla_jax.cli bench --what suite_eval --suites "$SUITES" --backends "$BACKEND" --policy "${POLICY:-default}" \
       --episodes "$EPISODES" --batch-worlds "${BATCH:-500}" --out "$OUT/suite_eval.jsonl" 2>&1 | tee "$OUT/policy_time.log"
 }
