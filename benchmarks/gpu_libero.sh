@@ -7,6 +7,8 @@
 #                                                   # compile + run, rendering on (bench suite_eval)
 #   bash benchmarks/gpu_libero.sh store             # one scene program prepared cold / cached, without and
 #                                                   # with the program store (benchmarks/bench_program_store.py)
+#   bash benchmarks/gpu_libero.sh profile           # where one closed-loop control step's time goes: MJX, default
+#                                                   # ARVLAT, 128x128, 500 worlds (benchmarks/profile_loop.py)
 #   bash benchmarks/gpu_libero.sh baseline          # per suite: collect 50 demos/task, train, evaluate
 #                                                   # in distribution and under each perturbation
 #   bash benchmarks/gpu_libero.sh dagger            # per suite: DAgger from scratch (the expert labels every
@@ -118,6 +120,11 @@ store() {  # the store's saving on this card: libero_spatial's program at the pr
     $PY benchmarks/bench_program_store.py --suite libero_spatial --policy "${POLICY:-default}" --image-size 128 \
       --episodes "$EPISODES" --cache /tmp/store_bench_cache --out "$OUT/program_store.json" 2>&1 | tee "$OUT/program_store.log"
 }
+profile() {  # issue 16's closed-loop profile on this card, at the protocol's batch; each row is kept as it ends
+    $PY benchmarks/profile_loop.py --backend "$BACKEND" --policy "${POLICY:-default}" --sizes 128 \
+      --worlds "${PROFILE_WORLDS:-500}" --repeats 10 --loop-steps 20 --out "$OUT/profile_loop_gpu.json" 2>&1 \
+      | tee "$OUT/profile_loop.log"
+}
 keep_arvlat() {  # the report's finished cells and tables, also after a timeout
     mkdir -p "$OUT/arvlat_report" && cp -r "$RUNS/arvlat_report"/*.json "$RUNS/arvlat_report"/*.md \
       "$RUNS/arvlat_report/results" "$RUNS/arvlat_report/dataset/meta.json" "$OUT/arvlat_report/" 2>/dev/null; true
@@ -128,11 +135,12 @@ for step in "$@"; do
       expert_norender) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert_norender); expert_norender" ;;
       policy_time) timeout "${POLICY_S:-540}" bash -o pipefail -c "$(declare -f policy_time); policy_time" ;;
       store) timeout "${STORE_S:-540}" bash -o pipefail -c "$(declare -f store); store" ;;
+      profile) timeout "${PROFILE_S:-540}" bash -o pipefail -c "$(declare -f profile); profile" ;;
       baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
       dagger) timeout "${DAGGER_S:-540}" bash -o pipefail -c "$(declare -f arvla dagger); dagger" ;;
       gated) timeout "${GATED_S:-540}" bash -o pipefail -c "$(declare -f arvla collect_once gated); gated" ;;
       nrec) mkdir -p "$OUT/nrec"; timeout "${NREC_S:-540}" bash -o pipefail -c "$(declare -f nrec); nrec" ;;
       arvlat) timeout "${ARVLAT_S:-540}" bash -o pipefail -c "$(declare -f arvla arvlat); arvlat"; keep_arvlat ;;
-      *) echo "unknown step $step (expert, expert_norender, policy_time, store, baseline, dagger, gated, arvlat, nrec)"; exit 2 ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, store, profile, baseline, dagger, gated, arvlat, nrec)"; exit 2 ;;
     esac
 done

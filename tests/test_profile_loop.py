@@ -26,7 +26,8 @@ XML = """<mujoco><worldbody><body name="arm"><joint name="j" type="hinge" axis="
 
 @pytest.mark.parametrize("flags, message", [
     (["--sizes", "64,x"], "--sizes"), (["--sizes", "4"], "--sizes"), (["--worlds", "0"], "--worlds"),
-    (["--repeats", "0"], "--repeats"), (["--loop-steps", "0"], "--loop-steps")])
+    (["--repeats", "0"], "--repeats"), (["--loop-steps", "0"], "--loop-steps"),
+    (["--backend", "warp"], "--backend must be one of"), (["--policy", "huge"], "--policy must be one of")])
 def test_bad_arguments_are_refused(tmp_path, flags, message):
     with pytest.raises(profile.ArgError, match=message):
         profile.parse_args(["--out", str(tmp_path / "p.json"), *flags])
@@ -35,6 +36,9 @@ def test_bad_arguments_are_refused(tmp_path, flags, message):
 def test_arguments_parse(tmp_path):
     args = profile.parse_args(["--out", str(tmp_path / "p.json"), "--sizes", "32,64", "--worlds", "2"])
     assert args.sizes == (32, 64) and args.worlds == (2,) and args.repeats == 20
+    assert (args.backend, args.policy) == ("c", "tiny")
+    args = profile.parse_args(["--out", str(tmp_path / "p.json"), "--backend", "mjx", "--policy", "default"])
+    assert (args.backend, args.policy) == ("mjx", "default")
     with pytest.raises(profile.ArgError, match="directory"):
         profile.parse_args(["--out", str(tmp_path)])
 
@@ -55,3 +59,10 @@ def test_noop_callback_matches_the_physics_step_shapes():
 def test_host_timing_statistics():
     t = profile.time_host(lambda: sum(range(1000)), repeats=5)
     assert 0 < t["min_ms"] <= t["median_ms"] and t["cpu_min_ms"] >= 0
+
+
+def test_stages_per_backend():
+    """MJX has no callback and no host side: those stages are C's alone, the rest are shared."""
+    c, mjx = profile.stage_names("c"), profile.stage_names("mjx")
+    assert c == profile.STAGES + profile.HOST_STAGES
+    assert mjx == ("physics", "derived", "controller", "observation", "render", "policy")
