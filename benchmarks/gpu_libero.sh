@@ -5,6 +5,9 @@
 #   bash benchmarks/gpu_libero.sh expert_norender   # the same without rendering (physics + expert only)
 #   bash benchmarks/gpu_libero.sh policy_time       # four-suite protocol with a default-size ARVLAT:
 #                                                   # compile + run, rendering on (bench suite_eval)
+#   bash benchmarks/gpu_libero.sh policy_time_twice # the same, cold and then again in the same call (outputs in
+#                                                   # $OUT/cold and $OUT/warm): the second run reads what the first
+#                                                   # left in XLA's cache and the program store
 #   bash benchmarks/gpu_libero.sh store             # one scene program prepared cold / cached, without and
 #                                                   # with the program store (benchmarks/bench_program_store.py)
 #   bash benchmarks/gpu_libero.sh profile           # where one closed-loop control step's time goes: MJX, default
@@ -52,6 +55,14 @@ policy_time() {
       | tee "$OUT/sources.txt"
     $PY -m arvla_jax.cli bench --what suite_eval --suites "$SUITES" --backends "$BACKEND" --policy "${POLICY:-default}" \
       --episodes "$EPISODES" --batch-worlds "${BATCH:-500}" --out "$OUT/suite_eval.jsonl" 2>&1 | tee "$OUT/policy_time.log"
+}
+policy_time_twice() {
+    # One call, so that nothing can change the checkout or hand the machine back between the runs.
+    # The whole step keeps POLICY_S (540 s): on an H100 the cold run took 354 s, XLA's cache alone 198 s.
+    local base=$OUT
+    mkdir -p "$base/cold" "$base/warm"
+    OUT=$base/cold policy_time || return 1
+    OUT=$base/warm policy_time
 }
 baseline() {
     for suite in ${SUITES//,/ }; do
@@ -134,6 +145,7 @@ for step in "$@"; do
       expert) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert); expert" ;;
       expert_norender) timeout "${EXPERT_S:-540}" bash -o pipefail -c "$(declare -f arvla expert_norender); expert_norender" ;;
       policy_time) timeout "${POLICY_S:-540}" bash -o pipefail -c "$(declare -f policy_time); policy_time" ;;
+      policy_time_twice) timeout "${POLICY_S:-540}" bash -o pipefail -c "$(declare -f policy_time policy_time_twice); policy_time_twice" ;;
       store) timeout "${STORE_S:-540}" bash -o pipefail -c "$(declare -f store); store" ;;
       profile) timeout "${PROFILE_S:-540}" bash -o pipefail -c "$(declare -f profile); profile" ;;
       baseline) timeout "${BASELINE_S:-540}" bash -o pipefail -c "$(declare -f arvla baseline); baseline" ;;
@@ -141,6 +153,6 @@ for step in "$@"; do
       gated) timeout "${GATED_S:-540}" bash -o pipefail -c "$(declare -f arvla collect_once gated); gated" ;;
       nrec) mkdir -p "$OUT/nrec"; timeout "${NREC_S:-540}" bash -o pipefail -c "$(declare -f nrec); nrec" ;;
       arvlat) timeout "${ARVLAT_S:-540}" bash -o pipefail -c "$(declare -f arvla arvlat); arvlat"; keep_arvlat ;;
-      *) echo "unknown step $step (expert, expert_norender, policy_time, store, profile, baseline, dagger, gated, arvlat, nrec)"; exit 2 ;;
+      *) echo "unknown step $step (expert, expert_norender, policy_time, policy_time_twice, store, profile, baseline, dagger, gated, arvlat, nrec)"; exit 2 ;;
     esac
 done
